@@ -1,0 +1,1 @@
+"""Model files and generated data shipped with warp_biped."""
