@@ -6,6 +6,8 @@
 <mujoco model="a1">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.005" integrator="implicitfast"/>
+  <!-- Robot geoms have priority 1, so a contact takes the robot's friction: per-world ground friction is
+       randomized on the robot's geoms, since the ground is shared by all worlds. -->
 
   <default>
     <joint type="hinge" armature="0.01" damping="0" frictionloss="0"/>
@@ -22,10 +24,10 @@
       <motor ctrlrange="-55 55"/>
     </default>
     <default class="collision">
-      <geom contype="1" conaffinity="0" condim="3" friction="1.0 0.005 0.0001" density="0" rgba="0.3 0.3 0.35 1"/>
+      <geom contype="1" conaffinity="0" condim="3" priority="1" friction="1.0 0.005 0.0001" density="0" rgba="0.3 0.3 0.35 1"/>
     </default>
     <default class="foot">
-      <geom contype="1" conaffinity="0" condim="3" friction="1.0 0.005 0.0001" density="0" rgba="0.1 0.1 0.1 1"/>
+      <geom contype="1" conaffinity="0" condim="3" priority="1" friction="1.0 0.005 0.0001" density="0" rgba="0.1 0.1 0.1 1"/>
     </default>
   </default>
 

@@ -1,0 +1,434 @@
+"""Simulator: N A1 worlds in Newton, stepped by SolverMuJoCo (mujoco_warp), PD-controlled, graph-captured.
+
+    sim = Simulator(SimCfg(num_worlds=64, device="cpu"))
+    sim.set_targets(q_targets)         # (N, 12) torch or numpy, joint position targets [rad]
+    sim.step()                          # decimation x (PD + physics), one graph launch
+    sim.root_pose, sim.joint_pos, ...   # zero-copy torch views of the Warp state
+
+Every array is allocated once in the constructor; `step()` launches a captured graph (CUDA, and Warp 1.19's CPU
+graphs) and never synchronises with the host. Views stay valid for the simulator's lifetime.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from warp_biped import robot
+from warp_biped.kernels import actuation
+from warp_biped.paths import A1_XML
+
+ROBOT_BODIES = ("trunk",) + tuple(
+    f"{leg}_{part}" for leg in robot.LEGS for part in ("hip", "thigh", "calf", "foot")
+)  # in model order
+
+
+@dataclass
+class SimCfg:
+    """Physics settings. Gains are defaults; per-world gains are writable arrays on the Simulator."""
+
+    num_worlds: int = 64
+    device: str = "cpu"
+    model_file: str = str(A1_XML)
+    sim_dt: float = 0.005  #: physics step [s]
+    decimation: int = 4  #: physics steps per `step()` (policy at 1 / (sim_dt * decimation) = 50 Hz)
+    kp: float = 20.0  #: default PD stiffness [N m / rad] (paper's Table I)
+    kd: float = 0.5  #: default PD damping [N m s / rad]
+    pose: str = "biped"  #: initial pose: "biped" or "quadruped"
+    #: Contact detection gap [m]. Newton's default 0.1 m makes every nearby geom pair a contact candidate,
+    #: which floods mujoco_warp's contact buffer (robots then fall through the floor).
+    contact_gap: float = 0.005
+    njmax: int = 96  #: constraint rows per world (pyramidal contacts take 4 rows each, limits 1)
+    nconmax: int = 32  #: contacts per world
+    solver_iterations: int = 20
+    ls_iterations: int = 10
+    use_graph: bool = True  #: capture the substep loop as a graph (CUDA and CPU)
+    ground_friction: float = 1.0  #: default friction of the robot's geoms (they carry priority, see a1.xml)
+    terrain_mesh: tuple | None = field(default=None, repr=False)  #: (vertices (V,3), faces (F,3)) or None: plane
+
+    def validate(self) -> None:
+        if not isinstance(self.num_worlds, (int, np.integer)) or self.num_worlds <= 0:
+            raise ValueError(f"SimCfg.num_worlds must be a positive integer, got {self.num_worlds!r}")
+        for name in ("sim_dt", "kp", "contact_gap"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"SimCfg.{name} must be a positive number, got {v!r}")
+        if self.kd < 0:
+            raise ValueError(f"SimCfg.kd must be >= 0, got {self.kd!r}")
+        for name in ("decimation", "njmax", "nconmax", "solver_iterations", "ls_iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v <= 0:
+                raise ValueError(f"SimCfg.{name} must be a positive integer, got {v!r}")
+        if self.pose not in ("biped", "quadruped"):
+            raise ValueError(f"SimCfg.pose must be 'biped' or 'quadruped', got {self.pose!r}")
+        path = Path(self.model_file)
+        if not path.is_file():
+            raise FileNotFoundError(f"SimCfg.model_file {str(path)!r} does not exist")
+
+
+def resolve_device(device: str) -> wp.context.Device:
+    """Warp device for 'cpu', 'cuda' or 'cuda:i', with an error naming the bad value."""
+    if not isinstance(device, str):
+        raise ValueError(f"device must be a string like 'cpu' or 'cuda:0', got {device!r}")
+    wp.init()
+    if device == "cuda":
+        device = "cuda:0"
+    if device != "cpu" and not device.startswith("cuda:"):
+        raise ValueError(f"unknown device {device!r}: expected 'cpu', 'cuda' or 'cuda:<index>'")
+    try:
+        return wp.get_device(device)
+    except Exception as e:  # warp raises RuntimeError/ValueError depending on the failure
+        avail = ", ".join(str(d) for d in wp.get_devices())
+        raise ValueError(f"device {device!r} is not available (available: {avail})") from e
+
+
+def _load_robot_builder(cfg: SimCfg):
+    import newton
+
+    b = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(b)
+    b.rigid_gap = cfg.contact_gap
+    try:
+        b.add_mjcf(cfg.model_file, enable_self_collisions=False)
+    except Exception as e:
+        raise ValueError(f"could not parse model file {cfg.model_file!r}: {e}") from e
+    names = [lbl.rsplit("/", 1)[-1] for lbl in b.body_label]
+    if tuple(names) != ROBOT_BODIES:
+        raise ValueError(f"model file {cfg.model_file!r} does not have the A1's bodies {ROBOT_BODIES}: {names}")
+    jnames = [lbl.rsplit("/", 1)[-1] for lbl in b.joint_label]
+    missing = [j for j in robot.JOINT_NAMES if j not in jnames]
+    if missing or len(b.joint_q) != 19:
+        raise ValueError(f"model file {cfg.model_file!r} lacks joints {missing} or is not a floating 12-joint A1")
+    pose = robot.default_root_pose(cfg.pose)
+    b.joint_q[:7] = pose.tolist()
+    b.joint_q[7:] = robot.default_joint_pos(cfg.pose).tolist()
+    for i in range(len(b.shape_material_mu)):
+        b.shape_material_mu[i] = cfg.ground_friction
+    return b
+
+
+class Simulator:
+    """N worlds of the A1 on a plane or a terrain mesh. See the module docstring."""
+
+    def __init__(self, cfg: SimCfg | None = None, **overrides):
+        import newton
+
+        cfg = cfg or SimCfg()
+        for k, v in overrides.items():
+            if not hasattr(cfg, k):
+                raise ValueError(f"unknown SimCfg field {k!r}")
+            setattr(cfg, k, v)
+        cfg.validate()
+        self.cfg = cfg
+        self.device = resolve_device(cfg.device)
+        self.num_worlds = n = int(cfg.num_worlds)
+        self.dt = cfg.sim_dt * cfg.decimation
+
+        with wp.ScopedDevice(self.device):
+            robot_builder = _load_robot_builder(cfg)
+            self.bodies_per_world = robot_builder.body_count
+            self.shapes_per_world = robot_builder.shape_count
+            scene = newton.ModelBuilder()
+            newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
+            scene.rigid_gap = cfg.contact_gap
+            scene.replicate(robot_builder, n)
+            # the robot geoms carry priority, so contacts take their friction; MuJoCo needs mu >= 1e-5 on every geom
+            ground_cfg = newton.ModelBuilder.ShapeConfig(mu=1e-3, gap=cfg.contact_gap)
+            if cfg.terrain_mesh is None:
+                scene.add_ground_plane(cfg=ground_cfg)
+            else:
+                verts, faces = cfg.terrain_mesh
+                mesh = newton.Mesh(np.asarray(verts, np.float32), np.asarray(faces, np.int32).reshape(-1))
+                scene.add_shape_mesh(body=-1, mesh=mesh, cfg=ground_cfg, label="terrain")
+            self.model = model = scene.finalize(device=self.device)
+            self.solver = newton.solvers.SolverMuJoCo(
+                model,
+                njmax=cfg.njmax,
+                nconmax=cfg.nconmax,
+                iterations=cfg.solver_iterations,
+                ls_iterations=cfg.ls_iterations,
+                use_mujoco_contacts=cfg.terrain_mesh is None,
+            )
+            self.state_0, self.state_1 = model.state(), model.state()
+            self.control = model.control()
+            newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
+            self._pipeline = None
+            if cfg.terrain_mesh is not None:
+                self._pipeline = newton.CollisionPipeline(model, rigid_contact_max=n * cfg.nconmax)
+                self.contacts = self._pipeline.contacts()
+            else:
+                self._pipeline = None
+                self.contacts = newton.Contacts(
+                    self.solver.get_max_contact_count(), 0, device=self.device, requested_attributes={"force"}
+                )
+            self.contact_sensor = newton.sensors.SensorContact(
+                model, sensing_bodies=[i for i in range(model.body_count)], request_contact_attributes=False
+            )
+            self._observables = self.solver.observables(
+                kinds=self.contact_sensor.solver_observable_kinds, contacts=self.contacts
+            )
+
+            # --- per-world actuation arrays (ours), allocated once
+            self.joint_targets_wp = wp.array(np.tile(robot.default_joint_pos(cfg.pose), (n, 1)), dtype=float)
+            self.kp_wp = wp.full((n, 12), float(cfg.kp), dtype=float)
+            self.kd_wp = wp.full((n, 12), float(cfg.kd), dtype=float)
+            self.effort_limit_wp = wp.array(np.tile(robot.EFFORT_LIMIT, (n, 1)), dtype=float)
+            self.torques_wp = wp.zeros((n, 12), dtype=float)
+            self.ext_wrench_wp = wp.zeros((n, 6), dtype=float)  #: world-frame wrench on the trunk COM
+            self.root_vel_wp = wp.zeros((n, 6), dtype=float)
+            self._reset_mask = wp.zeros(n, dtype=wp.bool)
+            self._reset_root_pose = wp.zeros((n, 7), dtype=float)
+            self._reset_root_vel = wp.zeros((n, 6), dtype=float)
+            self._reset_joint_pos = wp.zeros((n, 12), dtype=float)
+            self._reset_joint_vel = wp.zeros((n, 12), dtype=float)
+        self._build_views()
+        self._update_derived()
+        self._graph = None
+
+    # ------------------------------------------------------------------ views
+    def _build_views(self) -> None:
+        n, nb = self.num_worlds, self.bodies_per_world
+        s = self.state_0
+        self._jq2 = s.joint_q.reshape((n, 19))
+        self._jqd2 = s.joint_qd.reshape((n, 18))
+        self._jq2_other = self.state_1.joint_q.reshape((n, 19))
+        self._jqd2_other = self.state_1.joint_qd.reshape((n, 18))
+        self._jf2 = self.control.joint_f.reshape((n, 18))
+        t = wp.to_torch
+        self.joint_q = t(self._jq2)  #: (N, 19) root pose + 12 joint positions
+        self.joint_qd = t(self._jqd2)  #: (N, 18) root COM velocity (world) + 12 joint velocities
+        self.root_pose = self.joint_q[:, :7]  #: (N, 7) trunk position + quaternion xyzw, world frame
+        self.joint_pos = self.joint_q[:, 7:]  #: (N, 12) joint positions [rad]
+        self.joint_vel = self.joint_qd[:, 6:]  #: (N, 12) joint velocities [rad/s]
+        self.root_vel = t(self.root_vel_wp)  #: (N, 6) trunk-origin linear + angular velocity, world frame
+        self.body_q = t(s.body_q).view(n, nb, 7)  #: (N, 17, 7) body poses (position, quaternion xyzw)
+        self.body_qd = t(s.body_qd).view(n, nb, 6)  #: (N, 17, 6) body COM velocity + angular velocity
+        self.torques = t(self.torques_wp)  #: (N, 12) PD torques of the last substep [N m]
+        self.joint_targets = t(self.joint_targets_wp)  #: (N, 12) PD position targets [rad]
+        self.kp = t(self.kp_wp)  #: (N, 12) per-world stiffness
+        self.kd = t(self.kd_wp)  #: (N, 12) per-world damping
+        self.ext_wrench = t(self.ext_wrench_wp)  #: (N, 6) external wrench on the trunk, world frame
+        self.contact_forces = t(self.contact_sensor.total_force).view(n, nb, 3)  #: (N, 17, 3) world frame [N]
+
+    def body_index(self, name: str) -> int:
+        """Index of a robot body within a world (0 = trunk), by name."""
+        try:
+            return ROBOT_BODIES.index(name)
+        except ValueError:
+            raise ValueError(f"unknown body {name!r}; bodies: {ROBOT_BODIES}") from None
+
+    # ------------------------------------------------------------------ stepping
+    def _substeps(self) -> None:
+        n = self.num_worlds
+        s_in, s_out = self.state_0, self.state_1
+        for k in range(self.cfg.decimation):
+            jq = self._jq2 if s_in is self.state_0 else self._jq2_other
+            jqd = self._jqd2 if s_in is self.state_0 else self._jqd2_other
+            wp.launch(
+                actuation.pd_torques,
+                dim=(n, 12),
+                inputs=[jq, jqd, self.joint_targets_wp, self.kp_wp, self.kd_wp, self.effort_limit_wp],
+                outputs=[self.torques_wp, self._jf2],
+                device=self.device,
+            )
+            s_in.clear_forces()
+            wp.launch(
+                actuation.apply_body_wrench,
+                dim=n,
+                inputs=[self.ext_wrench_wp, self.bodies_per_world, 0],
+                outputs=[s_in.body_f],
+                device=self.device,
+            )
+            last = k == self.cfg.decimation - 1
+            if self._pipeline is not None:
+                self._pipeline.collide(s_in, self.contacts)
+            self.solver.step(
+                s_in, s_out, self.control, self.contacts if (last or self._pipeline is not None) else None,
+                self.cfg.sim_dt, observables=self._observables if last else None,
+            )
+            s_in, s_out = s_out, s_in
+        if s_in is not self.state_0:  # odd decimation: bring the result back into state_0 (views point there)
+            self.state_0.assign(s_in)
+        self.contact_sensor.update(self.state_0, self.contacts, observables=self._observables)
+        self._update_derived()
+
+    def _update_derived(self) -> None:
+        wp.launch(
+            actuation.root_origin_velocity,
+            dim=self.num_worlds,
+            inputs=[self._jq2, self._jqd2, self.model.body_com, self.bodies_per_world],
+            outputs=[self.root_vel_wp],
+            device=self.device,
+        )
+
+    def step(self) -> None:
+        """Advances by decimation x sim_dt under the current targets and external wrench."""
+        if not self.cfg.use_graph:
+            self._substeps()
+            return
+        if self._graph is None:
+            self._capture()
+        wp.capture_launch(self._graph)
+
+    def _capture(self) -> None:
+        # one eager run first: solvers allocate lazily, and a capture must not allocate
+        saved = (wp.clone(self.state_0.joint_q), wp.clone(self.state_0.joint_qd))
+        self._substeps()
+        wp.copy(self.state_0.joint_q, saved[0])
+        wp.copy(self.state_0.joint_qd, saved[1])
+        self._refresh_bodies(None)
+        with wp.ScopedCapture(device=self.device) as cap:
+            self._substeps()
+        self._graph = cap.graph
+
+    def set_targets(self, targets) -> None:
+        """PD position targets (N, 12) [rad] (torch tensor or numpy array)."""
+        self.joint_targets.copy_(self._as_tensor(targets, (self.num_worlds, 12), "targets"))
+
+    # ------------------------------------------------------------------ resets
+    def reset(self, mask, root_pose=None, root_vel=None, joint_pos=None, joint_vel=None) -> None:
+        """Writes the given states into the worlds where `mask` (N,) is true; others stay bit-identical.
+
+        root_pose (N, 7) [x y z qx qy qz qw], root_vel (N, 6) trunk-origin linear + angular velocity (world),
+        joint_pos / joint_vel (N, 12). Omitted parts default to the configured pose at rest. Rows of unmasked
+        worlds are ignored."""
+        import torch
+
+        n = self.num_worlds
+        m = self._as_tensor(mask, (n,), "mask", dtype=torch.bool)
+        pose = robot.default_root_pose(self.cfg.pose)
+        defaults = {
+            "root_pose": (root_pose, (n, 7), pose),
+            "root_vel": (root_vel, (n, 6), np.zeros(6)),
+            "joint_pos": (joint_pos, (n, 12), robot.default_joint_pos(self.cfg.pose)),
+            "joint_vel": (joint_vel, (n, 12), np.zeros(12)),
+        }
+        bufs = {
+            "root_pose": self._reset_root_pose,
+            "root_vel": self._reset_root_vel,
+            "joint_pos": self._reset_joint_pos,
+            "joint_vel": self._reset_joint_vel,
+        }
+        for name, (value, shape, default) in defaults.items():
+            dst = wp.to_torch(bufs[name])
+            if value is None:
+                dst.copy_(torch.as_tensor(default, dtype=torch.float32, device=dst.device).expand(shape))
+            else:
+                dst.copy_(self._as_tensor(value, shape, name))
+        wp.to_torch(self._reset_mask).copy_(m)
+        wp.launch(
+            actuation.write_states,
+            dim=n,
+            inputs=[
+                self._reset_mask, self._reset_root_pose, self._reset_root_vel, self._reset_joint_pos,
+                self._reset_joint_vel, self.model.body_com, self.bodies_per_world,
+            ],
+            outputs=[self._jq2, self._jqd2],
+            device=self.device,
+        )
+        self._refresh_bodies(self._reset_mask)
+
+    def _refresh_bodies(self, mask) -> None:
+        import newton
+
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=mask)
+        self._update_derived()
+
+    def _as_tensor(self, value, shape, name, dtype=None):
+        import torch
+
+        dtype = dtype or torch.float32
+        dev = self.joint_q.device
+        if isinstance(value, wp.array):
+            value = wp.to_torch(value)
+        if isinstance(value, np.ndarray):
+            value = torch.from_numpy(value)
+        if not isinstance(value, torch.Tensor):
+            raise TypeError(f"{name} must be a torch tensor or numpy array, got {type(value).__name__}")
+        if tuple(value.shape) != tuple(shape):
+            raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(value.shape)}")
+        if dtype == torch.bool:
+            if value.dtype != torch.bool:
+                raise TypeError(f"{name} must be a bool tensor, got dtype {value.dtype}")
+        elif not value.dtype.is_floating_point:
+            raise TypeError(f"{name} must be a floating-point tensor, got dtype {value.dtype}")
+        return value.to(device=dev, dtype=dtype)
+
+    # ------------------------------------------------------------------ model properties
+    def notify_model_changed(self, what: str = "all") -> None:
+        """Call after writing model arrays (friction, masses, inertia) between steps."""
+        import newton
+
+        flags = {
+            "shape": newton.ModelFlags.SHAPE_PROPERTIES,
+            "body": newton.ModelFlags.BODY_INERTIAL_PROPERTIES,
+            "all": newton.ModelFlags.SHAPE_PROPERTIES | newton.ModelFlags.BODY_INERTIAL_PROPERTIES,
+        }
+        if what not in flags:
+            raise ValueError(f"notify_model_changed: unknown {what!r}; expected one of {sorted(flags)}")
+        self.solver.notify_model_changed(flags[what])
+
+    @property
+    def body_mass(self):
+        """(N, 17) body masses [kg], writable (call notify_model_changed('body') after)."""
+        return wp.to_torch(self.model.body_mass).view(self.num_worlds, self.bodies_per_world)
+
+    @property
+    def body_com(self):
+        return wp.to_torch(self.model.body_com).view(self.num_worlds, self.bodies_per_world, 3)
+
+    @property
+    def body_inertia(self):
+        return wp.to_torch(self.model.body_inertia).view(self.num_worlds, self.bodies_per_world, 3, 3)
+
+    @property
+    def shape_friction(self):
+        """(N, shapes per world) friction of the robot's shapes; contacts use it (robot geoms carry priority)."""
+        return wp.to_torch(self.model.shape_material_mu)[: self.num_worlds * self.shapes_per_world].view(
+            self.num_worlds, self.shapes_per_world
+        )
+
+
+def main(argv=None) -> None:
+    """Demo: 64 worlds hold the biped pose under PD; prints throughput and base heights."""
+    import argparse
+    import time
+
+    import torch
+
+    p = argparse.ArgumentParser(prog="python -m warp_biped.sim", description=main.__doc__)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--num_worlds", type=int, default=64)
+    p.add_argument("--seconds", type=float, default=3.0)
+    p.add_argument("--kp", type=float, default=80.0, help="PD stiffness; Kp 20 (Table I) cannot hold a static pose")
+    p.add_argument("--kd", type=float, default=1.0)
+    a = p.parse_args(argv)
+    torch.set_num_threads(min(4, os.cpu_count() or 1))
+    wp.config.quiet = True
+    t0 = time.perf_counter()
+    sim = Simulator(SimCfg(num_worlds=a.num_worlds, device=a.device, kp=a.kp, kd=a.kd))
+    sim.step()
+    wp.synchronize()
+    print(f"built and compiled {a.num_worlds} worlds on {sim.device} in {time.perf_counter() - t0:.1f} s")
+    steps = int(a.seconds / sim.dt)
+    t0 = time.perf_counter()
+    for i in range(steps):
+        sim.step()
+        if (i + 1) % int(0.5 / sim.dt) == 0:
+            z = sim.root_pose[:, 2]
+            print(f"t={(i + 2) * sim.dt:4.1f} s  base height mean {z.mean():.3f} m  min {z.min():.3f}  max {z.max():.3f}")
+    wp.synchronize()
+    el = time.perf_counter() - t0
+    print(
+        f"{steps * a.num_worlds / el:,.0f} env-steps/s, "
+        f"{steps * a.num_worlds * sim.cfg.decimation / el:,.0f} physics steps/s ({a.num_worlds} worlds)"
+    )
+
+
+if __name__ == "__main__":
+    main()
