@@ -1,0 +1,372 @@
+"""Adversarial motion priors (AMP) on top of rsl-rl's PPO.
+
+Pieces:
+- :class:`Discriminator`: least-squares discriminator on AMP transitions (s_t, s_t+1) with its own normalizer.
+- :class:`MotionLibrary`: reference transitions sampled from motion clips by interpolation at the policy dt.
+- :class:`ReplayBuffer`: ring buffer of policy transitions for the discriminator.
+- :class:`AMPPPO`: PPO whose stored rewards include the style reward and whose ``update`` also trains the
+  discriminator. Select it with ``"class_name": "warp_biped.amp:AMPPPO"`` in the runner's algorithm config.
+
+Reference: Peng et al., "AMP: Adversarial Motion Priors for Stylized Physics-Based Character Control" (2021);
+the paper's eq. 3 (least squares, gradient penalty on reference samples) and eq. 4 (style reward).
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+import torch.nn as nn
+from tensordict import TensorDict
+
+from rsl_rl.algorithms import PPO
+from rsl_rl.env import VecEnv
+from rsl_rl.modules import MLP, EmpiricalNormalization
+from rsl_rl.utils import reduce_gradients_in_buckets, resolve_obs_groups
+
+
+class Discriminator(nn.Module):
+    """Least-squares AMP discriminator D(s_t, s_t+1).
+
+    One normalizer over the AMP state is applied to both s_t and s_t+1 (they share units), then an MLP on the
+    concatenation outputs an unbounded score d. Reference pairs are pushed to +1, policy pairs to -1.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        hidden_dims: Sequence[int] = (1024, 512),
+        activation: str = "relu",
+        style_reward_weight: float = 1.0,
+        grad_penalty_coef: float = 10.0,
+    ) -> None:
+        super().__init__()
+        self.obs_dim = obs_dim
+        self.style_reward_weight = style_reward_weight
+        self.grad_penalty_coef = grad_penalty_coef
+        self.normalizer = EmpiricalNormalization(obs_dim)
+        self.mlp = MLP(2 * obs_dim, 1, list(hidden_dims), activation)
+
+    def normalize(self, s: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
+        """Normalized discriminator input [s_t, s_t+1]."""
+        return torch.cat([self.normalizer(s), self.normalizer(s_next)], dim=-1)
+
+    def score(self, x: torch.Tensor) -> torch.Tensor:
+        """Score d of already normalized inputs, shape (B,)."""
+        return self.mlp(x).squeeze(-1)
+
+    def forward(self, s: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
+        return self.score(self.normalize(s, s_next))
+
+    @torch.no_grad()
+    def style_reward(self, s: torch.Tensor, s_next: torch.Tensor) -> torch.Tensor:
+        """Weighted style reward w_s * max(0, 1 - 0.25 (d - 1)^2), shape (B,)."""
+        d = self.forward(s, s_next)
+        return self.style_reward_weight * torch.clamp(1.0 - 0.25 * (d - 1.0) ** 2, min=0.0)
+
+    def gradient_penalty(self, x_ref: torch.Tensor) -> torch.Tensor:
+        """(alpha / 2) E ||grad_x D(x)||^2 on normalized reference inputs (eq. 3)."""
+        x_ref = x_ref.detach().requires_grad_(True)
+        d = self.score(x_ref)
+        # create_graph so the penalty itself is differentiable w.r.t. the weights
+        (grad,) = torch.autograd.grad(d.sum(), x_ref, create_graph=True)
+        return 0.5 * self.grad_penalty_coef * grad.pow(2).sum(dim=-1).mean()
+
+    def compute_loss(
+        self, ref_s: torch.Tensor, ref_next: torch.Tensor, pol_s: torch.Tensor, pol_next: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Least-squares loss with targets +1 (reference) / -1 (policy) plus the gradient penalty."""
+        x_ref = self.normalize(ref_s, ref_next)
+        x_pol = self.normalize(pol_s, pol_next)
+        d_ref = self.score(x_ref)
+        d_pol = self.score(x_pol)
+        lsq = (d_ref - 1.0).pow(2).mean() + (d_pol + 1.0).pow(2).mean()
+        gp = self.gradient_penalty(x_ref)
+        info = {
+            "lsq": lsq.detach(),
+            "grad_penalty": gp.detach(),
+            "acc_ref": (d_ref > 0).float().mean().detach(),
+            "acc_policy": (d_pol < 0).float().mean().detach(),
+        }
+        return lsq + gp, info
+
+    def update_normalization(self, *states: torch.Tensor) -> None:
+        self.normalizer.update(torch.cat([s.reshape(-1, self.obs_dim) for s in states], dim=0))
+
+
+class MotionLibrary:
+    """Reference AMP transitions from motion clips.
+
+    Each clip i is a (T_i, obs_dim) array of frames at fps_i. A pair is (s(t), s(t + dt)) with t uniform in
+    [0, duration_i - dt] and s(.) the linear interpolation between the clip's frames at float time, so a pair never
+    crosses a clip end or mixes clips. Clips are drawn with probability proportional to their duration, i.e. every
+    instant of reference motion is equally likely.
+    """
+
+    def __init__(
+        self,
+        frames: Sequence[np.ndarray | torch.Tensor],
+        fps: Sequence[float],
+        dt: float = 0.02,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        if len(frames) == 0 or len(frames) != len(fps):
+            raise ValueError("MotionLibrary needs one fps per clip and at least one clip.")
+        self.device = device
+        self.dt = float(dt)
+        clips = [torch.as_tensor(np.asarray(f), dtype=torch.float32) for f in frames]
+        self.obs_dim = clips[0].shape[-1]
+        for c in clips:
+            if c.ndim != 2 or c.shape[-1] != self.obs_dim or c.shape[0] < 2:
+                raise ValueError(f"Every clip must be (T >= 2, {self.obs_dim}), got {tuple(c.shape)}.")
+        self.num_frames = torch.tensor([c.shape[0] for c in clips], dtype=torch.long, device=device)
+        self.fps = torch.tensor([float(f) for f in fps], dtype=torch.float32, device=device)
+        # Float seconds: a clip of T frames at fps lasts (T - 1) / fps
+        self.durations = (self.num_frames - 1).float() / self.fps
+        if torch.any(self.durations < self.dt):
+            raise ValueError(f"Every clip must last at least dt = {self.dt} s; durations {self.durations.tolist()}.")
+        self.frame_offsets = torch.cumsum(self.num_frames, 0) - self.num_frames
+        self.frames = torch.cat(clips, dim=0).to(device)
+        self.clip_weights = self.durations / self.durations.sum()
+
+    @classmethod
+    def from_files(cls, paths: Sequence[str], dt: float = 0.02, device: str | torch.device = "cpu") -> MotionLibrary:
+        """Build from refgen npz clips (fields ``amp_frames`` (T, 31) and ``fps``)."""
+        from warp_biped.refgen.clips import load_clip  # lazy: refgen is optional for training code paths
+
+        clips = [load_clip(p) for p in paths]
+        return cls([c.amp_frames for c in clips], [float(c.fps) for c in clips], dt=dt, device=device)
+
+    @property
+    def num_clips(self) -> int:
+        return int(self.num_frames.shape[0])
+
+    def frame_at(self, clip_ids: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
+        """Linear interpolation of clip ``clip_ids`` at float time ``times`` (seconds)."""
+        f = times * self.fps[clip_ids]
+        last = self.num_frames[clip_ids] - 1
+        # The segment index stays inside [0, T-2] so both ends belong to the same clip
+        i0 = torch.minimum(torch.floor(f).long().clamp(min=0), last - 1)
+        alpha = (f - i0.float()).clamp(0.0, 1.0).unsqueeze(-1)
+        g0 = self.frame_offsets[clip_ids] + i0
+        return (1.0 - alpha) * self.frames[g0] + alpha * self.frames[g0 + 1]
+
+    def sample_times(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        clip_ids = torch.multinomial(self.clip_weights, n, replacement=True)
+        times = torch.rand(n, device=self.device) * (self.durations[clip_ids] - self.dt)
+        return clip_ids, times
+
+    def sample(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sample n reference pairs (s_t, s_t+dt), each (n, obs_dim)."""
+        clip_ids, times = self.sample_times(n)
+        return self.frame_at(clip_ids, times), self.frame_at(clip_ids, times + self.dt)
+
+
+class ReplayBuffer:
+    """Fixed-capacity ring buffer of policy AMP transitions (s_t, s_t+1)."""
+
+    def __init__(self, obs_dim: int, capacity: int, device: str | torch.device = "cpu") -> None:
+        self.capacity = int(capacity)
+        self.device = device
+        self.states = torch.zeros(self.capacity, obs_dim, device=device)
+        self.next_states = torch.zeros(self.capacity, obs_dim, device=device)
+        self.ptr = 0
+        self.size = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def insert(self, states: torch.Tensor, next_states: torch.Tensor) -> None:
+        n = states.shape[0]
+        if n >= self.capacity:  # only the newest capacity items survive
+            states, next_states, n = states[-self.capacity :], next_states[-self.capacity :], self.capacity
+        idx = (self.ptr + torch.arange(n, device=self.device)) % self.capacity
+        self.states[idx] = states
+        self.next_states[idx] = next_states
+        self.ptr = (self.ptr + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        idx = torch.randint(0, self.size, (n,), device=self.device)
+        return self.states[idx], self.next_states[idx]
+
+    def state_dict(self) -> dict:
+        return {"states": self.states, "next_states": self.next_states, "ptr": self.ptr, "size": self.size}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.states.copy_(state["states"])
+        self.next_states.copy_(state["next_states"])
+        self.ptr, self.size = int(state["ptr"]), int(state["size"])
+
+
+def _stored_obs_groups(obs_groups: dict[str, list[str]]) -> list[str]:
+    """Union of the groups that some model reads, in first-seen order."""
+    return list(dict.fromkeys(g for groups in obs_groups.values() for g in groups))
+
+
+class AMPPPO(PPO):
+    """PPO with an AMP style reward.
+
+    At ``act`` the AMP state s_t is kept from ``obs[amp_cfg["obs_group"]]``; at ``process_env_step`` s_t+1 is taken
+    from ``extras[amp_cfg["next_obs_key"]]`` (the pre-reset state, so terminal transitions are right and no pair
+    spans a reset), the style reward is added to the rewards before PPO stores them, and the pair goes into the
+    replay buffer. ``update`` runs PPO's update and then the discriminator's.
+
+    ``amp_cfg`` keys (all optional except a source of reference motion):
+        motion_files (list[str]) or motion_library (MotionLibrary): reference clips.
+        obs_group ("amp"), next_obs_key ("amp_obs_next"), dt (0.02): AMP state source and policy step.
+        style_reward_weight (1.0), grad_penalty_coef (10.0), hidden_dims ([1024, 512]), activation ("relu").
+        learning_rate (1e-4), weight_decay (0.0), num_mini_batches (4), mini_batch_size (1024),
+        replay_buffer_size (100000), max_grad_norm (None).
+    """
+
+    def __init__(self, actor, critic, storage, amp_cfg: dict | None = None, **kwargs) -> None:
+        super().__init__(actor, critic, storage, **kwargs)
+        cfg = dict(amp_cfg or {})
+        self.amp_obs_group = cfg.pop("obs_group", "amp")
+        self.amp_next_key = cfg.pop("next_obs_key", "amp_obs_next")
+        obs_dim = cfg.pop("obs_dim", 31)
+        dt = cfg.pop("dt", 0.02)
+
+        # Reference motion
+        library = cfg.pop("motion_library", None)
+        motion_files = cfg.pop("motion_files", None)
+        if library is None and motion_files:
+            library = MotionLibrary.from_files(motion_files, dt=dt, device=self.device)
+        if library is None:
+            raise ValueError("AMPPPO needs amp_cfg['motion_files'] or amp_cfg['motion_library'].")
+        if library.obs_dim != obs_dim:
+            raise ValueError(f"Motion clips have AMP dim {library.obs_dim}, the env's '{self.amp_obs_group}' {obs_dim}.")
+        if abs(library.dt - dt) > 1e-9:
+            raise ValueError(f"Motion library dt {library.dt} differs from the policy dt {dt}.")
+        self.motion_library = library
+
+        # Discriminator and its optimizer
+        self.discriminator = Discriminator(
+            obs_dim,
+            hidden_dims=cfg.pop("hidden_dims", (1024, 512)),
+            activation=cfg.pop("activation", "relu"),
+            style_reward_weight=cfg.pop("style_reward_weight", 1.0),
+            grad_penalty_coef=cfg.pop("grad_penalty_coef", 10.0),
+        ).to(self.device)
+        self.disc_optimizer = torch.optim.Adam(
+            self.discriminator.parameters(),
+            lr=cfg.pop("learning_rate", 1e-4),
+            weight_decay=cfg.pop("weight_decay", 0.0),
+        )
+        self.disc_num_mini_batches = cfg.pop("num_mini_batches", 4)
+        self.disc_mini_batch_size = cfg.pop("mini_batch_size", 1024)
+        self.disc_max_grad_norm = cfg.pop("max_grad_norm", None)
+        self.replay_buffer = ReplayBuffer(obs_dim, cfg.pop("replay_buffer_size", 100000), self.device)
+        if cfg:
+            raise ValueError(f"Unknown amp_cfg keys: {sorted(cfg)}")
+
+        self._amp_obs: torch.Tensor | None = None
+        self._stored_groups: list[str] | None = None
+        # Style reward of the last step and its sum over the rollout (for logging and tests)
+        self.style_rewards: torch.Tensor | None = None
+        self._style_sum = 0.0
+        self._style_count = 0
+
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        # Clone: env groups may be views of simulator buffers overwritten in place by env.step()
+        self._amp_obs = obs[self.amp_obs_group].clone()
+        if self._stored_groups is not None:
+            obs = obs.select(*self._stored_groups)
+        return super().act(obs.clone())
+
+    def process_env_step(
+        self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict[str, torch.Tensor]
+    ) -> None:
+        amp_next = extras[self.amp_next_key].to(self.device)
+        style = self.discriminator.style_reward(self._amp_obs, amp_next)
+        self.style_rewards = style
+        self._style_sum += style.sum().item()
+        self._style_count += style.numel()
+        self.replay_buffer.insert(self._amp_obs, amp_next)
+        super().process_env_step(obs, rewards + style, dones, extras)
+
+    def update(self) -> dict[str, float]:
+        loss_dict = super().update()
+        loss_dict.update(self.update_discriminator())
+        loss_dict["style_reward"] = self._style_sum / max(self._style_count, 1)
+        self._style_sum, self._style_count = 0.0, 0
+        return loss_dict
+
+    def update_discriminator(self) -> dict[str, float]:
+        """A few discriminator steps on replay-buffer policy pairs against fresh reference pairs."""
+        sums: dict[str, float] = {}
+        n = min(self.disc_mini_batch_size, len(self.replay_buffer))
+        for _ in range(self.disc_num_mini_batches):
+            pol_s, pol_next = self.replay_buffer.sample(n)
+            ref_s, ref_next = self.motion_library.sample(n)
+            loss, info = self.discriminator.compute_loss(ref_s, ref_next, pol_s, pol_next)
+            self.disc_optimizer.zero_grad()
+            loss.backward()
+            if self.is_multi_gpu:
+                reduce_gradients_in_buckets(
+                    self.discriminator.parameters(), self.gpu_world_size, self.grad_reduce_bucket_mb
+                )
+            if self.disc_max_grad_norm:
+                nn.utils.clip_grad_norm_(self.discriminator.parameters(), self.disc_max_grad_norm)
+            self.disc_optimizer.step()
+            # Normalizer after the step, so the loss above saw the statistics the rewards were computed with
+            self.discriminator.update_normalization(pol_s, pol_next, ref_s, ref_next)
+            info["loss"] = loss.detach()
+            for k, v in info.items():
+                sums[k] = sums.get(k, 0.0) + float(v)
+        m = max(self.disc_num_mini_batches, 1)
+        return {f"amp_{k}": v / m for k, v in sums.items()}
+
+    def train_mode(self) -> None:
+        super().train_mode()
+        self.discriminator.train()
+
+    def eval_mode(self) -> None:
+        super().eval_mode()
+        self.discriminator.eval()
+
+    def save(self) -> dict:
+        saved = super().save()
+        # The normalizer is a submodule, so its statistics are in the discriminator's state dict
+        saved["discriminator_state_dict"] = self.discriminator.state_dict()
+        saved["discriminator_optimizer_state_dict"] = self.disc_optimizer.state_dict()
+        return saved
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        load_iteration = super().load(loaded_dict, load_cfg, strict)
+        if load_cfg is None or load_cfg.get("discriminator"):
+            if "discriminator_state_dict" in loaded_dict:
+                self.discriminator.load_state_dict(loaded_dict["discriminator_state_dict"], strict=strict)
+                if load_cfg is None or load_cfg.get("optimizer"):
+                    self.disc_optimizer.load_state_dict(loaded_dict["discriminator_optimizer_state_dict"])
+            else:
+                warnings.warn("Checkpoint has no discriminator; it starts from scratch.", stacklevel=2)
+        return load_iteration
+
+    def broadcast_parameters(self) -> None:
+        super().broadcast_parameters()
+        for tensor in self.discriminator.state_dict().values():
+            torch.distributed.broadcast(tensor, src=0)
+
+    @staticmethod
+    def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> AMPPPO:
+        """PPO's construction, with the AMP state dim filled in and a rollout storage of only the used groups.
+
+        A ``motion_library`` object in ``amp_cfg`` is deep-copied by rsl-rl's ``resolve_class`` (cheap: a few clips).
+        """
+        alg_cfg = dict(cfg["algorithm"])
+        amp_cfg = dict(alg_cfg.get("amp_cfg") or {})
+        amp_cfg["obs_dim"] = obs[amp_cfg.get("obs_group", "amp")].shape[-1]
+        amp_cfg.setdefault("dt", float(getattr(env, "step_dt", 0.02)))
+        alg_cfg["amp_cfg"] = amp_cfg
+        default_sets = ["actor", "critic"] + (["rnd_state"] if alg_cfg.get("rnd_cfg") else [])
+        cfg["obs_groups"] = resolve_obs_groups(obs, cfg["obs_groups"], default_sets)
+        groups = _stored_obs_groups(cfg["obs_groups"])
+        # The storage holds every group it is built with; PPO needs neither the AMP state nor the 45x48 history
+        alg: AMPPPO = PPO.construct_algorithm(obs.select(*groups), env, dict(cfg, algorithm=alg_cfg), device)
+        alg._stored_groups = groups
+        return alg
