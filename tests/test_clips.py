@@ -1,0 +1,86 @@
+"""AMP frame kernel vs an independent numpy reference; shipped clips; malformed clips."""
+
+import math
+
+import numpy as np
+import pytest
+
+from warp_biped.kernels.amp_frames import AMP_DIM, compute_amp_frames
+
+
+def _rotmat_from_axis_angle(axis, angle):
+    # Rodrigues, written here rather than taken from the package so the reference is independent
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+def _quat_xyzw_from_axis_angle(axis, angle):
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    return np.concatenate([a * math.sin(angle / 2), [math.cos(angle / 2)]])
+
+
+def _reference_amp(p, R, v, w, q, qd, feet, feet_v, h):
+    wb = R.T @ w
+    out = np.zeros(31)
+    out[0:6] = q[6:12]
+    out[6:12] = qd[6:12]
+    for k in range(2):
+        pb = R.T @ (feet[k] - p)
+        out[12 + 3 * k : 15 + 3 * k] = pb
+        out[18 + 3 * k : 21 + 3 * k] = R.T @ (feet_v[k] - v) - np.cross(wb, pb)
+    out[24:27] = R.T @ v
+    out[27:30] = wb
+    out[30] = p[2] - h
+    return out
+
+
+def test_amp_frame_matches_numpy_reference():
+    rng = np.random.default_rng(0)
+    n = 5
+    poses, vels, qs, qds, fps, fvs, hs, refs = [], [], [], [], [], [], [], []
+    for i in range(n):
+        axis = rng.normal(size=3)
+        ang = rng.uniform(-3, 3)
+        if i == 0:  # the biped pose: trunk pitched -90 deg
+            axis, ang = np.array([0.0, 1.0, 0.0]), -math.pi / 2
+        R = _rotmat_from_axis_angle(axis, ang)
+        quat = _quat_xyzw_from_axis_angle(axis, ang)
+        p = rng.normal(size=3)
+        v, w = rng.normal(size=3), rng.normal(size=3)
+        q, qd = rng.normal(size=12), rng.normal(size=12)
+        feet, feet_v = rng.normal(size=(2, 3)), rng.normal(size=(2, 3))
+        h = rng.normal() * 0.1
+        poses.append(np.concatenate([p, quat]))
+        vels.append(np.concatenate([v, w]))
+        qs.append(q), qds.append(qd), fps.append(feet), fvs.append(feet_v), hs.append(h)
+        refs.append(_reference_amp(p, R, v, w, q, qd, feet, feet_v, h))
+    got = compute_amp_frames(np.array(poses), np.array(vels), np.array(qs), np.array(qds), np.array(fps),
+                             np.array(fvs), np.array(hs))
+    assert got.shape == (n, AMP_DIM)
+    np.testing.assert_allclose(got, np.array(refs), atol=1e-5)
+
+
+def test_amp_foot_velocity_is_derivative_of_base_frame_position():
+    """[18:24] must be d/dt of [12:18] along a moving, rotating trajectory (finite differences)."""
+    dt = 1e-3
+    ts = np.array([0.3 - dt, 0.3, 0.3 + dt])
+
+    def state(t):
+        ang = 0.7 * t + 0.2
+        axis = np.array([0.3, 1.0, -0.2])
+        axis = axis / np.linalg.norm(axis)
+        R = _rotmat_from_axis_angle(axis, ang)
+        p = np.array([0.5 * t, 0.1 * t * t, 0.4 + 0.05 * math.sin(3 * t)])
+        v = np.array([0.5, 0.2 * t, 0.15 * math.cos(3 * t)])
+        w = 0.7 * axis
+        feet = np.array([[0.2 * t, -0.1, 0.02 * t], [0.1, 0.1 + 0.3 * t * t, 0.0]])
+        feet_v = np.array([[0.2, 0.0, 0.02], [0.0, 0.6 * t, 0.0]])
+        return np.concatenate([p, _quat_xyzw_from_axis_angle(axis, ang)]), np.concatenate([v, w]), feet, feet_v
+
+    s = [state(t) for t in ts]
+    z12 = np.zeros((3, 12))
+    out = compute_amp_frames(np.array([x[0] for x in s]), np.array([x[1] for x in s]), z12, z12,
+                             np.array([x[2] for x in s]), np.array([x[3] for x in s]))
+    fd = (out[2, 12:18] - out[0, 12:18]) / (2 * dt)
+    np.testing.assert_allclose(out[1, 18:24], fd, atol=2e-3)
