@@ -1,0 +1,186 @@
+"""Terrain height sampling on the device: point heights, the 187-point height scan, base height above ground.
+
+The terrain is a height grid ``grid[i, j]`` (m) at world ``(origin.x + i * s, origin.y + j * s)``, s the
+horizontal scale (``terrains/grid.py``). Between vertices the height is interpolated on the mesh's own two
+triangles per cell (diagonal (i, j) - (i + 1, j + 1), as ``terrains/mesh.py`` builds them), which equals the
+collision mesh exactly away from vertical walls; plain bilinear interpolation would not on twisted (rough) cells.
+Near a wall the mesh is vertical where the grid ramps over one cell, so the two differ within a cell of it.
+Points outside the grid clamp to the border vertices.
+
+Height scan (``height_scan`` group, 187 values): a 17 x 11 grid of points, x in -0.8..0.8 m, y in -0.5..0.5 m,
+0.1 m apart, in the base's heading frame (rotated by the base yaw only, so pitch and roll don't tilt the scan),
+placed at the base xy. Point k = ix * 11 + iy (x outer, y inner). Value = clip(base_z - h - offset, -clip, clip):
+positive when the ground is below the base; ``offset`` (m, default 0) lets the env centre the values, e.g.
+at the nominal base height.
+
+All kernels are one thread per world (or world x point), with no allocation; ``HeightSampler`` holds the device
+grid and the preallocated outputs, so its calls can be captured in a graph.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+SCAN_NX = 17
+SCAN_NY = 11
+SCAN_SPACING = 0.1  # m
+
+
+def scan_points_xy() -> np.ndarray:
+    """(187, 2) float32 scan offsets (m) in the heading frame, point k = ix * 11 + iy."""
+    x = (np.arange(SCAN_NX) - (SCAN_NX - 1) / 2) * SCAN_SPACING
+    y = (np.arange(SCAN_NY) - (SCAN_NY - 1) / 2) * SCAN_SPACING
+    gx, gy = np.meshgrid(x, y, indexing="ij")
+    return np.stack([gx.ravel(), gy.ravel()], axis=-1).astype(np.float32)
+
+
+@wp.func
+def terrain_height(grid: wp.array2d[float], origin: wp.vec2, inv_scale: float, x: float, y: float) -> float:
+    """Ground height (m) at world (x, y): triangle interpolation, clamped to the grid."""
+    nx = grid.shape[0]
+    ny = grid.shape[1]
+    u = wp.clamp((x - origin[0]) * inv_scale, 0.0, float(nx - 1))
+    v = wp.clamp((y - origin[1]) * inv_scale, 0.0, float(ny - 1))
+    i = wp.min(int(wp.floor(u)), nx - 2)
+    j = wp.min(int(wp.floor(v)), ny - 2)
+    fx = u - float(i)
+    fy = v - float(j)
+    h00 = grid[i, j]
+    h11 = grid[i + 1, j + 1]
+    if fx >= fy:
+        h10 = grid[i + 1, j]
+        return h00 + fx * (h10 - h00) + fy * (h11 - h10)
+    h01 = grid[i, j + 1]
+    return h00 + fy * (h01 - h00) + fx * (h11 - h01)
+
+
+@wp.func
+def quat_yaw(q: wp.quat) -> float:
+    """Heading angle (rad) of a unit quaternion in Warp's (x, y, z, w) order: rotation about world z of the
+    body x axis projected on the ground."""
+    return wp.atan2(2.0 * (q[3] * q[2] + q[0] * q[1]), 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
+
+
+@wp.kernel
+def sample_heights(
+    grid: wp.array2d[float],
+    origin: wp.vec2,
+    inv_scale: float,
+    points: wp.array2d[wp.vec3],
+    heights: wp.array2d[float],
+):
+    """heights[w, k] = ground height (m) under world point points[w, k] (its z is ignored). dim = (worlds, points)."""
+    w, k = wp.tid()
+    p = points[w, k]
+    heights[w, k] = terrain_height(grid, origin, inv_scale, p[0], p[1])
+
+
+@wp.kernel
+def height_scan(
+    grid: wp.array2d[float],
+    origin: wp.vec2,
+    inv_scale: float,
+    base_pos: wp.array[wp.vec3],
+    base_quat: wp.array[wp.quat],
+    scan_xy: wp.array[wp.vec2],
+    offset: float,
+    clip: float,
+    scan: wp.array2d[float],
+):
+    """scan[w, k] = clip(base_z - h(p_k) - offset, -clip, clip), p_k = base_xy + R(yaw) scan_xy[k].
+    dim = (worlds, len(scan_xy))."""
+    w, k = wp.tid()
+    pos = base_pos[w]
+    yaw = quat_yaw(base_quat[w])
+    c = wp.cos(yaw)
+    s = wp.sin(yaw)
+    o = scan_xy[k]
+    x = pos[0] + c * o[0] - s * o[1]
+    y = pos[1] + s * o[0] + c * o[1]
+    h = terrain_height(grid, origin, inv_scale, x, y)
+    scan[w, k] = wp.clamp(pos[2] - h - offset, -clip, clip)
+
+
+@wp.kernel
+def base_height(
+    grid: wp.array2d[float],
+    origin: wp.vec2,
+    inv_scale: float,
+    base_pos: wp.array[wp.vec3],
+    height: wp.array[float],
+):
+    """height[w] = base_z - ground height under the base xy (m). dim = worlds."""
+    w = wp.tid()
+    pos = base_pos[w]
+    height[w] = pos[2] - terrain_height(grid, origin, inv_scale, pos[0], pos[1])
+
+
+class HeightSampler:
+    """Device height grid plus preallocated outputs for ``num_worlds`` robots.
+
+    >>> hs = HeightSampler.from_grid(terrain_grid, num_worlds=4096, device="cuda:0")
+    >>> scan = hs.scan(base_pos, base_quat)      # wp.array2d[float] (N, 187), overwritten each call
+    >>> z = hs.base_height(base_pos)             # wp.array[float] (N,)
+    >>> hs.sample(points, out)                   # points wp.array2d[vec3] (N, P) -> out (N, P)
+
+    base_pos: wp.array[wp.vec3] (N,), world frame (m); base_quat: wp.array[wp.quat] (N,), (x, y, z, w).
+    """
+
+    def __init__(
+        self,
+        heights: np.ndarray,
+        origin,
+        horizontal_scale: float,
+        num_worlds: int,
+        device=None,
+        offset: float = 0.0,
+        clip: float = 1.0,
+    ):
+        self.device = wp.get_device(device)
+        self.num_worlds = int(num_worlds)
+        self.grid = wp.array(np.ascontiguousarray(heights, dtype=np.float32), dtype=float, device=self.device)
+        self.origin = wp.vec2(float(origin[0]), float(origin[1]))
+        self.horizontal_scale = float(horizontal_scale)
+        self.inv_scale = 1.0 / self.horizontal_scale
+        self.offset = float(offset)
+        self.clip = float(clip)
+        self.scan_xy = wp.array(scan_points_xy(), dtype=wp.vec2, device=self.device)
+        self.num_points = self.scan_xy.shape[0]
+        self.scan_out = wp.zeros((self.num_worlds, self.num_points), dtype=float, device=self.device)
+        self.base_height_out = wp.zeros(self.num_worlds, dtype=float, device=self.device)
+
+    @classmethod
+    def from_grid(cls, grid, num_worlds: int, device=None, **kw) -> "HeightSampler":
+        """From a ``warp_biped.terrains.grid.TerrainGrid``."""
+        return cls(grid.heights, grid.origin, grid.horizontal_scale, num_worlds, device, **kw)
+
+    def scan(self, base_pos: wp.array, base_quat: wp.array) -> wp.array:
+        wp.launch(
+            height_scan,
+            dim=(self.num_worlds, self.num_points),
+            inputs=[self.grid, self.origin, self.inv_scale, base_pos, base_quat, self.scan_xy, self.offset, self.clip],
+            outputs=[self.scan_out],
+            device=self.device,
+        )
+        return self.scan_out
+
+    def base_height(self, base_pos: wp.array) -> wp.array:
+        wp.launch(
+            base_height,
+            dim=self.num_worlds,
+            inputs=[self.grid, self.origin, self.inv_scale, base_pos],
+            outputs=[self.base_height_out],
+            device=self.device,
+        )
+        return self.base_height_out
+
+    def sample(self, points: wp.array, out: wp.array) -> wp.array:
+        wp.launch(
+            sample_heights,
+            dim=points.shape,
+            inputs=[self.grid, self.origin, self.inv_scale, points],
+            outputs=[out],
+            device=self.device,
+        )
+        return out

@@ -1,0 +1,196 @@
+"""Tile grid: a ``TerrainCfg`` becomes one height array of ``num_rows x num_cols`` tiles plus a flat border.
+
+Layout (world frame, metres): tile ``(r, c)`` covers ``x in [r L, (r + 1) L)``, ``y in [c L, (c + 1) L)`` with
+``L = tile_size``; row r is a difficulty level, column c a terrain type. ``heights[i, j]`` is the ground height at
+``x = origin[0] + i * horizontal_scale``, ``y = origin[1] + j * horizontal_scale``, where ``origin`` is
+``(-border, -border)`` (the border is flat at height 0 around the tiles).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import heightfields as hf
+
+MODES = ("plane", "trimesh", "heightfield")
+
+DEFAULT_PROPORTIONS = {
+    "flat": 1.0,
+    "uniform": 1.0,
+    "wave": 1.0,
+    "stepping_stones": 1.0,
+    "slope": 1.0,
+    "stairs": 2.0,
+    "obstacles": 1.0,
+}
+
+
+@dataclass
+class TerrainCfg:
+    """Terrain configuration. Lengths in metres.
+
+    mode: "plane" (no heightfield: every tile flat, heights all 0), "trimesh" (collide with ``TerrainGrid.mesh()``)
+        or "heightfield" (collide with the height array itself).
+    tile_size: side of a square tile (m).
+    horizontal_scale: grid spacing (m); ``tile_size`` and ``border_width`` are rounded to whole cells.
+    vertical_scale: if set, heights are rounded to multiples of it (m); None keeps float heights.
+    border_width: flat band (height 0) around the tile grid (m), may be 0.
+    num_rows: difficulty levels; row r has difficulty r / (num_rows - 1) (0 for one row) unless ``difficulty``.
+    num_cols: columns, shared out among types by ``proportions``.
+    proportions: type name -> weight (>= 0, sum > 0); columns are assigned in proportion by largest remainders,
+        in dict order, each type's columns contiguous.
+    difficulty: fixed difficulty in [0, 1] for every tile (evaluation); None for the row ladder.
+    slope_threshold: cells steeper than this (rise / run) become vertical walls in the mesh; None: no walls.
+    seed: seeds every tile's rng (each tile its own stream from (seed, row, col)).
+    """
+
+    mode: str = "trimesh"
+    tile_size: float = 8.0
+    horizontal_scale: float = 0.1
+    vertical_scale: float | None = None
+    border_width: float = 4.0
+    num_rows: int = 10
+    num_cols: int = 8
+    proportions: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_PROPORTIONS))
+    difficulty: float | None = None
+    slope_threshold: float | None = 0.75
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @classmethod
+    def single(cls, terrain_type: str, difficulty: float, num_rows: int = 1, num_cols: int = 1, **kw) -> "TerrainCfg":
+        """A grid of one type at one fixed difficulty (evaluation), e.g. ``TerrainCfg.single("stairs", 0.5)``."""
+        return cls(num_rows=num_rows, num_cols=num_cols, proportions={terrain_type: 1.0}, difficulty=difficulty, **kw)
+
+    def validate(self) -> None:
+        def bad(name: str, value, why: str):
+            raise ValueError(f"TerrainCfg.{name} {why}, got {value!r}")
+
+        if self.mode not in MODES:
+            bad("mode", self.mode, f"must be one of {MODES}")
+        for name in ("tile_size", "horizontal_scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                bad(name, v, "must be a finite number > 0")
+        if self.vertical_scale is not None and not (self.vertical_scale > 0):
+            bad("vertical_scale", self.vertical_scale, "must be > 0 or None")
+        if not (math.isfinite(self.border_width) and self.border_width >= 0):
+            bad("border_width", self.border_width, "must be >= 0")
+        for name in ("num_rows", "num_cols"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and v >= 1):
+                bad(name, v, "must be an integer >= 1")
+        if round(self.tile_size / self.horizontal_scale) < 4:
+            bad("tile_size", self.tile_size, f"must span at least 4 cells of horizontal_scale={self.horizontal_scale}")
+        if not isinstance(self.proportions, dict) or not self.proportions:
+            bad("proportions", self.proportions, "must be a non-empty dict type -> weight")
+        for name, w in self.proportions.items():
+            if name not in hf.GENERATORS:
+                bad("proportions", name, f"names an unknown terrain type (known: {', '.join(hf.TERRAIN_TYPES)})")
+            if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
+                bad(f"proportions[{name!r}]", w, "must be a finite weight >= 0")
+        if not sum(self.proportions.values()) > 0:
+            bad("proportions", self.proportions, "weights must sum to a positive value")
+        if self.difficulty is not None and not (0.0 <= self.difficulty <= 1.0):
+            bad("difficulty", self.difficulty, "must be in [0, 1] or None")
+        if self.slope_threshold is not None and not (self.slope_threshold > 0):
+            bad("slope_threshold", self.slope_threshold, "must be > 0 or None")
+
+    def replace(self, **changes) -> "TerrainCfg":
+        return dataclasses.replace(self, **changes)
+
+
+def assign_columns(proportions: dict[str, float], num_cols: int) -> list[str]:
+    """Type of each column: counts proportional to the weights (largest-remainder rounding, ties to the earlier
+    type), contiguous blocks in dict order. E.g. {uniform: 1, stairs: 3} over 8 columns -> 2 + 6."""
+    names = list(proportions)
+    w = np.array([proportions[k] for k in names], dtype=np.float64)
+    quota = w / w.sum() * num_cols
+    counts = np.floor(quota + 1e-9).astype(int)
+    rest = num_cols - counts.sum()
+    order = sorted(range(len(names)), key=lambda i: (-(quota[i] - counts[i]), i))
+    for i in order[:rest]:
+        counts[i] += 1
+    return [name for name, k in zip(names, counts) for _ in range(k)]
+
+
+class TerrainGrid:
+    """The tile grid built from a ``TerrainCfg``.
+
+    Attributes (lengths in metres, arrays numpy):
+      cfg, horizontal_scale, tile_cells (cells per tile side), border_cells, border (= border_cells * scale)
+      heights: float32 (nx, ny), heights[i, j] at world (origin[0] + i * scale, origin[1] + j * scale)
+      origin: float64 (2,) world xy of heights[0, 0] (= -border, -border)
+      col_types: list[str] (num_cols,); tile_types: object array (num_rows, num_cols) of type names
+      row_difficulty: float32 (num_rows,); tile_difficulty: float32 (num_rows, num_cols)
+      tile_origins: float32 (num_rows, num_cols, 3): tile centre xy and the spawn-square height
+    """
+
+    def __init__(self, cfg: TerrainCfg):
+        cfg.validate()
+        self.cfg = cfg
+        s = float(cfg.horizontal_scale)
+        self.horizontal_scale = s
+        self.tile_cells = n = int(round(cfg.tile_size / s))
+        self.tile_size = n * s  # the size actually built, after rounding to cells
+        self.border_cells = b = int(round(cfg.border_width / s))
+        self.border = b * s
+        self.origin = np.array([-self.border, -self.border], dtype=np.float64)
+        R, C = cfg.num_rows, cfg.num_cols
+
+        if cfg.difficulty is not None:
+            self.row_difficulty = np.full(R, cfg.difficulty, dtype=np.float32)
+        else:
+            self.row_difficulty = (np.arange(R) / max(R - 1, 1)).astype(np.float32)
+        self.col_types = ["flat"] * C if cfg.mode == "plane" else assign_columns(cfg.proportions, C)
+        self.tile_types = np.array([[t for t in self.col_types] for _ in range(R)], dtype=object)
+        self.tile_difficulty = np.repeat(self.row_difficulty[:, None], C, axis=1)
+
+        heights = np.zeros((R * n + 2 * b, C * n + 2 * b), dtype=np.float32)
+        origins = np.zeros((R, C, 3), dtype=np.float32)
+        for r in range(R):
+            for c in range(C):
+                rng = np.random.default_rng([cfg.seed, r, c])
+                tile = hf.generate(self.col_types[c], float(self.row_difficulty[r]), self.tile_size, s, rng)
+                if cfg.vertical_scale is not None:
+                    tile = (np.round(tile / cfg.vertical_scale) * cfg.vertical_scale).astype(np.float32)
+                heights[b + r * n : b + (r + 1) * n, b + c * n : b + (c + 1) * n] = tile
+                origins[r, c] = ((r + 0.5) * self.tile_size, (c + 0.5) * self.tile_size, hf.spawn_level(tile, s))
+        self.heights = heights
+        self.tile_origins = origins
+        self._mesh = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.heights.shape
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the height grid's vertices (m)."""
+        nx, ny = self.heights.shape
+        s = self.horizontal_scale
+        return (self.origin[0], self.origin[0] + (nx - 1) * s, self.origin[1], self.origin[1] + (ny - 1) * s)
+
+    def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Ground height (m) at world xy (numpy reference of the Warp sampler: same triangles as the mesh,
+        clamped to the border)."""
+        from .sampling import sample_height_np
+
+        return sample_height_np(self.heights, self.origin, self.horizontal_scale, x, y)
+
+    def mesh(self, slope_threshold: float | None = "cfg"):
+        """The grid as one ``trimesh.Trimesh`` (cached for the config's threshold); vertices (V, 3) float,
+        faces (F, 3) int via ``.vertices`` / ``.faces``."""
+        from .mesh import grid_to_trimesh
+
+        if slope_threshold == "cfg":
+            if self._mesh is None:
+                self._mesh = grid_to_trimesh(self, self.cfg.slope_threshold)
+            return self._mesh
+        return grid_to_trimesh(self, slope_threshold)

@@ -1,0 +1,178 @@
+"""Height-sampling kernels (kernels/heights.py) against trimesh ray casts and a numpy reference, on Warp's CPU."""
+
+import numpy as np
+import pytest
+import trimesh
+import warp as wp
+
+from warp_biped.kernels import heights as kh
+from warp_biped.terrains import heightfields as hf
+from warp_biped.terrains.grid import TerrainCfg, TerrainGrid
+from warp_biped.terrains.mesh import heightfield_to_mesh, wall_offsets
+from warp_biped.terrains.sampling import sample_height_np
+
+wp.config.quiet = True
+wp.init()
+DEVICE = "cpu"
+
+
+class _BoxTree:
+    """Stand-in for the rtree index that ``trimesh.ray.ray_triangle`` uses for its broad phase (rtree is not a
+    dependency): brute-force AABB overlap, same ``bounds`` / ``intersection`` interface."""
+
+    def __init__(self, triangles):
+        self.lo = triangles.min(axis=1)
+        self.hi = triangles.max(axis=1)
+        self.bounds = np.concatenate([self.lo.min(axis=0), self.hi.max(axis=0)])
+
+    def intersection(self, box):
+        box = np.asarray(box)
+        hit = np.all(self.lo <= box[3:], axis=1) & np.all(self.hi >= box[:3], axis=1)
+        return np.nonzero(hit)[0]
+
+
+def _ray_heights(vertices, faces, x, y):
+    """Height of the first surface hit by a downward ray at each (x, y), via trimesh.ray."""
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    tris = mesh.triangles
+    z0 = tris[:, :, 2].max() + 1.0
+    origins = np.stack([x, y, np.full_like(x, z0)], axis=-1)
+    dirs = np.tile([0.0, 0.0, -1.0], (len(x), 1))
+    _, ray_id, loc = trimesh.ray.ray_triangle.ray_triangle_id(
+        tris, origins, dirs, triangles_normal=mesh.face_normals, tree=_BoxTree(tris), multiple_hits=False
+    )
+    out = np.full(len(x), np.nan)
+    out[ray_id] = loc[:, 2]
+    return out
+
+
+@pytest.fixture(scope="module")
+def all_types_grid():
+    """One column per generator, rows at difficulty 0 and 1 (4 m tiles keep it small)."""
+    cfg = TerrainCfg(
+        num_rows=2, num_cols=len(hf.TERRAIN_TYPES), tile_size=4.0, border_width=0.5,
+        proportions={t: 1.0 for t in hf.TERRAIN_TYPES}, seed=3,
+    )
+    return TerrainGrid(cfg)
+
+
+def _points_away_from_walls(grid, rng, count, margin_cells=2):
+    mx, my = wall_offsets(grid.heights, grid.horizontal_scale, grid.cfg.slope_threshold)
+    moved = (mx != 0) | (my != 0)
+    nx, ny = grid.heights.shape
+    s = grid.horizontal_scale
+    xs, ys = [], []
+    while len(xs) < count:
+        u, v = rng.uniform(0, nx - 1), rng.uniform(0, ny - 1)
+        i, j = int(u), int(v)
+        win = moved[max(i - margin_cells, 0) : i + margin_cells + 2, max(j - margin_cells, 0) : j + margin_cells + 2]
+        if not win.any():
+            xs.append(grid.origin[0] + u * s)
+            ys.append(grid.origin[1] + v * s)
+    return np.array(xs), np.array(ys)
+
+
+def _sampler_heights(grid, x, y):
+    hs = kh.HeightSampler.from_grid(grid, num_worlds=1, device=DEVICE)
+    pts = wp.array(np.stack([x, y, np.zeros_like(x)], -1)[None].astype(np.float32), dtype=wp.vec3, device=DEVICE)
+    out = wp.zeros(pts.shape, dtype=float, device=DEVICE)
+    hs.sample(pts, out)
+    return out.numpy()[0]
+
+
+def test_sample_heights_match_mesh_ray_casts(all_types_grid):
+    grid = all_types_grid
+    v, f = heightfield_to_mesh(grid.heights, grid.origin, grid.horizontal_scale, grid.cfg.slope_threshold, closed=False)
+    rng = np.random.default_rng(0)
+    x, y = _points_away_from_walls(grid, rng, 600)
+    ray = _ray_heights(v, f, x, y)
+    assert np.isfinite(ray).all()
+    got = _sampler_heights(grid, x, y)
+    diff = np.abs(got - ray)
+    assert diff.max() < 0.01, diff.max()
+    # and the numpy reference agrees with the kernel
+    np.testing.assert_allclose(got, sample_height_np(grid.heights, grid.origin, grid.horizontal_scale, x, y), atol=1e-5)
+    # every tile type was sampled
+    n = grid.tile_cells
+    cols = ((y - grid.origin[1]) / grid.horizontal_scale - grid.border_cells) // n
+    assert set(cols[(cols >= 0) & (cols < grid.cfg.num_cols)].astype(int)) == set(range(grid.cfg.num_cols))
+
+
+def test_walls_exist_and_differ_only_near_them(all_types_grid):
+    grid = all_types_grid
+    mx, my = wall_offsets(grid.heights, grid.horizontal_scale, grid.cfg.slope_threshold)
+    assert ((mx != 0) | (my != 0)).any()
+    # near walls the mesh is vertical while the grid ramps: differences are expected, bounded by the step
+    v, f = heightfield_to_mesh(grid.heights, grid.origin, grid.horizontal_scale, grid.cfg.slope_threshold, closed=False)
+    rng = np.random.default_rng(1)
+    x = rng.uniform(*grid.extent[:2], 300)
+    y = rng.uniform(*grid.extent[2:], 300)
+    ray = _ray_heights(v, f, x, y)
+    got = _sampler_heights(grid, x, y)
+    ok = np.isfinite(ray)
+    assert np.abs(got[ok] - ray[ok]).max() <= np.ptp(grid.heights) + 1e-6
+
+
+def test_clamps_outside_grid():
+    h = np.arange(20, dtype=np.float32).reshape(4, 5)
+    hs = kh.HeightSampler(h, origin=(1.0, 2.0), horizontal_scale=0.5, num_worlds=1, device=DEVICE)
+    pts = np.array([[[-10.0, -10.0, 0], [100.0, 100.0, 0], [-10.0, 3.0, 0], [1.0 + 0.5 * 3, 2.0 + 0.5 * 4, 0]]])
+    out = wp.zeros((1, 4), dtype=float, device=DEVICE)
+    hs.sample(wp.array(pts.astype(np.float32), dtype=wp.vec3, device=DEVICE), out)
+    np.testing.assert_allclose(out.numpy()[0], [h[0, 0], h[-1, -1], h[0, 2], h[3, 4]], atol=1e-6)
+
+
+def _quat_xyzw(yaw, pitch=0.0, roll=0.0):
+    """World-from-body quaternion, (x, y, z, w), for intrinsic z-y-x (yaw, pitch, roll)."""
+    q = wp.quat_rpy(roll, pitch, yaw)
+    return np.array([q[0], q[1], q[2], q[3]], dtype=np.float32)
+
+
+def test_scan_points_layout():
+    p = kh.scan_points_xy()
+    assert p.shape == (187, 2)
+    np.testing.assert_allclose(p[0], [-0.8, -0.5], atol=1e-6)
+    np.testing.assert_allclose(p[1], [-0.8, -0.4], atol=1e-6)  # y inner
+    np.testing.assert_allclose(p[11], [-0.7, -0.5], atol=1e-6)
+    np.testing.assert_allclose(p[-1], [0.8, 0.5], atol=1e-6)
+
+
+def test_height_scan_rotates_with_yaw_only():
+    # a ramp along x, so rotation shows: h = 0.3 x
+    nx = ny = 60
+    s = 0.1
+    x = np.arange(nx) * s - 3.0
+    h = np.repeat((0.3 * x)[:, None], ny, axis=1).astype(np.float32)
+    origin = (-3.0, -3.0)
+    n = 4
+    pos = np.array([[0.0, 0.0, 0.5], [0.2, -0.3, 0.6], [0.5, 0.5, 0.4], [0.0, 0.0, 0.5]], dtype=np.float32)
+    yaw = np.array([0.0, np.pi / 2, -2.3, np.pi / 2])
+    pitch = np.array([0.0, 0.0, 0.3, 0.4])  # pitched robots must see the same scan as level ones
+    roll = np.array([0.0, 0.0, -0.2, 0.3])
+    quat = np.stack([_quat_xyzw(a, b, c) for a, b, c in zip(yaw, pitch, roll)])
+    hs = kh.HeightSampler(h, origin, s, num_worlds=n, device=DEVICE, offset=0.1, clip=1.0)
+    scan = hs.scan(wp.array(pos, dtype=wp.vec3, device=DEVICE), wp.array(quat, dtype=wp.quat, device=DEVICE)).numpy()
+    assert scan.shape == (n, 187)
+
+    off = kh.scan_points_xy().astype(np.float64)
+    for w in range(n):
+        c, sn = np.cos(yaw[w]), np.sin(yaw[w])
+        px = pos[w, 0] + c * off[:, 0] - sn * off[:, 1]
+        py = pos[w, 1] + sn * off[:, 0] + c * off[:, 1]
+        ref = np.clip(pos[w, 2] - sample_height_np(h, origin, s, px, py) - 0.1, -1, 1)
+        np.testing.assert_allclose(scan[w], ref, atol=1e-5)
+    # yawed 90 degrees: the robot's x axis is world +y and its y axis world -x, so the ramp (along world x)
+    # shows across iy instead of across ix
+    s0 = scan[0].reshape(17, 11)
+    s1 = scan[3].reshape(17, 11)
+    assert np.ptp(s0[:, 0]) > 0.4 and np.ptp(s0[0, :]) < 1e-5  # level robot: ramp along its x
+    assert np.ptp(s1[:, 0]) < 1e-5 and np.ptp(s1[0, :]) > 0.25  # yawed: ramp along its y
+    # ground rises toward world +x = the robot's -y, so base_z - h is smallest at iy = 0
+    assert s1[0, 0] < s1[0, -1]
+
+
+def test_base_height():
+    h = np.full((10, 10), 0.25, dtype=np.float32)
+    hs = kh.HeightSampler(h, (0.0, 0.0), 0.1, num_worlds=2, device=DEVICE)
+    pos = wp.array(np.array([[0.3, 0.4, 0.7], [5.0, -5.0, 0.2]], dtype=np.float32), dtype=wp.vec3, device=DEVICE)
+    np.testing.assert_allclose(hs.base_height(pos).numpy(), [0.45, -0.05], atol=1e-6)
