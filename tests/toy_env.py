@@ -1,8 +1,9 @@
 """A tiny torch-only stand-in for BipedEnv with the same observation groups and extras.
 
 A "point mass" in 31 dims: its state x is the AMP state, x' = x + dt * gain * tanh(a @ B), with a per-episode gain
-drawn from the privileged observation (so the history tells something about it). Observation buffers are updated
-in place, as the real env's Warp views are.
+drawn from the privileged observation (so the history tells something about it) and a "height scan" that is a
+fixed function of x (so the terrain latent is inferable). Observation buffers are updated in place, as the real
+env's Warp views are.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ class ToyBipedEnv(VecEnv):
         self.termination_prob = termination_prob
         self.gen = torch.Generator(device=device).manual_seed(seed)
         self.B = torch.randn(NUM_ACTIONS, AMP_DIM, generator=self.gen, device=device) / NUM_ACTIONS**0.5
+        # The "terrain" under the mass is a fixed function of its state, so a student can infer it
+        self.W_scan = torch.randn(AMP_DIM, SCAN_DIM, generator=self.gen, device=device) / AMP_DIM**0.5
         self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long, device=device)
         self.x = torch.zeros(num_envs, AMP_DIM, device=device)
         self.prev_action = torch.zeros(num_envs, NUM_ACTIONS, device=device)
@@ -57,7 +60,6 @@ class ToyBipedEnv(VecEnv):
         self.prev_action[ids] = 0.0
         self.commands[ids] = 2.0 * self._rand(n, self.commands.shape[1]) - 1.0
         self.obs["privileged"][ids] = 2.0 * self._rand(n, PRIV_DIM) - 1.0
-        self.obs["height_scan"][ids] = 0.1 * (2.0 * self._rand(n, SCAN_DIM) - 1.0)
         self.obs["history"][ids] = 0.0
         self.episode_length_buf[ids] = 0
 
@@ -67,6 +69,7 @@ class ToyBipedEnv(VecEnv):
     def _write_obs(self) -> None:
         self.obs["policy"][:] = torch.cat([self.x, self.commands, self.prev_action], dim=-1)
         self.obs["amp"][:] = self.x
+        self.obs["height_scan"][:] = 0.3 * torch.tanh(self.x @ self.W_scan)
 
     def get_observations(self) -> TensorDict:
         return self.obs
