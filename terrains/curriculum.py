@@ -1,0 +1,87 @@
+"""Terrain curriculum: each environment lives on one tile (level = row, type = column) and moves between rows.
+
+At reset of some environments, ``update(env_ids, distance_walked, commanded_distance)``:
+  promote  if the robot walked more than half a tile from its origin;
+  demote   if it covered less than half of its commanded distance (|command xy| * episode time, m), only when
+           that distance is positive: a robot commanded to stand still is never demoted for standing still,
+           and nothing is divided by the command;
+  wrap     robots promoted past the top level go to a uniformly random level (so top-level robots keep
+           spreading over the grid rather than piling up); demotion below level 0 stays at 0.
+All state is torch tensors on the env's device; no host synchronisation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def commanded_distance(command_xy: torch.Tensor, episode_time: torch.Tensor | float) -> torch.Tensor:
+    """|command xy| (m/s) * time (s) -> distance (m), per environment."""
+    return torch.linalg.norm(command_xy, dim=-1) * episode_time
+
+
+class TerrainCurriculum:
+    """Per-environment tile assignment.
+
+    tile_origins: (num_rows, num_cols, 3) array (``TerrainGrid.tile_origins``), metres.
+    tile_size: m (``TerrainGrid.tile_size``). max_init_level: initial levels uniform in [0, max_init_level].
+    enabled: False freezes levels (evaluation on a fixed difficulty).
+
+    Attributes: levels (N,) long, types (N,) long (columns, spread evenly over environments),
+    env_origins (N, 3) float, the origin of each environment's tile.
+    """
+
+    def __init__(
+        self,
+        tile_origins,
+        tile_size: float,
+        num_envs: int,
+        device="cpu",
+        max_init_level: int = 0,
+        enabled: bool = True,
+        seed: int = 0,
+    ):
+        origins = torch.as_tensor(np.asarray(tile_origins), dtype=torch.float32, device=device)
+        if origins.ndim != 3 or origins.shape[2] != 3:
+            raise ValueError(f"tile_origins must have shape (rows, cols, 3), got {tuple(origins.shape)}")
+        if not tile_size > 0:
+            raise ValueError(f"tile_size must be > 0, got {tile_size!r}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs!r}")
+        self.device = torch.device(device)
+        self.tile_origins = origins
+        self.num_rows, self.num_cols = origins.shape[:2]
+        if not 0 <= max_init_level < self.num_rows:
+            raise ValueError(f"max_init_level must be in [0, {self.num_rows - 1}], got {max_init_level!r}")
+        self.tile_size = float(tile_size)
+        self.enabled = enabled
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(seed)
+        self.levels = torch.randint(
+            0, max_init_level + 1, (num_envs,), device=self.device, generator=self.generator
+        )
+        # equal blocks of environments per column, so every type gets the same share of robots
+        self.types = torch.div(
+            torch.arange(num_envs, device=self.device) * self.num_cols, num_envs, rounding_mode="floor"
+        )
+        self.env_origins = self.tile_origins[self.levels, self.types].clone()
+
+    def update(self, env_ids: torch.Tensor, distance_walked: torch.Tensor, commanded_distance: torch.Tensor) -> None:
+        """Move ``env_ids`` up or down a level and refresh their origins.
+
+        distance_walked: (len(env_ids),) m from the tile origin (xy); commanded_distance: (len(env_ids),) m."""
+        if not self.enabled or env_ids.numel() == 0:
+            return
+        up = distance_walked > 0.5 * self.tile_size
+        down = (commanded_distance > 0) & (distance_walked < 0.5 * commanded_distance) & ~up
+        lv = self.levels[env_ids] + up.long() - down.long()
+        lv = lv.clamp_min(0)
+        rand = torch.randint(0, self.num_rows, lv.shape, device=self.device, generator=self.generator)
+        lv = torch.where(lv >= self.num_rows, rand, lv)
+        self.levels[env_ids] = lv
+        self.env_origins[env_ids] = self.tile_origins[lv, self.types[env_ids]]
+
+    def mean_level(self) -> torch.Tensor:
+        """Mean level over all environments (0-dim tensor; ``.item()`` it outside the step for logging)."""
+        return self.levels.float().mean()

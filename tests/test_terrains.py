@@ -1,0 +1,346 @@
+"""Terrain generators, tile grid, mesh, render and curriculum (numpy / trimesh / torch on the CPU)."""
+
+import matplotlib.image
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from warp_biped.terrains import heightfields as hf
+from warp_biped.terrains.curriculum import TerrainCurriculum, commanded_distance
+from warp_biped.terrains.grid import TerrainCfg, TerrainGrid, assign_columns
+from warp_biped.terrains.mesh import export, heightfield_to_mesh
+from warp_biped.terrains.render import render
+
+torch.set_num_threads(1)
+SIZE, SCALE = 8.0, 0.1
+DIFFS = (0.0, 0.5, 1.0)
+
+
+def gen(name, d, seed=0, size=SIZE, scale=SCALE):
+    return hf.generate(name, d, size, scale, np.random.default_rng(seed))
+
+
+def spawn_patch(h, scale=SCALE):
+    n = h.shape[0]
+    r = int(round(0.5 * hf.SPAWN_SIZE / scale))
+    return h[n // 2 - r : n // 2 + r + 1, n // 2 - r : n // 2 + r + 1]
+
+
+# ---------------------------------------------------------------- generators
+
+
+@pytest.mark.parametrize("name", hf.TERRAIN_TYPES)
+@pytest.mark.parametrize("d", DIFFS)
+def test_generator_shape_dtype_spawn(name, d):
+    h = gen(name, d)
+    assert h.shape == (80, 80) and h.dtype == np.float32
+    assert np.isfinite(h).all()
+    patch = spawn_patch(h)  # 1 m x 1 m (11 x 11 vertices) flat at the centre
+    assert patch.shape == (11, 11) and np.ptp(patch) == 0.0
+    assert hf.spawn_level(h, SCALE) == pytest.approx(float(patch[0, 0]), abs=1e-6)
+    # pure: same rng seed, same tile; finer resolutions work too
+    np.testing.assert_array_equal(h, gen(name, d))
+    assert gen(name, d, size=4.0, scale=0.05).shape == (80, 80)
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan")])
+def test_generator_rejects_bad_difficulty(bad):
+    with pytest.raises(ValueError, match="difficulty"):
+        gen("stairs", bad)
+
+
+@pytest.mark.parametrize("d", DIFFS)
+def test_uniform_amplitude(d):
+    a = 0.01 + 0.04 * d
+    h = gen("uniform", d)
+    assert np.abs(h).max() <= a + 1e-6
+    assert np.abs(h).max() > 0.8 * a
+    # lattice of 0.2 m: slope stays <= 2a / 0.2 (no vertical walls on rough ground)
+    assert np.abs(np.diff(h, axis=0)).max() / SCALE <= 2 * a / 0.2 + 1e-5
+
+
+@pytest.mark.parametrize("d", DIFFS)
+def test_wave_amplitude(d):
+    h = gen("wave", d)
+    amp = 0.2 * d
+    assert h.max() <= 1e-6 and h.min() >= -2 * amp - 1e-6
+    assert np.ptp(h) == pytest.approx(2 * amp, abs=0.01)
+
+
+@pytest.mark.parametrize("d", DIFFS)
+def test_stepping_stones(d):
+    h = gen("stepping_stones", d)
+    assert set(np.unique(h).round(6)) == {0.0, -hf.PIT_DEPTH}
+    # along a line of stones, runs of stone (0) between pits are one stone side long
+    stone = int(round((0.8 - 0.5 * d) / SCALE))
+    gap = max(1, int(round((0.05 + 0.2 * d) / SCALE)))
+    assert np.all(h[:gap] == -hf.PIT_DEPTH)  # each period starts with its gap, at the tile edge
+    row = h[:, gap]
+    runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], (row == 0).astype(int), [0]]))))[::2]
+    assert stone in runs
+
+
+def test_stepping_stones_harder_means_more_pit():
+    pit = [np.mean(gen("stepping_stones", d) < 0) for d in DIFFS]
+    assert pit[0] < pit[1] < pit[2]
+
+
+@pytest.mark.parametrize("name,sign", [("slope_up", 1), ("slope_down", -1)])
+@pytest.mark.parametrize("d", DIFFS)
+def test_slope(name, sign, d):
+    h = gen(name, d)
+    grad = np.abs(np.diff(h.astype(np.float64), axis=0)).max() / SCALE
+    assert grad == pytest.approx(0.4 * d, abs=1e-4)
+    centre = float(spawn_patch(h)[0, 0])
+    assert sign * centre == pytest.approx(0.4 * d * (SIZE / 2 - 0.5), abs=1e-4)
+
+
+@pytest.mark.parametrize("name,sign", [("stairs_up", 1), ("stairs_down", -1)])
+@pytest.mark.parametrize("d", DIFFS)
+def test_stairs(name, sign, d):
+    h = gen(name, d).astype(np.float64)
+    rise = 0.02 + 0.10 * d
+    assert hf.step_height(d) == pytest.approx(rise)
+    row = h[:, h.shape[1] // 2]  # through the centre: steps up from the edge, then down again
+    steps = np.diff(row)
+    nz = steps[np.abs(steps) > 1e-6]
+    np.testing.assert_allclose(np.abs(nz), rise, atol=1e-5)
+    treads = np.diff(np.flatnonzero(np.abs(steps[: len(steps) // 2]) > 1e-6))
+    assert np.all(treads == int(round(0.3 / SCALE)))
+    assert sign * h.sum() > 0  # up: all heights >= 0; down: <= 0
+
+
+def test_mixed_types_pick_both_directions():
+    ups = {bool(gen("stairs", 0.5, seed=s).max() > 0) for s in range(12)}
+    assert ups == {True, False}
+    ups = {bool(gen("slope", 0.5, seed=s).max() > 0) for s in range(12)}
+    assert ups == {True, False}
+
+
+@pytest.mark.parametrize("d", DIFFS)
+def test_obstacles_heights(d):
+    hmax = 0.02 + 0.10 * d
+    h = gen("obstacles", d)
+    z = np.abs(h[h != 0])
+    assert z.size > 0
+    assert z.min() >= 0.02 - 1e-6 and z.max() <= hmax + 1e-6
+    assert (h > 0).any() and (h < 0).any()
+    if d == 1.0:
+        assert z.max() > 0.09
+
+
+# ---------------------------------------------------------------- grid
+
+
+def small_cfg(**kw):
+    base = dict(num_rows=3, num_cols=4, tile_size=3.0, border_width=1.0)
+    base.update(kw)
+    return TerrainCfg(**base)
+
+
+def test_proportions_honoured():
+    assert assign_columns({"uniform": 1, "stairs": 3}, 8) == ["uniform"] * 2 + ["stairs"] * 6
+    cols = assign_columns({"flat": 1, "wave": 1, "stairs": 1}, 8)
+    assert sorted(cols.count(t) for t in ("flat", "wave", "stairs")) == [2, 3, 3]
+    assert assign_columns({"flat": 0, "wave": 2}, 5) == ["wave"] * 5
+    grid = TerrainGrid(small_cfg(num_cols=8, proportions={"uniform": 1, "stairs": 3}))
+    assert list(grid.tile_types[0]) == ["uniform"] * 2 + ["stairs"] * 6
+    assert (grid.tile_types == np.array(grid.col_types, dtype=object)[None]).all()
+
+
+def test_grid_layout_and_origins():
+    grid = TerrainGrid(small_cfg(proportions={"stairs_up": 1, "slope_down": 1, "wave": 1, "obstacles": 1}))
+    n, b = 30, 10
+    assert grid.tile_cells == n and grid.border_cells == b
+    assert grid.heights.shape == (3 * n + 2 * b, 4 * n + 2 * b) and grid.heights.dtype == np.float32
+    np.testing.assert_allclose(grid.origin, [-1.0, -1.0])
+    np.testing.assert_allclose(grid.row_difficulty, [0.0, 0.5, 1.0])
+    assert grid.tile_difficulty.shape == (3, 4)
+    # border flat at 0
+    assert not grid.heights[:b].any() and not grid.heights[:, -b:].any()
+    # origins: tile centres, z = height under the centre (the spawn square)
+    assert grid.tile_origins.shape == (3, 4, 3)
+    for r in range(3):
+        for c in range(4):
+            x, y, z = grid.tile_origins[r, c]
+            assert (x, y) == pytest.approx(((r + 0.5) * 3.0, (c + 0.5) * 3.0))
+            assert z == pytest.approx(float(grid.height_at(np.array([x]), np.array([y]))[0]), abs=1e-6)
+    assert grid.tile_origins[2, 0, 2] == pytest.approx(0.12 * 3)  # stairs up, d=1: 3 steps of 0.12 on 3 m tiles
+    assert grid.tile_origins[2, 1, 2] < 0  # pyramid pit
+    # deterministic in the seed
+    np.testing.assert_array_equal(grid.heights, TerrainGrid(grid.cfg).heights)
+    assert not np.array_equal(grid.heights, TerrainGrid(grid.cfg.replace(seed=1)).heights)
+
+
+def test_single_type_fixed_difficulty():
+    cfg = TerrainCfg.single("stairs", difficulty=0.5, num_cols=2, tile_size=3.0, border_width=0.5)
+    grid = TerrainGrid(cfg)
+    assert grid.tile_types.shape == (1, 2) and set(grid.col_types) == {"stairs"}
+    np.testing.assert_allclose(grid.tile_difficulty, 0.5)
+    rows = TerrainGrid(small_cfg(difficulty=0.25))
+    np.testing.assert_allclose(rows.row_difficulty, 0.25)
+
+
+def test_plane_mode_and_quantisation():
+    plane = TerrainGrid(small_cfg(mode="plane"))
+    assert not plane.heights.any() and set(plane.col_types) == {"flat"}
+    q = TerrainGrid(small_cfg(vertical_scale=0.005, proportions={"uniform": 1, "wave": 1}))
+    k = q.heights / 0.005
+    np.testing.assert_allclose(k, np.round(k), atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("tile_size", 0.0),
+        ("tile_size", -8.0),
+        ("horizontal_scale", 0.0),
+        ("horizontal_scale", -0.1),
+        ("border_width", -1.0),
+        ("num_rows", 0),
+        ("num_cols", -2),
+        ("difficulty", 1.5),
+        ("difficulty", -0.2),
+        ("mode", "voxels"),
+        ("slope_threshold", -1.0),
+        ("vertical_scale", 0.0),
+    ],
+)
+def test_bad_config_raises(field, value):
+    with pytest.raises(ValueError) as e:
+        TerrainCfg(**{field: value})
+    assert field in str(e.value) and repr(value) in str(e.value)
+
+
+@pytest.mark.parametrize(
+    "props,needle",
+    [({"lava": 1.0}, "'lava'"), ({"flat": 0.0, "wave": 0.0}, "sum"), ({"flat": -1.0}, "-1.0"), ({}, "proportions")],
+)
+def test_bad_proportions_raise(props, needle):
+    with pytest.raises(ValueError, match="proportions") as e:
+        TerrainCfg(proportions=props)
+    assert needle in str(e.value)
+
+
+def test_single_rejects_unknown_type_and_bad_difficulty():
+    with pytest.raises(ValueError, match="'ramp'"):
+        TerrainCfg.single("ramp", 0.5)
+    with pytest.raises(ValueError, match="difficulty.*2.0"):
+        TerrainCfg.single("stairs", 2.0)
+
+
+# ---------------------------------------------------------------- mesh
+
+
+def test_mesh_vertical_walls_at_stairs():
+    grid = TerrainGrid(TerrainCfg.single("stairs_up", 1.0, tile_size=4.0, border_width=0.5))
+    v, f = heightfield_to_mesh(grid.heights, grid.origin, grid.horizontal_scale, 0.75, closed=False)
+    m = trimesh.Trimesh(v, f, process=False)
+    nz = np.abs(m.face_normals[:, 2])
+    vertical = (nz < 0.01) & (m.area_faces > 1e-9)
+    # each step edge is a ring of vertical faces: 2 faces per cell along the ring
+    assert vertical.sum() > 100
+    # without the threshold the same stairs have no vertical face, only one-cell ramps
+    v0, f0 = heightfield_to_mesh(grid.heights, grid.origin, grid.horizontal_scale, None, closed=False)
+    assert (np.abs(trimesh.Trimesh(v0, f0, process=False).face_normals[:, 2]) < 0.01).sum() == 0
+    # flat ground: none
+    flat = TerrainGrid(TerrainCfg.single("flat", 1.0, tile_size=4.0, border_width=0.5))
+    vf, ff = heightfield_to_mesh(flat.heights, flat.origin, flat.horizontal_scale, 0.75, closed=False)
+    assert (np.abs(trimesh.Trimesh(vf, ff, process=False).face_normals[:, 2]) < 0.01).sum() == 0
+
+
+def test_mesh_closed_watertight_and_obj_round_trip(tmp_path):
+    grid = TerrainGrid(small_cfg(proportions={"stairs": 1, "stepping_stones": 1, "uniform": 1, "obstacles": 1}))
+    m = grid.mesh()
+    nx, ny = grid.heights.shape
+    assert len(m.faces) == 2 * (nx - 1) * (ny - 1) + 3 * 2 * ((nx - 1) + (ny - 1))
+    assert m.is_watertight and m.is_winding_consistent and m.volume > 0
+    # top sheet keeps the heights, in grid order
+    np.testing.assert_allclose(m.vertices[: nx * ny, 2], grid.heights.ravel(), atol=1e-6)
+    path = tmp_path / "terrain.obj"
+    export(grid, str(path))
+    back = trimesh.load(str(path), process=False)
+    assert back.faces.shape == m.faces.shape
+    np.testing.assert_allclose(back.vertices, m.vertices, atol=1e-4)
+    np.testing.assert_allclose(back.bounds, m.bounds, atol=1e-4)
+    export(grid, str(tmp_path / "terrain.ply"))
+    assert len(trimesh.load(str(tmp_path / "terrain.ply"), process=False).faces) == len(m.faces)
+
+
+def test_render_png(tmp_path):
+    out = tmp_path / "t.png"
+    render(TerrainGrid(small_cfg()), str(out), dpi=60)
+    assert out.stat().st_size > 1000
+    img = matplotlib.image.imread(str(out))
+    assert img.ndim == 3 and img.shape[0] > 50 and img.shape[1] > 50
+
+
+# ---------------------------------------------------------------- curriculum
+
+
+def make_curriculum(num_envs=8, rows=5, cols=2, init=0):
+    origins = np.zeros((rows, cols, 3), dtype=np.float32)
+    origins[..., 0] = np.arange(rows)[:, None] * 8.0 + 4.0
+    origins[..., 1] = np.arange(cols)[None, :] * 8.0 + 4.0
+    origins[..., 2] = np.arange(rows)[:, None] * 0.1
+    return TerrainCurriculum(origins, tile_size=8.0, num_envs=num_envs, max_init_level=init, seed=0)
+
+
+def test_curriculum_initial_assignment():
+    cur = make_curriculum(init=0)
+    assert cur.levels.dtype == torch.long and (cur.levels == 0).all()
+    assert cur.types.tolist() == [0, 0, 0, 0, 1, 1, 1, 1]
+    assert cur.env_origins.shape == (8, 3)
+    torch.testing.assert_close(cur.env_origins[5], torch.tensor([4.0, 12.0, 0.0]))
+    assert cur.mean_level().item() == 0.0
+    spread = make_curriculum(num_envs=200, init=3)
+    assert set(spread.levels.tolist()) == {0, 1, 2, 3}
+
+
+def test_curriculum_promote_and_demote():
+    cur = make_curriculum()
+    cur.levels[:] = 2
+    ids = torch.tensor([0, 1, 2, 5])
+    walked = torch.tensor([4.5, 1.0, 3.0, 3.9])  # half a tile is 4 m
+    cmd = torch.tensor([10.0, 10.0, 5.0, 6.0])  # env 1 covered 1 of 10 m: demote; env 2 covered 3 of 5 m: stay
+    cur.update(ids, walked, cmd)
+    assert cur.levels.tolist() == [3, 1, 2, 2, 2, 2, 2, 2]
+    torch.testing.assert_close(cur.env_origins[0], torch.tensor([28.0, 4.0, 0.3]))
+    torch.testing.assert_close(cur.env_origins[1], torch.tensor([12.0, 4.0, 0.1]))
+    assert cur.mean_level().item() == pytest.approx(16 / 8)
+    # level 0 does not go negative
+    cur.levels[:] = 0
+    cur.update(torch.tensor([3]), torch.tensor([0.0]), torch.tensor([20.0]))
+    assert cur.levels[3].item() == 0
+
+
+def test_curriculum_wraps_past_top_to_random_level():
+    cur = make_curriculum(num_envs=400)
+    cur.levels[:] = 4  # top level of 5
+    ids = torch.arange(400)
+    cur.update(ids, torch.full((400,), 6.0), torch.full((400,), 10.0))
+    lv = cur.levels
+    assert lv.min() >= 0 and lv.max() <= 4
+    assert len(set(lv.tolist())) == 5  # spread over all levels
+    np.testing.assert_allclose(cur.env_origins[:, 2].numpy(), lv.numpy() * 0.1, atol=1e-6)
+
+
+def test_curriculum_zero_command_no_crash_no_demotion():
+    cur = make_curriculum()
+    cur.levels[:] = 3
+    ids = torch.arange(8)
+    cmd = commanded_distance(torch.zeros(8, 2), 20.0)
+    assert (cmd == 0).all()
+    cur.update(ids, torch.zeros(8), cmd)
+    assert (cur.levels == 3).all() and torch.isfinite(cur.env_origins).all()
+    # a positive command with no motion does demote
+    cur.update(ids[:1], torch.zeros(1), torch.tensor([1.0]))
+    assert cur.levels[0].item() == 2
+
+
+def test_curriculum_disabled_is_frozen():
+    cur = make_curriculum()
+    cur.enabled = False
+    cur.update(torch.arange(8), torch.full((8,), 100.0), torch.ones(8))
+    assert (cur.levels == 0).all()
