@@ -9,10 +9,9 @@ import torch
 torch.set_num_threads(1)
 
 from rsl_rl.runners import OnPolicyRunner  # noqa: E402
+from toy_env import AMP_DIM, ToyBipedEnv, synthetic_clips  # noqa: E402
 
 from warp_biped.amp import AMPPPO, Discriminator, MotionLibrary, ReplayBuffer  # noqa: E402
-
-from toy_env import AMP_DIM, ToyBipedEnv, synthetic_clips  # noqa: E402
 
 
 def test_discriminator_separates_reference_from_random():
@@ -153,10 +152,19 @@ def _amp_cfg(lib):
             "class_name": "warp_biped.amp:AMPPPO",
             "num_learning_epochs": 1,
             "num_mini_batches": 2,
-            "amp_cfg": {"motion_library": lib, "hidden_dims": [64, 32], "mini_batch_size": 64,
-                        "num_mini_batches": 2, "learning_rate": 1e-3},
+            "amp_cfg": {
+                "motion_library": lib,
+                "hidden_dims": [64, 32],
+                "mini_batch_size": 64,
+                "num_mini_batches": 2,
+                "learning_rate": 1e-3,
+            },
         },
-        "actor": {"class_name": "MLPModel", "hidden_dims": [32], "distribution_cfg": {"class_name": "GaussianDistribution"}},
+        "actor": {
+            "class_name": "MLPModel",
+            "hidden_dims": [32],
+            "distribution_cfg": {"class_name": "GaussianDistribution"},
+        },
         "critic": {"class_name": "MLPModel", "hidden_dims": [32]},
     }
 
@@ -219,3 +227,18 @@ def test_ampppo_rejects_missing_motion():
     cfg["algorithm"]["amp_cfg"].pop("motion_library")
     with pytest.raises(ValueError, match="motion"):
         OnPolicyRunner(ToyBipedEnv(num_envs=4), copy.deepcopy(cfg), log_dir=None, device="cpu")
+
+
+def test_motion_library_from_files_uses_refgen_loader(monkeypatch):
+    # refgen's loader is imported lazily; a stand-in module checks the contract (.amp_frames, .fps)
+    import sys
+    import types
+
+    clips, fps = synthetic_clips(num_clips=2)
+    fake = types.ModuleType("warp_biped.refgen.clips")
+    fake.load_clip = lambda path: types.SimpleNamespace(amp_frames=clips[int(path)], fps=fps[int(path)])
+    monkeypatch.setitem(sys.modules, "warp_biped.refgen", types.ModuleType("warp_biped.refgen"))
+    monkeypatch.setitem(sys.modules, "warp_biped.refgen.clips", fake)
+    lib = MotionLibrary.from_files(["0", "1"], dt=0.02)
+    assert lib.num_clips == 2 and lib.obs_dim == AMP_DIM
+    assert torch.equal(lib.frames[: len(clips[0])], torch.as_tensor(clips[0]))

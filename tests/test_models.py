@@ -9,12 +9,11 @@ torch.set_num_threads(1)
 
 from rsl_rl.models import MLPModel  # noqa: E402
 from rsl_rl.runners import DistillationRunner, OnPolicyRunner  # noqa: E402
+from toy_env import ToyBipedEnv, synthetic_clips  # noqa: E402
 
 from warp_biped.amp import MotionLibrary  # noqa: E402
 from warp_biped.distill import StudentDistillation  # noqa: E402
 from warp_biped.models import StudentModel, TeacherModel  # noqa: E402
-
-from toy_env import ToyBipedEnv, synthetic_clips  # noqa: E402
 
 TEACHER_GROUPS = ["policy", "privileged", "height_scan"]
 GAUSS = {"class_name": "GaussianDistribution", "init_std": 1.0}
@@ -30,8 +29,14 @@ def teacher_train_cfg(lib):
             "num_learning_epochs": 2,
             "num_mini_batches": 2,
             "learning_rate": 1e-3,
-            "amp_cfg": {"motion_library": lib, "style_reward_weight": 0.5, "mini_batch_size": 128,
-                        "num_mini_batches": 2, "learning_rate": 1e-4, "replay_buffer_size": 10000},
+            "amp_cfg": {
+                "motion_library": lib,
+                "style_reward_weight": 0.5,
+                "mini_batch_size": 128,
+                "num_mini_batches": 2,
+                "learning_rate": 1e-4,
+                "replay_buffer_size": 10000,
+            },
         },
         "actor": {"class_name": "warp_biped.models:TeacherModel", "obs_normalization": True, "distribution_cfg": GAUSS},
         "critic": {"class_name": "MLPModel", "hidden_dims": [512, 256, 128], "obs_normalization": True},
@@ -43,11 +48,22 @@ def student_train_cfg():
         "num_steps_per_env": 24,
         "save_interval": 100,
         "obs_groups": {"student": ["policy", "history"], "teacher": list(TEACHER_GROUPS)},
-        "algorithm": {"class_name": "warp_biped.distill:StudentDistillation", "learning_rate": 1e-3,
-                      "gradient_length": 1, "reconstruction_coef": 1.0},
-        "student": {"class_name": "warp_biped.models:StudentModel", "obs_normalization": True,
-                    "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.1}},
-        "teacher": {"class_name": "warp_biped.models:TeacherModel", "obs_normalization": True, "distribution_cfg": GAUSS},
+        "algorithm": {
+            "class_name": "warp_biped.distill:StudentDistillation",
+            "learning_rate": 1e-3,
+            "gradient_length": 1,
+            "reconstruction_coef": 1.0,
+        },
+        "student": {
+            "class_name": "warp_biped.models:StudentModel",
+            "obs_normalization": True,
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.1},
+        },
+        "teacher": {
+            "class_name": "warp_biped.models:TeacherModel",
+            "obs_normalization": True,
+            "distribution_cfg": GAUSS,
+        },
     }
 
 
@@ -92,7 +108,7 @@ def test_student_initialised_from_teacher():
     teacher.update_normalization(obs)
     teacher.update_normalization(fill_history(env, 3))
     student.init_from_teacher(teacher)
-    for (k, a), (_, b) in zip(teacher.mlp.state_dict().items(), student.mlp.state_dict().items()):
+    for (k, a), (_, b) in zip(teacher.mlp.state_dict().items(), student.mlp.state_dict().items(), strict=True):
         assert torch.equal(a, b), k
     # With the teacher's latent in place of its own estimate, the student acts exactly as the teacher
     with torch.no_grad():
@@ -139,8 +155,16 @@ def teacher_run(tmp_path_factory):
     env = ToyBipedEnv(num_envs=16)
     runner = OnPolicyRunner(env, teacher_train_cfg(lib), log_dir=None, device="cpu")
     alg = runner.alg
-    rec = {"policy_at_act": [], "env_rewards": [], "time_outs": [], "style": [], "stored": [], "values": [],
-           "amp_pairs": [], "losses": []}
+    rec = {
+        "policy_at_act": [],
+        "env_rewards": [],
+        "time_outs": [],
+        "style": [],
+        "stored": [],
+        "values": [],
+        "amp_pairs": [],
+        "losses": [],
+    }
     act, step, update = alg.act, alg.process_env_step, alg.update
 
     def rec_act(obs):
@@ -174,7 +198,8 @@ def test_ampppo_runner_mixes_style_reward_into_stored_rewards(teacher_run):
     alg = runner.alg
     assert len(rec["losses"]) == 3
     gamma = alg.gamma
-    for r, s, to, stored, v in zip(rec["env_rewards"], rec["style"], rec["time_outs"], rec["stored"], rec["values"]):
+    steps = zip(rec["env_rewards"], rec["style"], rec["time_outs"], rec["stored"], rec["values"], strict=True)
+    for r, s, to, stored, v in steps:
         assert (s >= 0).all() and (s <= 0.5).all()
         expected = r + s + gamma * v * to.float()  # PPO's time-out bootstrap on top
         assert torch.allclose(stored, expected, atol=1e-5)
@@ -222,7 +247,7 @@ def test_distillation_losses_fall(teacher_run):
     teacher_ckpt = torch.load(str(path), weights_only=False)
     for k, v in alg.teacher.state_dict().items():
         assert torch.equal(v, teacher_ckpt["actor_state_dict"][k]), k
-    for (k, a), (_, b) in zip(alg.teacher.mlp.state_dict().items(), alg.student.mlp.state_dict().items()):
+    for (k, a), (_, b) in zip(alg.teacher.mlp.state_dict().items(), alg.student.mlp.state_dict().items(), strict=True):
         assert torch.equal(a, b), k
     assert set(alg.storage.observations.keys()) == {"policy", "history", "privileged", "height_scan"}
 

@@ -9,16 +9,21 @@ env's Warp views are.
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.env import VecEnv
+from tensordict import TensorDict
 
 AMP_DIM, POLICY_DIM, PRIV_DIM, SCAN_DIM, HIST_LEN, NUM_ACTIONS = 31, 48, 45, 187, 45, 12
 
 
 class ToyBipedEnv(VecEnv):
-    def __init__(self, num_envs: int = 16, max_episode_length: int = 24, device: str = "cpu", seed: int = 0,
-                 termination_prob: float = 0.02) -> None:
+    def __init__(
+        self,
+        num_envs: int = 16,
+        max_episode_length: int = 24,
+        device: str = "cpu",
+        seed: int = 0,
+        termination_prob: float = 0.02,
+    ) -> None:
         self.num_envs = num_envs
         self.num_actions = NUM_ACTIONS
         self.max_episode_length = max_episode_length

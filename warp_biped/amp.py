@@ -13,19 +13,17 @@ the paper's eq. 3 (least squares, gradient penalty on reference samples) and eq.
 
 from __future__ import annotations
 
-import copy
 import warnings
 from collections.abc import Sequence
 
 import numpy as np
 import torch
 import torch.nn as nn
-from tensordict import TensorDict
-
 from rsl_rl.algorithms import PPO
 from rsl_rl.env import VecEnv
 from rsl_rl.modules import MLP, EmpiricalNormalization
 from rsl_rl.utils import reduce_gradients_in_buckets, resolve_obs_groups
+from tensordict import TensorDict
 
 
 class Discriminator(nn.Module):
@@ -140,6 +138,13 @@ class MotionLibrary:
         clips = [load_clip(p) for p in paths]
         return cls([c.amp_frames for c in clips], [float(c.fps) for c in clips], dt=dt, device=device)
 
+    def to(self, device: str | torch.device) -> MotionLibrary:
+        """Move the clips to ``device`` (in place); returns self."""
+        self.device = device
+        for name in ("frames", "num_frames", "fps", "durations", "frame_offsets", "clip_weights"):
+            setattr(self, name, getattr(self, name).to(device))
+        return self
+
     @property
     def num_clips(self) -> int:
         return int(self.num_frames.shape[0])
@@ -221,6 +226,10 @@ class AMPPPO(PPO):
         style_reward_weight (1.0), grad_penalty_coef (10.0), hidden_dims ([1024, 512]), activation ("relu").
         learning_rate (1e-4), weight_decay (0.0), num_mini_batches (4), mini_batch_size (1024),
         replay_buffer_size (100000), max_grad_norm (None).
+
+    Checkpoints (``save``/``load``, called by OnPolicyRunner) add ``discriminator_state_dict`` (MLP and normalizer)
+    and ``discriminator_optimizer_state_dict``. With an explicit ``load_cfg``, set ``"discriminator": True`` to load
+    them (and ``"optimizer": True`` for its optimizer); with ``load_cfg=None`` everything is loaded.
     """
 
     def __init__(self, actor, critic, storage, amp_cfg: dict | None = None, **kwargs) -> None:
@@ -239,10 +248,10 @@ class AMPPPO(PPO):
         if library is None:
             raise ValueError("AMPPPO needs amp_cfg['motion_files'] or amp_cfg['motion_library'].")
         if library.obs_dim != obs_dim:
-            raise ValueError(f"Motion clips have AMP dim {library.obs_dim}, the env's '{self.amp_obs_group}' {obs_dim}.")
+            raise ValueError(f"Clips have AMP dim {library.obs_dim}, the env's '{self.amp_obs_group}' has {obs_dim}.")
         if abs(library.dt - dt) > 1e-9:
             raise ValueError(f"Motion library dt {library.dt} differs from the policy dt {dt}.")
-        self.motion_library = library
+        self.motion_library = library.to(self.device)
 
         # Discriminator and its optimizer
         self.discriminator = Discriminator(
@@ -284,7 +293,8 @@ class AMPPPO(PPO):
         amp_next = extras[self.amp_next_key].to(self.device)
         style = self.discriminator.style_reward(self._amp_obs, amp_next)
         self.style_rewards = style
-        self._style_sum += style.sum().item()
+        # Summed as a tensor: no host sync per step
+        self._style_sum = self._style_sum + style.sum()
         self._style_count += style.numel()
         self.replay_buffer.insert(self._amp_obs, amp_next)
         super().process_env_step(obs, rewards + style, dones, extras)
@@ -292,7 +302,7 @@ class AMPPPO(PPO):
     def update(self) -> dict[str, float]:
         loss_dict = super().update()
         loss_dict.update(self.update_discriminator())
-        loss_dict["style_reward"] = self._style_sum / max(self._style_count, 1)
+        loss_dict["style_reward"] = float(self._style_sum) / max(self._style_count, 1)
         self._style_sum, self._style_count = 0.0, 0
         return loss_dict
 
@@ -300,6 +310,8 @@ class AMPPPO(PPO):
         """A few discriminator steps on replay-buffer policy pairs against fresh reference pairs."""
         sums: dict[str, float] = {}
         n = min(self.disc_mini_batch_size, len(self.replay_buffer))
+        if n == 0:
+            return {}
         for _ in range(self.disc_num_mini_batches):
             pol_s, pol_next = self.replay_buffer.sample(n)
             ref_s, ref_next = self.motion_library.sample(n)

@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
-from tensordict import TensorDict
-
 from rsl_rl.algorithms import Distillation
 from rsl_rl.env import VecEnv
 from rsl_rl.utils import resolve_obs_groups
+from tensordict import TensorDict
 
 from warp_biped.models import StudentModel, TeacherModel
 

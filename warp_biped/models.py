@@ -24,10 +24,9 @@ from collections.abc import Sequence
 
 import torch
 import torch.nn as nn
-from tensordict import TensorDict
-
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP, HiddenState
+from tensordict import TensorDict
 
 
 def _normalizer_affine(model: MLPModel, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -148,8 +147,11 @@ class TeacherPolicyExport(nn.Module):
         self.privileged_encoder = copy.deepcopy(model.privileged_encoder)
         self.mlp = copy.deepcopy(model.mlp)
         self.deterministic_output = _deterministic_head(model)
-        self.dims = [model.group_dims[model.proprio_group], model.group_dims[model.privileged_group],
-                     model.group_dims[model.terrain_group]]
+        self.dims = [
+            model.group_dims[model.proprio_group],
+            model.group_dims[model.privileged_group],
+            model.group_dims[model.terrain_group],
+        ]
 
     def forward(self, policy_obs: torch.Tensor, privileged: torch.Tensor, height_scan: torch.Tensor) -> torch.Tensor:
         p = (policy_obs - self.p_mean) / self.p_scale
