@@ -8,7 +8,8 @@ Near a wall the mesh is vertical where the grid ramps over one cell, so the two 
 Points outside the grid clamp to the border vertices.
 
 Height scan (``height_scan`` group, 187 values): a 17 x 11 grid of points, x in -0.8..0.8 m, y in -0.5..0.5 m,
-0.1 m apart, in the base's heading frame (rotated by the base yaw only, so pitch and roll don't tilt the scan),
+0.1 m apart, in the base's heading frame (rotated by the base yaw only, the twist of the base quaternion about
+world z, so pitch and roll don't tilt the scan),
 placed at the base xy. Point k = ix * 11 + iy (x outer, y inner). Value = clip(base_z - h - offset, -clip, clip):
 positive when the ground is below the base; ``offset`` (m, default 0) lets the env centre the values, e.g.
 at the nominal base height.
@@ -57,9 +58,10 @@ def terrain_height(grid: wp.array2d[float], origin: wp.vec2, inv_scale: float, x
 
 @wp.func
 def quat_yaw(q: wp.quat) -> float:
-    """Heading angle (rad) of a unit quaternion in Warp's (x, y, z, w) order: rotation about world z of the
-    body x axis projected on the ground."""
-    return wp.atan2(2.0 * (q[3] * q[2] + q[0] * q[1]), 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
+    """Heading (rad) of a unit quaternion in Warp's (x, y, z, w) order: the angle of its twist about world z
+    (swing-twist split), 2 atan2(q_z, q_w). Unlike the Z-Y-X Euler yaw it stays defined with the trunk upright
+    (pitch -90 deg, the biped stance), where it gives the heading the robot had before rearing up."""
+    return 2.0 * wp.atan2(q[2], q[3])
 
 
 @wp.kernel
@@ -151,7 +153,7 @@ class HeightSampler:
         self.base_height_out = wp.zeros(self.num_worlds, dtype=float, device=self.device)
 
     @classmethod
-    def from_grid(cls, grid, num_worlds: int, device=None, **kw) -> "HeightSampler":
+    def from_grid(cls, grid, num_worlds: int, device=None, **kw) -> HeightSampler:
         """From a ``warp_biped.terrains.grid.TerrainGrid``."""
         return cls(grid.heights, grid.origin, grid.horizontal_scale, num_worlds, device, **kw)
 

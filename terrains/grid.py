@@ -64,7 +64,7 @@ class TerrainCfg:
         self.validate()
 
     @classmethod
-    def single(cls, terrain_type: str, difficulty: float, num_rows: int = 1, num_cols: int = 1, **kw) -> "TerrainCfg":
+    def single(cls, terrain_type: str, difficulty: float, num_rows: int = 1, num_cols: int = 1, **kw) -> TerrainCfg:
         """A grid of one type at one fixed difficulty (evaluation), e.g. ``TerrainCfg.single("stairs", 0.5)``."""
         return cls(num_rows=num_rows, num_cols=num_cols, proportions={terrain_type: 1.0}, difficulty=difficulty, **kw)
 
@@ -102,7 +102,7 @@ class TerrainCfg:
         if self.slope_threshold is not None and not (self.slope_threshold > 0):
             bad("slope_threshold", self.slope_threshold, "must be > 0 or None")
 
-    def replace(self, **changes) -> "TerrainCfg":
+    def replace(self, **changes) -> TerrainCfg:
         return dataclasses.replace(self, **changes)
 
 
@@ -117,7 +117,7 @@ def assign_columns(proportions: dict[str, float], num_cols: int) -> list[str]:
     order = sorted(range(len(names)), key=lambda i: (-(quota[i] - counts[i]), i))
     for i in order[:rest]:
         counts[i] += 1
-    return [name for name, k in zip(names, counts) for _ in range(k)]
+    return [name for name, k in zip(names, counts, strict=True) for _ in range(k)]
 
 
 class TerrainGrid:
@@ -127,7 +127,9 @@ class TerrainGrid:
       cfg, horizontal_scale, tile_cells (cells per tile side), border_cells, border (= border_cells * scale)
       heights: float32 (nx, ny), heights[i, j] at world (origin[0] + i * scale, origin[1] + j * scale)
       origin: float64 (2,) world xy of heights[0, 0] (= -border, -border)
-      col_types: list[str] (num_cols,); tile_types: object array (num_rows, num_cols) of type names
+      col_types: list[str] (num_cols,); tile_types: object array (num_rows, num_cols) of type names as configured
+      tile_variants: like tile_types, with the mixed types resolved ("stairs" -> "stairs_up" / "stairs_down",
+        "slope" -> "slope_up" / "slope_down", read off the built tile; a flat d = 0 slope stays "slope")
       row_difficulty: float32 (num_rows,); tile_difficulty: float32 (num_rows, num_cols)
       tile_origins: float32 (num_rows, num_cols, 3): tile centre xy and the spawn-square height
     """
@@ -154,6 +156,7 @@ class TerrainGrid:
 
         heights = np.zeros((R * n + 2 * b, C * n + 2 * b), dtype=np.float32)
         origins = np.zeros((R, C, 3), dtype=np.float32)
+        self.tile_variants = self.tile_types.copy()
         for r in range(R):
             for c in range(C):
                 rng = np.random.default_rng([cfg.seed, r, c])
@@ -162,6 +165,8 @@ class TerrainGrid:
                     tile = (np.round(tile / cfg.vertical_scale) * cfg.vertical_scale).astype(np.float32)
                 heights[b + r * n : b + (r + 1) * n, b + c * n : b + (c + 1) * n] = tile
                 origins[r, c] = ((r + 0.5) * self.tile_size, (c + 0.5) * self.tile_size, hf.spawn_level(tile, s))
+                if self.col_types[c] in ("stairs", "slope") and origins[r, c, 2] != 0:
+                    self.tile_variants[r, c] = self.col_types[c] + ("_up" if origins[r, c, 2] > 0 else "_down")
         self.heights = heights
         self.tile_origins = origins
         self._mesh = None

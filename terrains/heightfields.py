@@ -25,7 +25,7 @@ Table II); the ``_up`` / ``_down`` names fix the direction. Stepping-stone pits 
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -240,7 +240,9 @@ GENERATORS: dict[str, Generator] = {
 TERRAIN_TYPES: tuple[str, ...] = tuple(GENERATORS)
 
 
-def generate(name: str, difficulty: float, size: float, horizontal_scale: float, rng: np.random.Generator) -> np.ndarray:
+def generate(
+    name: str, difficulty: float, size: float, horizontal_scale: float, rng: np.random.Generator
+) -> np.ndarray:
     """Dispatch by type name; raises ValueError for an unknown name."""
     if name not in GENERATORS:
         raise ValueError(f"unknown terrain type {name!r}; known: {', '.join(TERRAIN_TYPES)}")

@@ -18,7 +18,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def wall_offsets(heights: np.ndarray, horizontal_scale: float, slope_threshold: float | None) -> tuple[np.ndarray, np.ndarray]:
+def wall_offsets(
+    heights: np.ndarray, horizontal_scale: float, slope_threshold: float | None
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-vertex sideways moves in cells (int8 arrays, values -1, 0, 1) along x (axis 0) and y (axis 1)."""
     h = np.asarray(heights, dtype=np.float64)
     mx = np.zeros(h.shape, dtype=np.int8)

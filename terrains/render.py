@@ -38,7 +38,7 @@ def render(grid: TerrainGrid, out: str, dpi: int = 120, max_pixels: int = 1200) 
     for r in range(R):
         for c in range(C):
             ax.text(
-                (c + 0.5) * L, (r + 0.5) * L, f"{grid.tile_types[r, c]}\nd={grid.tile_difficulty[r, c]:.2f}",
+                (c + 0.5) * L, (r + 0.5) * L, f"{grid.tile_variants[r, c]}\nd={grid.tile_difficulty[r, c]:.2f}",
                 ha="center", va="center", fontsize=6, color="k",
                 bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.6),
             )

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import trimesh
 import warp as wp
-
 from warp_biped.kernels import heights as kh
 from warp_biped.terrains import heightfields as hf
 from warp_biped.terrains.grid import TerrainCfg, TerrainGrid
@@ -147,16 +146,19 @@ def test_height_scan_rotates_with_yaw_only():
     n = 4
     pos = np.array([[0.0, 0.0, 0.5], [0.2, -0.3, 0.6], [0.5, 0.5, 0.4], [0.0, 0.0, 0.5]], dtype=np.float32)
     yaw = np.array([0.0, np.pi / 2, -2.3, np.pi / 2])
-    pitch = np.array([0.0, 0.0, 0.3, 0.4])  # pitched robots must see the same scan as level ones
-    roll = np.array([0.0, 0.0, -0.2, 0.3])
-    quat = np.stack([_quat_xyzw(a, b, c) for a, b, c in zip(yaw, pitch, roll)])
+    pitch = np.array([0.0, 0.0, 0.3, -np.pi / 2])  # the last stands upright (biped): same scan as a level robot
+    roll = np.array([0.0, 0.0, -0.2, 0.0])
+    quat = np.stack([_quat_xyzw(a, b, c) for a, b, c in zip(yaw, pitch, roll, strict=True)])
+    heading = 2 * np.arctan2(quat[:, 2], quat[:, 3])  # twist about world z
+    np.testing.assert_allclose(heading[[0, 1, 3]], yaw[[0, 1, 3]], atol=1e-5)
+    assert abs(heading[2] - yaw[2]) < 0.1  # small pitch and roll: close to the Euler yaw
     hs = kh.HeightSampler(h, origin, s, num_worlds=n, device=DEVICE, offset=0.1, clip=1.0)
     scan = hs.scan(wp.array(pos, dtype=wp.vec3, device=DEVICE), wp.array(quat, dtype=wp.quat, device=DEVICE)).numpy()
     assert scan.shape == (n, 187)
 
     off = kh.scan_points_xy().astype(np.float64)
     for w in range(n):
-        c, sn = np.cos(yaw[w]), np.sin(yaw[w])
+        c, sn = np.cos(heading[w]), np.sin(heading[w])
         px = pos[w, 0] + c * off[:, 0] - sn * off[:, 1]
         py = pos[w, 1] + sn * off[:, 0] + c * off[:, 1]
         ref = np.clip(pos[w, 2] - sample_height_np(h, origin, s, px, py) - 0.1, -1, 1)

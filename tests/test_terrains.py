@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-
 from warp_biped.terrains import heightfields as hf
 from warp_biped.terrains.curriculum import TerrainCurriculum, commanded_distance
 from warp_biped.terrains.grid import TerrainCfg, TerrainGrid, assign_columns
@@ -178,6 +177,9 @@ def test_single_type_fixed_difficulty():
     grid = TerrainGrid(cfg)
     assert grid.tile_types.shape == (1, 2) and set(grid.col_types) == {"stairs"}
     np.testing.assert_allclose(grid.tile_difficulty, 0.5)
+    for r, c in np.ndindex(grid.tile_types.shape):
+        up = grid.tile_origins[r, c, 2] > 0
+        assert grid.tile_variants[r, c] == ("stairs_up" if up else "stairs_down")
     rows = TerrainGrid(small_cfg(difficulty=0.25))
     np.testing.assert_allclose(rows.row_difficulty, 0.25)
 
