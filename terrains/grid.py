@@ -189,6 +189,13 @@ class TerrainGrid:
 
         return sample_height_np(self.heights, self.origin, self.horizontal_scale, x, y)
 
+    def mesh_arrays(self, closed: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Collision mesh as plain arrays for the simulator: vertices (V, 3) float32 (m, world frame) and faces
+        (F, 3) int32, walls made with the config's ``slope_threshold`` (see ``terrains/mesh.py``)."""
+        from .mesh import heightfield_to_mesh
+
+        return heightfield_to_mesh(self.heights, self.origin, self.horizontal_scale, self.cfg.slope_threshold, closed)
+
     def mesh(self, slope_threshold: float | None = "cfg"):
         """The grid as one ``trimesh.Trimesh`` (cached for the config's threshold); vertices (V, 3) float,
         faces (F, 3) int via ``.vertices`` / ``.faces``."""

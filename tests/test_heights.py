@@ -178,3 +178,20 @@ def test_base_height():
     hs = kh.HeightSampler(h, (0.0, 0.0), 0.1, num_worlds=2, device=DEVICE)
     pos = wp.array(np.array([[0.3, 0.4, 0.7], [5.0, -5.0, 0.2]], dtype=np.float32), dtype=wp.vec3, device=DEVICE)
     np.testing.assert_allclose(hs.base_height(pos).numpy(), [0.45, -0.05], atol=1e-6)
+
+
+def test_sampler_calls_capture_in_a_graph():
+    h = np.random.default_rng(0).uniform(0, 1, (30, 30)).astype(np.float32)
+    hs = kh.HeightSampler(h, (0.0, 0.0), 0.1, num_worlds=3, device=DEVICE)
+    pos = wp.array(np.array([[1, 1, 2], [2, 1, 2], [0.5, 2, 1]], np.float32), dtype=wp.vec3, device=DEVICE)
+    quat = wp.array(np.tile([0, 0, 0.3827, 0.9239], (3, 1)).astype(np.float32), dtype=wp.quat, device=DEVICE)
+    ref = hs.scan(pos, quat).numpy().copy()
+    ref_z = hs.base_height(pos).numpy().copy()
+    hs.scan_out.zero_()
+    hs.base_height_out.zero_()
+    with wp.ScopedCapture(device=DEVICE) as cap:  # no allocation inside, so the calls record as a graph
+        hs.scan(pos, quat)
+        hs.base_height(pos)
+    wp.capture_launch(cap.graph)
+    np.testing.assert_allclose(hs.scan_out.numpy(), ref)
+    np.testing.assert_allclose(hs.base_height_out.numpy(), ref_z)

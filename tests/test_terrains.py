@@ -260,6 +260,10 @@ def test_mesh_closed_watertight_and_obj_round_trip(tmp_path):
     assert m.is_watertight and m.is_winding_consistent and m.volume > 0
     # top sheet keeps the heights, in grid order
     np.testing.assert_allclose(m.vertices[: nx * ny, 2], grid.heights.ravel(), atol=1e-6)
+    v, f = grid.mesh_arrays()
+    assert v.dtype == np.float32 and f.dtype == np.int32
+    np.testing.assert_allclose(v, m.vertices, atol=1e-6)
+    np.testing.assert_array_equal(f, m.faces)
     path = tmp_path / "terrain.obj"
     export(grid, str(path))
     back = trimesh.load(str(path), process=False)
