@@ -37,7 +37,8 @@ def mujoco_c_rollout(mode, seconds, kp=20.0, kd=0.5, armature=None, sign=1.0):
     mujoco.mj_forward(m, d)
     out = []
     for i in range(int(round(seconds / DT))):
-        d.ctrl[:] = np.clip(sign * kp * (target - d.qpos[7:]) - kd * d.qvel[6:], -robot.EFFORT_LIMIT, robot.EFFORT_LIMIT)
+        tau = sign * kp * (target - d.qpos[7:]) - kd * d.qvel[6:]
+        d.ctrl[:] = np.clip(tau, -robot.EFFORT_LIMIT, robot.EFFORT_LIMIT)
         mujoco.mj_step(m, d)
         if (i + 1) % DECIMATION == 0:
             out.append(np.concatenate([d.qpos[:3], d.qpos[[4, 5, 6, 3]], d.qpos[7:]]))
@@ -66,7 +67,9 @@ def simulator_rollout(sim, mode, seconds):
 def errors(a, b):
     """Max over time of |base height diff|, orientation angle diff, max |joint angle diff|."""
     dz = np.abs(a[:, 2] - b[:, 2]).max()
-    dot = np.abs(np.sum(a[:, 3:7] * b[:, 3:7], 1) / np.linalg.norm(a[:, 3:7], axis=1) / np.linalg.norm(b[:, 3:7], axis=1))
+    qa = a[:, 3:7] / np.linalg.norm(a[:, 3:7], axis=1, keepdims=True)
+    qb = b[:, 3:7] / np.linalg.norm(b[:, 3:7], axis=1, keepdims=True)
+    dot = np.abs(np.sum(qa * qb, 1))
     dang = (2 * np.arccos(np.clip(dot, 0, 1))).max()
     dq = np.abs(a[:, 7:] - b[:, 7:]).max()
     return dz, dang, dq

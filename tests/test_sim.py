@@ -26,6 +26,10 @@ def tilt(root_pose):
     return torch.arccos(torch.clamp(1 - 2 * (x * x + y * y), -1, 1))
 
 
+def randn(shape, seed):
+    return torch.randn(shape, generator=torch.Generator().manual_seed(seed))
+
+
 def snapshot(sim):
     return {
         "joint_q": sim.joint_q.clone(),
@@ -81,7 +85,7 @@ def test_contact_forces_carry_the_weight(sim):
 def test_masked_reset_touches_only_masked_worlds(sim):
     n = sim.num_worlds
     # make worlds differ from each other first
-    sim.set_targets(torch.as_tensor(robot.QUAD_JOINT_POS) + 0.3 * torch.randn(n, 12, generator=torch.Generator().manual_seed(1)))
+    sim.set_targets(torch.as_tensor(robot.QUAD_JOINT_POS) + 0.3 * randn((n, 12), 1))
     run(sim, 0.2)
     before = snapshot(sim)
     mask = torch.tensor([i % 3 == 1 for i in range(n)])
@@ -128,7 +132,7 @@ def test_reset_world_follows_fresh_trajectory(sim):
     assert torch.equal(fresh, fresh[:, :1].expand_as(fresh))
     # give the worlds a different history (other poses, contacts, solver warm starts), then reset half of them
     sim.reset(torch.ones(n, dtype=torch.bool), *random_states(n, seed=4))
-    sim.set_targets(torch.as_tensor(robot.QUAD_JOINT_POS) + 0.4 * torch.randn(n, 12, generator=torch.Generator().manual_seed(5)))
+    sim.set_targets(torch.as_tensor(robot.QUAD_JOINT_POS) + 0.4 * randn((n, 12), 5))
     run(sim, 0.3)
     mask = torch.arange(n) % 2 == 0
     sim.set_targets(np.tile(robot.QUAD_JOINT_POS, (n, 1)))
@@ -238,7 +242,7 @@ def test_bad_targets_raise(sim):
 def test_graph_and_eager_agree(sim):
     eager = Simulator(SimCfg(num_worlds=2, device="cpu", pose="quadruped", use_graph=False))
     pose, rv, jp, jv = random_states(2, seed=7)
-    targets = torch.as_tensor(robot.QUAD_JOINT_POS) + 0.2 * torch.randn(2, 12, generator=torch.Generator().manual_seed(8))
+    targets = torch.as_tensor(robot.QUAD_JOINT_POS) + 0.2 * randn((2, 12), 8)
     mask = torch.zeros(sim.num_worlds, dtype=torch.bool)
     mask[:2] = True
     full = lambda x: torch.cat([x, x[:1].repeat(sim.num_worlds - 2, 1)])  # noqa: E731

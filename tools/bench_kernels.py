@@ -1,0 +1,243 @@
+"""Throughput benchmarks: the Simulator (Newton + mujoco_warp) against MuJoCo C, for a list of world counts.
+
+    python tools/bench_kernels.py --device cpu --num_worlds 16 64 256 --out bench.json
+    python tools/bench_kernels.py --quick                   # about a minute on a 2-core CPU
+    python tools/bench_kernels.py --device cuda --num_worlds 1024 4096 16384 --bench sim
+
+One function per benchmark, registered by name in BENCHMARKS (add the env / terrain steps there); each takes
+(num_worlds, opts) and returns a dict with at least physics_steps_per_s and env_steps_per_s. Timings are
+wall-clock after a warm-up (graph capture and compilation excluded), with wp.synchronize() before every clock read;
+--seconds is split into --repeat windows and the best window is reported (the median is in the JSON).
+
+MuJoCo C baseline (`mujoco_c`): `mujoco.rollout.Rollout(nthread=--mj_threads)` over N independent rollouts of
+scene.xml. Rollouts are open-loop, so the explicit PD of the Simulator cannot be computed in Python between
+steps; instead the model is rebuilt in memory (mujoco.MjSpec) with each motor replaced by a position actuator
+with kp=20, kv=0.5 and forcerange = the motor's effort limit, and the PD targets are the (constant) controls.
+This is the same PD law (MuJoCo's implicitfast treats the kv term implicitly, a negligible cost difference).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+DECIMATION = 4  # one env step = 4 physics steps of 0.005 s (policy at 50 Hz)
+
+BENCHMARKS: dict[str, Callable[[int, argparse.Namespace], dict]] = {}
+
+
+def register(name: str):
+    def deco(fn):
+        BENCHMARKS[name] = fn
+        return fn
+
+    return deco
+
+
+def _timed(step: Callable[[], None], sync: Callable[[], None], min_seconds: float, batch: int) -> tuple[int, float]:
+    """Calls step() in batches until min_seconds have passed; returns (calls, seconds)."""
+    sync()
+    calls, t0 = 0, time.perf_counter()
+    while True:
+        for _ in range(batch):
+            step()
+        calls += batch
+        sync()
+        el = time.perf_counter() - t0
+        if el >= min_seconds:
+            return calls, el
+
+
+def _best_of(rates: list[float]) -> dict:
+    # shared machines are noisy: report the best window (least disturbed) and the median
+    return {"best": max(rates), "median": float(np.median(rates)), "windows": rates}
+
+
+@register("sim")
+def bench_sim(n: int, opts: argparse.Namespace) -> dict:
+    """Simulator.step() (decimation x (PD kernel + SolverMuJoCo step), one captured graph) on a plane."""
+    import warp as wp
+
+    from warp_biped.sim import SimCfg, Simulator
+
+    t0 = time.perf_counter()
+    sim = Simulator(SimCfg(num_worlds=n, device=opts.device, pose=opts.pose, decimation=DECIMATION,
+                           use_graph=not opts.no_graph))
+    for _ in range(opts.warmup):  # the first step captures the graph (and compiles on a cold cache)
+        sim.step()
+    wp.synchronize()
+    build = time.perf_counter() - t0
+    rates = []
+    for _ in range(opts.repeat):
+        calls, el = _timed(sim.step, wp.synchronize, opts.seconds / opts.repeat, batch=10)
+        rates.append(calls * n / el)
+    z = float(sim.root_pose[:, 2].mean())  # sanity: the robots are still standing
+    env = _best_of(rates)
+    return {
+        "env_steps_per_s": env["best"],
+        "physics_steps_per_s": env["best"] * DECIMATION,
+        "env_steps_per_s_windows": env,
+        "build_and_warmup_s": build,
+        "base_height_end": z,
+        "device": str(sim.device),
+    }
+
+
+def pd_position_model(kp: float = 20.0, kv: float = 0.5):
+    """scene.xml with every motor turned into a position actuator (kp, kv, forcerange = effort limit)."""
+    import mujoco
+
+    from warp_biped.paths import A1_SCENE_XML
+
+    spec = mujoco.MjSpec.from_file(str(A1_SCENE_XML))
+    for act in spec.actuators:
+        effort = float(act.ctrlrange[1])  # the motors' ctrlrange is the effort limit
+        act.set_to_position(kp=kp, kv=kv)
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = [-effort, effort]
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE  # controls are now joint angles
+    return spec.compile()
+
+
+@register("mujoco_c")
+def bench_mujoco_c(n: int, opts: argparse.Namespace) -> dict:
+    """mujoco.rollout of N worlds with --mj_threads threads, PD as position actuators (see module docstring)."""
+    import mujoco
+    from mujoco import rollout
+
+    from warp_biped import robot
+
+    model = pd_position_model()
+    data = [mujoco.MjData(model) for _ in range(opts.mj_threads)]
+    d = data[0]
+    pose = robot.default_root_pose(opts.pose).astype(np.float64)
+    target = robot.default_joint_pos(opts.pose).astype(np.float64)
+    d.qpos[:3], d.qpos[3:7], d.qpos[7:] = pose[:3], pose[[6, 3, 4, 5]], target  # MuJoCo quaternions are wxyz
+    mujoco.mj_forward(model, d)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.zeros(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, d, state0, spec)
+    state0 = np.tile(state0, (n, 1))
+    control = np.tile(target, (n, 1, 1))  # constant PD targets, tiled over steps by rollout
+    with rollout.Rollout(nthread=opts.mj_threads) as r:
+        # calibrate nstep so one timed rollout lasts about opts.seconds (rollouts start from the standing state)
+        nstep = 20
+        t0 = time.perf_counter()
+        r.rollout(model, data, state0, control, nstep=nstep)
+        rate = n * nstep / (time.perf_counter() - t0)
+        nstep = max(DECIMATION, int(rate * opts.seconds / opts.repeat / n) // DECIMATION * DECIMATION)
+        rates = []
+        for _ in range(opts.repeat):
+            t0 = time.perf_counter()
+            states, _ = r.rollout(model, data, state0, control, nstep=nstep)
+            rates.append(n * nstep / (time.perf_counter() - t0))
+    z = float(states[:, -1, 1 + 2].mean())  # state = [time, qpos, ...]
+    phys = _best_of(rates)
+    return {
+        "env_steps_per_s": phys["best"] / DECIMATION,
+        "physics_steps_per_s": phys["best"],
+        "physics_steps_per_s_windows": phys,
+        "timed_physics_steps_per_rollout": nstep,
+        "threads": opts.mj_threads,
+        "base_height_end": z,
+    }
+
+
+def run(opts: argparse.Namespace) -> dict:
+    results: dict[str, dict[int, dict]] = {name: {} for name in opts.bench}
+    for n in opts.num_worlds:
+        for name in opts.bench:
+            r = BENCHMARKS[name](n, opts)
+            results[name][n] = r
+            print(f"  {name:>10s}  N={n:<6d} {r['physics_steps_per_s']:>12,.0f} physics steps/s  "
+                  f"{r['env_steps_per_s']:>12,.0f} env-steps/s  (z_end {r['base_height_end']:.3f} m)", flush=True)
+    return results
+
+
+def table(results: dict, baseline: str = "mujoco_c") -> str:
+    names = list(results)
+    ns = sorted({n for r in results.values() for n in r})
+    head = ["N"] + [f"{b} phys/s" for b in names] + [f"{b} env/s" for b in names]
+    others = [b for b in names if b != baseline]
+    if baseline in results:
+        head += [f"{b}/{baseline}" for b in others]
+    rows = []
+    for n in ns:
+        row = [str(n)]
+        row += [f"{results[b][n]['physics_steps_per_s']:,.0f}" if n in results[b] else "-" for b in names]
+        row += [f"{results[b][n]['env_steps_per_s']:,.0f}" if n in results[b] else "-" for b in names]
+        if baseline in results:
+            for b in others:
+                ok = n in results[b] and n in results[baseline]
+                row.append(f"{results[b][n]['physics_steps_per_s'] / results[baseline][n]['physics_steps_per_s']:.2f}x"
+                           if ok else "-")
+        rows.append(row)
+    w = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
+    line = lambda r: "| " + " | ".join(c.rjust(w[i]) for i, c in enumerate(r)) + " |"  # noqa: E731
+    return "\n".join([line(head), "|" + "|".join("-" * (x + 2) for x in w) + "|"] + [line(r) for r in rows])
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--device", default="cpu", help="Warp device for the Simulator: cpu, cuda, cuda:<i>")
+    p.add_argument("--num_worlds", type=int, nargs="+", default=None, help="world counts (default 64 256 1024)")
+    p.add_argument("--bench", nargs="+", default=None, choices=sorted(BENCHMARKS), help="default: all")
+    p.add_argument("--seconds", type=float, default=None, help="timed wall-clock per measurement (default 3)")
+    p.add_argument("--warmup", type=int, default=3, help="untimed env steps before timing")
+    p.add_argument("--repeat", type=int, default=3, help="timed windows per measurement (best is reported)")
+    p.add_argument("--mj_threads", type=int, default=2, help="MuJoCo C rollout threads")
+    p.add_argument("--pose", default="quadruped", choices=["quadruped", "biped"],
+                   help="initial pose (quadruped: stands still under Kp 20; the biped falls, adding contacts)")
+    p.add_argument("--no_graph", action="store_true", help="step the Simulator eagerly (no graph capture)")
+    p.add_argument("--quick", action="store_true", help="N = 16 64 (~30 s warm)")
+    p.add_argument("--out", default=None, help="write results as JSON here")
+    opts = p.parse_args(argv)
+    if opts.num_worlds is None:
+        opts.num_worlds = [16, 64] if opts.quick else [64, 256, 1024]
+    if opts.seconds is None:
+        opts.seconds = 3.0
+    opts.bench = opts.bench or list(BENCHMARKS)
+    if any(n <= 0 for n in opts.num_worlds):
+        p.error("--num_worlds must be positive")
+    if opts.repeat <= 0 or opts.seconds <= 0:
+        p.error("--repeat and --seconds must be positive")
+    return opts
+
+
+def main(argv=None) -> dict:
+    opts = parse_args(argv)
+    import torch
+    import warp as wp
+
+    wp.config.quiet = True
+    torch.set_num_threads(1)  # keep torch's pool off the cores Warp and MuJoCo use
+    print(f"bench: {opts.bench} on {opts.device}, N = {opts.num_worlds}, {opts.seconds} s each, "
+          f"MuJoCo C with {opts.mj_threads} threads, pose {opts.pose}", flush=True)
+    results = run(opts)
+    print()
+    print(table(results))
+    if opts.out:
+        import mujoco
+
+        payload = {
+            "config": {k: v for k, v in vars(opts).items() if k != "out"},
+            "host": {"platform": platform.platform(), "cpu_count": os.cpu_count(), "python": sys.version.split()[0],
+                     "warp": wp.__version__, "mujoco": mujoco.__version__},
+            "decimation": DECIMATION,
+            "results": {b: {str(n): r for n, r in res.items()} for b, res in results.items()},
+        }
+        with open(opts.out, "w") as f:
+            json.dump(payload, f, indent=2)
+        print(f"wrote {opts.out}")
+    return results
+
+
+if __name__ == "__main__":
+    main()
