@@ -102,3 +102,22 @@ def write_states(
     for j in range(NUM_JOINTS):
         joint_q[w, ROOT_COORDS + j] = joint_pos[w, j]
         joint_qd[w, ROOT_DOFS + j] = joint_vel[w, j]
+
+
+@wp.kernel
+def actions_to_targets(
+    actions: wp.array2d[float],
+    default_q: wp.array[float],
+    scale: float,
+    clip: float,
+    lower: wp.array[float],
+    upper: wp.array[float],
+    clipped: wp.array2d[float],
+    target: wp.array2d[float],
+):
+    """target = q_default + scale * clip(a); targets beyond the joint range are clamped to it (the PD would
+    only push into the limit)."""
+    w, j = wp.tid()
+    a = wp.clamp(actions[w, j], -clip, clip)
+    clipped[w, j] = a
+    target[w, j] = wp.clamp(default_q[j] + scale * a, lower[j], upper[j])

@@ -46,7 +46,7 @@ class SimCfg:
     njmax: int = 96  #: constraint rows per world (pyramidal contacts take 4 rows each, limits 1)
     nconmax: int = 32  #: contacts per world
     solver_iterations: int = 20
-    ls_iterations: int = 10
+    ls_iterations: int = 20
     use_graph: bool = True  #: capture the substep loop as a graph (CUDA and CPU)
     ground_friction: float = 1.0  #: default friction of the robot's geoms (they carry priority, see a1.xml)
     terrain_mesh: tuple | None = field(default=None, repr=False)  #: (vertices (V,3), faces (F,3)) or None: plane
@@ -154,6 +154,10 @@ class Simulator:
                 ls_iterations=cfg.ls_iterations,
                 use_mujoco_contacts=cfg.terrain_mesh is None,
             )
+            # falls and piles of contacts hit the line-search limit; that is not an error worth a line per step
+            import mujoco_warp as mjw
+
+            self.solver.mjw_model.opt.warn_overflow &= ~int(mjw.OverflowType.LS_ITERATIONS)
             self.state_0, self.state_1 = model.state(), model.state()
             self.control = model.control()
             newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
@@ -321,9 +325,18 @@ class Simulator:
             else:
                 dst.copy_(self._as_tensor(value, shape, name))
         wp.to_torch(self._reset_mask).copy_(m)
+        self.apply_reset()
+
+    def reset_buffers(self):
+        """The device arrays `apply_reset` reads: (mask, root_pose, root_vel, joint_pos, joint_vel). Kernels may
+        write them directly (no host round trip), then call `apply_reset()`."""
+        return self._reset_mask, self._reset_root_pose, self._reset_root_vel, self._reset_joint_pos, self._reset_joint_vel
+
+    def apply_reset(self) -> None:
+        """Writes the reset buffers into the masked worlds (see `reset_buffers`)."""
         wp.launch(
             actuation.write_states,
-            dim=n,
+            dim=self.num_worlds,
             inputs=[
                 self._reset_mask, self._reset_root_pose, self._reset_root_vel, self._reset_joint_pos,
                 self._reset_joint_vel, self.model.body_com, self.bodies_per_world,

@@ -1,0 +1,260 @@
+"""Per-world sampling at reset: domain randomization (the paper's Table I), commands, initial states, kicks, pushes.
+
+Each kernel is one thread per world and acts only where `mask[w]` is set, so resetting some worlds leaves the
+others untouched. Random numbers come from Warp's counter-based RNG, seeded per (seed, step, world, purpose),
+so runs are reproducible.
+
+Restitution: SolverMuJoCo ignores it. Here it sets the damping ratio of the robot's contacts (MuJoCo solref
+(timeconst, dampratio)): a contact behaves as a damped spring, and a spring-damper with damping ratio z returns
+e = exp(-pi z / sqrt(1 - z^2)) of the impact speed, so z = -ln(e) / sqrt(pi^2 + ln(e)^2): e = 0 -> z = 1
+(critically damped, no bounce), e -> 1 -> z -> 0 (undamped, full bounce).
+"""
+
+import warp as wp
+
+NUM_JOINTS = 12
+NUM_BODIES = 17
+CONTACT_TIMECONST = 0.02  # MuJoCo's default solref time constant [s]
+
+# RNG purposes (distinct streams)
+_RNG_PROPS = 1
+_RNG_STATE = 2
+_RNG_CMD = 3
+_RNG_KICK = 4
+
+
+@wp.func
+def restitution_to_dampratio(e: float) -> float:
+    e = wp.clamp(e, 1.0e-4, 0.9999)
+    le = wp.log(e)
+    return -le / wp.sqrt(wp.pi * wp.pi + le * le)
+
+
+@wp.kernel
+def sample_properties(
+    mask: wp.array[wp.bool],
+    seed: int,
+    step: wp.array[int],
+    enabled: int,
+    ranges: wp.array[float],  # mass lo,hi, payload lo,hi, payload_offset, friction lo,hi, rest lo,hi, kp lo,hi, kd lo,hi
+    nominal_mass: wp.array[float],  # (17,)
+    nominal_com: wp.array[wp.vec3],  # (17,)
+    nominal_inertia: wp.array[wp.mat33],  # (17,)
+    kp: float,
+    kd: float,
+    shapes_per_world: int,
+    friction: wp.array[float],
+    restitution: wp.array[float],
+    payload: wp.array[float],
+    payload_offset: wp.array[wp.vec3],
+    mass_factors: wp.array2d[float],
+    gain_factors: wp.array2d[float],
+    body_mass: wp.array[float],
+    body_inv_mass: wp.array[float],
+    body_com: wp.array[wp.vec3],
+    body_inertia: wp.array[wp.mat33],
+    body_inv_inertia: wp.array[wp.mat33],
+    shape_mu: wp.array[float],
+    shape_solref: wp.array[wp.vec2],
+    joint_kp: wp.array2d[float],
+    joint_kd: wp.array2d[float],
+):
+    w = wp.tid()
+    if not mask[w]:
+        return
+    rng = wp.rand_init(seed, (step[0] * mask.shape[0] + w) * 8 + _RNG_PROPS)
+    mu = float(1.0)
+    e = float(0.0)
+    pm = float(0.0)
+    po = wp.vec3(0.0, 0.0, 0.0)
+    fkp = float(1.0)
+    fkd = float(1.0)
+    if enabled != 0:
+        mu = wp.randf(rng, ranges[5], ranges[6])
+        e = wp.randf(rng, ranges[7], ranges[8])
+        pm = wp.randf(rng, ranges[2], ranges[3])
+        r = ranges[4]
+        po = wp.vec3(wp.randf(rng, -r, r), wp.randf(rng, -r, r), wp.randf(rng, -r, r))
+        fkp = wp.randf(rng, ranges[9], ranges[10])
+        fkd = wp.randf(rng, ranges[11], ranges[12])
+    friction[w] = mu
+    restitution[w] = e
+    payload[w] = pm
+    payload_offset[w] = po
+    gain_factors[w, 0] = fkp
+    gain_factors[w, 1] = fkd
+    for j in range(NUM_JOINTS):
+        joint_kp[w, j] = kp * fkp
+        joint_kd[w, j] = kd * fkd
+    for b in range(NUM_BODIES):
+        f = float(1.0)
+        if enabled != 0:
+            f = wp.randf(rng, ranges[0], ranges[1])
+        mass_factors[w, b] = f
+        i = w * NUM_BODIES + b
+        m = nominal_mass[b] * f
+        c = nominal_com[b]
+        inertia = nominal_inertia[b] * f
+        if b == 0 and pm > 0.0:
+            # a point payload on the trunk: new COM and the parallel-axis terms about it
+            mt = m + pm
+            cn = (c * m + po * pm) / mt
+            d1 = c - cn
+            d2 = po - cn
+            eye = wp.identity(n=3, dtype=float)
+            inertia = (
+                inertia
+                + m * (wp.dot(d1, d1) * eye - wp.outer(d1, d1))
+                + pm * (wp.dot(d2, d2) * eye - wp.outer(d2, d2))
+            )
+            m = mt
+            c = cn
+        body_mass[i] = m
+        body_inv_mass[i] = 1.0 / m
+        body_com[i] = c
+        body_inertia[i] = inertia
+        body_inv_inertia[i] = wp.inverse(inertia)
+    z = restitution_to_dampratio(e)
+    for s in range(shapes_per_world):
+        shape_mu[w * shapes_per_world + s] = mu
+        shape_solref[w * shapes_per_world + s] = wp.vec2(CONTACT_TIMECONST, z)
+
+
+@wp.kernel
+def sample_commands(
+    mask: wp.array[wp.bool],
+    episode_length: wp.array[int],
+    resample_steps: int,
+    seed: int,
+    step: wp.array[int],
+    ranges: wp.array[float],  # vx lo,hi, vy lo,hi, yaw lo,hi, zero_below
+    fixed: int,
+    fixed_cmd: wp.vec3,
+    commands: wp.array2d[float],
+):
+    """New commands for worlds that reset (mask) or whose resampling time came."""
+    w = wp.tid()
+    if not (mask[w] or (episode_length[w] > 0 and episode_length[w] % resample_steps == 0)):
+        return
+    if fixed != 0:
+        commands[w, 0] = fixed_cmd[0]
+        commands[w, 1] = fixed_cmd[1]
+        commands[w, 2] = fixed_cmd[2]
+        return
+    rng = wp.rand_init(seed, (step[0] * mask.shape[0] + w) * 8 + _RNG_CMD)
+    vx = wp.randf(rng, ranges[0], ranges[1])
+    vy = wp.randf(rng, ranges[2], ranges[3])
+    yaw = wp.randf(rng, ranges[4], ranges[5])
+    if wp.sqrt(vx * vx + vy * vy) < ranges[6]:
+        vx = 0.0
+        vy = 0.0
+    commands[w, 0] = vx
+    commands[w, 1] = vy
+    commands[w, 2] = yaw
+
+
+@wp.kernel
+def sample_initial_states(
+    mask: wp.array[wp.bool],
+    seed: int,
+    step: wp.array[int],
+    origins: wp.array[wp.vec3],
+    default_root: wp.array[float],  # (7,) pose on flat ground at z = 0
+    default_q: wp.array[float],
+    joint_noise: float,
+    vel_noise: float,
+    random_yaw: int,
+    lower: wp.array[float],
+    upper: wp.array[float],
+    # reference-state initialisation from clips (num_frames may be 0)
+    rsi_share: float,
+    clip_root: wp.array2d[float],  # (F, 7) trunk pose, clip frame (x, y relative to the clip start)
+    clip_vel: wp.array2d[float],  # (F, 6) world
+    clip_q: wp.array2d[float],  # (F, 12)
+    clip_qd: wp.array2d[float],  # (F, 12)
+    root_pose: wp.array2d[float],
+    root_vel: wp.array2d[float],
+    joint_pos: wp.array2d[float],
+    joint_vel: wp.array2d[float],
+):
+    w = wp.tid()
+    if not mask[w]:
+        return
+    rng = wp.rand_init(seed, (step[0] * mask.shape[0] + w) * 8 + _RNG_STATE)
+    yaw = float(0.0)
+    if random_yaw != 0:
+        yaw = wp.randf(rng, -wp.pi, wp.pi)
+    qyaw = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
+    o = origins[w]
+    nf = clip_root.shape[0]
+    if nf > 0 and wp.randf(rng) < rsi_share:
+        f = wp.min(int(wp.randf(rng) * float(nf)), nf - 1)
+        # the clip's heading is +x; turn it by the sampled yaw about the frame's own start position
+        p = wp.vec3(clip_root[f, 0], clip_root[f, 1], clip_root[f, 2])
+        p = wp.quat_rotate(qyaw, wp.vec3(0.0, 0.0, p[2])) + o
+        q = wp.mul(qyaw, wp.quat(clip_root[f, 3], clip_root[f, 4], clip_root[f, 5], clip_root[f, 6]))
+        v = wp.quat_rotate(qyaw, wp.vec3(clip_vel[f, 0], clip_vel[f, 1], clip_vel[f, 2]))
+        om = wp.quat_rotate(qyaw, wp.vec3(clip_vel[f, 3], clip_vel[f, 4], clip_vel[f, 5]))
+        for k in range(3):
+            root_pose[w, k] = p[k]
+            root_vel[w, k] = v[k]
+            root_vel[w, 3 + k] = om[k]
+        for k in range(4):
+            root_pose[w, 3 + k] = q[k]
+        for j in range(NUM_JOINTS):
+            joint_pos[w, j] = clip_q[f, j]
+            joint_vel[w, j] = clip_qd[f, j]
+        return
+    q0 = wp.quat(default_root[3], default_root[4], default_root[5], default_root[6])
+    q = wp.mul(qyaw, q0)
+    root_pose[w, 0] = o[0]
+    root_pose[w, 1] = o[1]
+    root_pose[w, 2] = o[2] + default_root[2] + 0.01  # start 1 cm up so feet never begin inside the ground
+    for k in range(4):
+        root_pose[w, 3 + k] = q[k]
+    for k in range(6):
+        root_vel[w, k] = wp.randf(rng, -vel_noise, vel_noise)
+    for j in range(NUM_JOINTS):
+        joint_pos[w, j] = wp.clamp(default_q[j] + wp.randf(rng, -joint_noise, joint_noise), lower[j], upper[j])
+        joint_vel[w, j] = 0.0
+
+
+@wp.kernel
+def kicks_and_pushes(
+    seed: int,
+    step: wp.array[int],
+    episode_length: wp.array[int],
+    kick_enabled: int,
+    kick_interval: wp.vec2,  # policy steps, lo/hi
+    kick_vel: float,
+    next_kick: wp.array[int],
+    push_force: wp.array[wp.vec3],
+    push_point: wp.array[wp.vec3],  # trunk frame
+    push_steps_left: wp.array[int],
+    joint_q: wp.array2d[float],
+    joint_qd: wp.array2d[float],
+    ext_wrench: wp.array2d[float],
+    ext_point: wp.array[wp.vec3],
+):
+    """Random base-velocity kicks (training) and scheduled force pushes (evaluation API), before physics.
+    A push applies force F at point r of the trunk as the COM wrench (F, (R r - R c) x F); here r is measured
+    from the trunk origin and the small COM offset is neglected in the torque."""
+    w = wp.tid()
+    if kick_enabled != 0 and episode_length[w] >= next_kick[w]:
+        rng = wp.rand_init(seed, (step[0] * next_kick.shape[0] + w) * 8 + _RNG_KICK)
+        joint_qd[w, 0] = joint_qd[w, 0] + wp.randf(rng, -kick_vel, kick_vel)
+        joint_qd[w, 1] = joint_qd[w, 1] + wp.randf(rng, -kick_vel, kick_vel)
+        next_kick[w] = episode_length[w] + int(wp.randf(rng, kick_interval[0], kick_interval[1]))
+    if push_steps_left[w] > 0:
+        f = push_force[w]
+        rot = wp.quat(joint_q[w, 3], joint_q[w, 4], joint_q[w, 5], joint_q[w, 6])
+        tq = wp.cross(wp.quat_rotate(rot, push_point[w]), f)
+        for k in range(3):
+            ext_wrench[w, k] = f[k]
+            ext_wrench[w, 3 + k] = tq[k]
+        ext_point[w] = push_point[w]
+        push_steps_left[w] = push_steps_left[w] - 1
+    else:
+        for k in range(6):
+            ext_wrench[w, k] = 0.0
+        ext_point[w] = wp.vec3(0.0, 0.0, 0.0)

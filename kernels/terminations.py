@@ -1,0 +1,42 @@
+"""Termination kernel: forbidden contacts, base too low or tilted, timeout (flagged as a time-out, not a failure)."""
+
+import warp as wp
+
+NUM_BODIES = 17
+
+
+@wp.kernel
+def terminations(
+    contact_forces: wp.array[wp.vec3],
+    base_height: wp.array[float],
+    gravity_b: wp.array[wp.vec3],
+    episode_length: wp.array[int],
+    max_episode_length: int,
+    contact_threshold: float,
+    min_base_height: float,
+    max_tilt: float,
+    terminated: wp.array[int],
+    time_out: wp.array[int],
+    done: wp.array[wp.bool],
+):
+    """Only the rear feet may touch the ground: a contact of the trunk, a hip, thigh or calf (any leg) or a front
+    foot ends the episode. Tilt = angle between the trunk's head axis and world up (gravity in the biped frame
+    is (0, 0, -1) when upright)."""
+    w = wp.tid()
+    bad = int(0)
+    base = w * NUM_BODIES
+    for b in range(12):  # trunk, FR hip..foot, FL hip..foot, RR hip..calf (0..11 except the RR foot at 12)
+        if wp.length(contact_forces[base + b]) > contact_threshold:
+            bad = 1
+    for b in range(13, 16):  # RL hip, thigh, calf
+        if wp.length(contact_forces[base + b]) > contact_threshold:
+            bad = 1
+    if base_height[w] < min_base_height:
+        bad = 1
+    cos_tilt = wp.clamp(-gravity_b[w][2], -1.0, 1.0)
+    if wp.acos(cos_tilt) > max_tilt:
+        bad = 1
+    to = wp.where(episode_length[w] >= max_episode_length, 1, 0)
+    terminated[w] = bad
+    time_out[w] = wp.where(bad == 1, 0, to)
+    done[w] = bad == 1 or to == 1

@@ -1,0 +1,253 @@
+"""Environment configuration: one dataclass tree, saved as YAML beside every run.
+
+Every reward scale, range and switch the env uses lives here under its own name; nothing is inherited silently.
+`EnvCfg.to_yaml(path)` / `EnvCfg.from_yaml(path)` round-trip; unknown keys and wrong types are errors that name
+the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+
+@dataclass
+class CommandsCfg:
+    lin_vel_x: tuple[float, float] = (0.0, 2.0)  #: forward speed range [m/s]
+    lin_vel_y: tuple[float, float] = (-0.3, 0.3)  #: lateral speed range [m/s]
+    ang_vel_yaw: tuple[float, float] = (-0.5, 0.5)  #: yaw rate range [rad/s]
+    resampling_time: float = 10.0  #: seconds between command resamples
+    #: If set, every env gets this (v_x, v_y, yaw rate) and never resamples (evaluation).
+    fixed: tuple[float, float, float] | None = None
+    zero_below: float = 0.1  #: planar commands with |v| below this are set to 0 (standing is a command too)
+
+
+@dataclass
+class RewardsCfg:
+    """Scales per second: the env multiplies each by the policy dt (0.02 s), so returns do not depend on dt.
+    Task: w_v exp(-|v*_xy - v_xy|) + w_w exp(-|w*_z - w_z|) (the paper's form); the rest is regularization."""
+
+    tracking_lin_vel: float = 1.5  #: w_v
+    tracking_ang_vel: float = 0.5  #: w_omega
+    upright: float = 1.0  #: exp(-5 |g_xy|^2) of gravity in the biped frame: the trunk stands (head up)
+    base_height: float = -20.0  #: (h - base_height_target)^2
+    lin_vel_z: float = -1.0  #: v_z^2
+    ang_vel_xy: float = -0.05  #: |w_xy|^2
+    torques: float = -2e-4  #: sum tau^2
+    dof_acc: float = -2.5e-7  #: sum ((dq - dq_prev) / dt)^2
+    action_rate: float = -0.01  #: sum (a - a_prev)^2
+    joint_limits: float = -10.0  #: excursion beyond the soft limits [rad]
+    collision: float = -1.0  #: number of thighs/calves/hips in contact
+    feet_air_time: float = 1.0  #: sum over rear feet of (air time - 0.3 s) at touchdown, when commanded to move
+    arm_pose: float = -0.5  #: sum over the front legs of (q - q_default)^2: arms held still
+    termination: float = -5.0  #: on a non-timeout termination
+    base_height_target: float = 0.47  #: trunk-origin height above the terrain [m]
+    soft_joint_limit: float = 0.9  #: fraction of the joint range inside which joint_limits is zero
+    air_time_target: float = 0.3  #: [s]
+    only_positive_rewards: bool = False  #: clip the total at 0 (legged_gym's option)
+
+
+@dataclass
+class RandomizationCfg:
+    """The paper's Table I, sampled per world at each reset."""
+
+    enabled: bool = True
+    link_mass: tuple[float, float] = (0.8, 1.2)  #: factor on every link mass
+    payload: tuple[float, float] = (0.0, 3.0)  #: point mass on the trunk [kg]
+    payload_offset: float = 0.1  #: payload position U(-r, r) per axis in the trunk frame [m]
+    friction: tuple[float, float] = (0.05, 2.75)
+    restitution: tuple[float, float] = (0.0, 1.0)  #: mapped to contact damping (SolverMuJoCo ignores restitution)
+    kp_factor: tuple[float, float] = (0.8, 1.2)  #: times EnvCfg.kp
+    kd_factor: tuple[float, float] = (0.8, 1.2)  #: times EnvCfg.kd
+    push_interval: tuple[float, float] = (8.0, 15.0)  #: seconds between random base-velocity kicks
+    push_vel_xy: float = 0.5  #: kick U(-v, v) added to the base xy velocity [m/s]
+    #: policy steps between hand-overs of randomized masses/inertia to MuJoCo (an all-world constant update)
+    inertia_update_interval: int = 25
+
+
+@dataclass
+class NoiseCfg:
+    """Uniform observation noise on the `policy` group (and so on `history`), in the observation's own units
+    before scaling; `enabled=False` for evaluation."""
+
+    enabled: bool = True
+    lin_vel: float = 0.1
+    ang_vel: float = 0.2
+    gravity: float = 0.05
+    joint_pos: float = 0.01
+    joint_vel: float = 1.5
+    height_scan: float = 0.05
+
+
+@dataclass
+class ObsScalesCfg:
+    lin_vel: float = 2.0
+    ang_vel: float = 0.25
+    joint_pos: float = 1.0
+    joint_vel: float = 0.05
+    height_scan: float = 1.0
+    clip: float = 100.0
+
+
+@dataclass
+class InitCfg:
+    joint_pos_noise: float = 0.1  #: U(-r, r) added to the biped pose [rad]
+    base_vel_noise: float = 0.2  #: U(-r, r) on every root velocity component [m/s, rad/s]
+    random_yaw: bool = True
+    #: share of resets that start from a random frame of the reference clips (reference-state initialisation)
+    reference_state_init: float = 0.0
+
+
+@dataclass
+class TerminationCfg:
+    min_base_height: float = 0.25  #: trunk origin above terrain [m]
+    max_tilt: float = 1.0  #: angle between the trunk's head axis and world up [rad]
+    contact_force: float = 1.0  #: a body "touches" above this force [N]
+
+
+@dataclass
+class EnvCfg:
+    num_envs: int = 64
+    device: str = "cpu"
+    seed: int = 0
+    episode_length_s: float = 20.0
+    sim_dt: float = 0.005
+    decimation: int = 4
+    action_scale: float = 0.25  #: target = q_default + action_scale * a
+    clip_actions: float = 100.0
+    kp: float = 20.0  #: the paper's Kp; the authors' code used 80 (set kp=80, kd=1.0 for that preset)
+    kd: float = 0.5
+    #: "plane", or a terrain name ("rough" = the curriculum grid of all types, or one type at `terrain_difficulty`)
+    terrain: str = "plane"
+    terrain_difficulty: float = 0.5
+    terrain_curriculum: bool = True
+    terrain_rows: int = 10
+    terrain_cols: int = 12
+    terrain_tile_size: float = 8.0
+    height_scan_offset: float = 0.5  #: scan = base_z - h - offset, so a standing robot sees about 0
+    njmax: int = 96
+    nconmax: int = 32
+    commands: CommandsCfg = field(default_factory=CommandsCfg)
+    rewards: RewardsCfg = field(default_factory=RewardsCfg)
+    randomization: RandomizationCfg = field(default_factory=RandomizationCfg)
+    noise: NoiseCfg = field(default_factory=NoiseCfg)
+    obs_scales: ObsScalesCfg = field(default_factory=ObsScalesCfg)
+    init: InitCfg = field(default_factory=InitCfg)
+    termination: TerminationCfg = field(default_factory=TerminationCfg)
+    motion_files: tuple[str, ...] = ()  #: clips for reference-state initialisation (default: shipped clips)
+
+    @property
+    def step_dt(self) -> float:
+        return self.sim_dt * self.decimation
+
+    @property
+    def max_episode_length(self) -> int:
+        return int(math.ceil(self.episode_length_s / self.step_dt))
+
+    def validate(self) -> None:
+        if not isinstance(self.num_envs, int) or isinstance(self.num_envs, bool) or self.num_envs <= 0:
+            raise ValueError(f"EnvCfg.num_envs must be a positive integer, got {self.num_envs!r}")
+        for name in ("episode_length_s", "sim_dt", "action_scale", "kp", "terrain_tile_size"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"EnvCfg.{name} must be a positive number, got {v!r}")
+        if not isinstance(self.decimation, int) or self.decimation <= 0:
+            raise ValueError(f"EnvCfg.decimation must be a positive integer, got {self.decimation!r}")
+        if not 0.0 <= self.terrain_difficulty <= 1.0:
+            raise ValueError(f"EnvCfg.terrain_difficulty must be in [0, 1], got {self.terrain_difficulty!r}")
+        for cfg_name, sub in (("commands", self.commands), ("randomization", self.randomization)):
+            for f in dataclasses.fields(sub):
+                v = getattr(sub, f.name)
+                if isinstance(v, tuple) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v):
+                    if v[0] > v[1]:
+                        raise ValueError(f"EnvCfg.{cfg_name}.{f.name} range must be (low, high), got {v!r}")
+        if self.commands.resampling_time <= 0:
+            raise ValueError(f"EnvCfg.commands.resampling_time must be > 0, got {self.commands.resampling_time!r}")
+        if not 0.0 <= self.init.reference_state_init <= 1.0:
+            raise ValueError(f"EnvCfg.init.reference_state_init must be in [0, 1], got {self.init.reference_state_init}")
+
+    # ------------------------------------------------------------------ YAML
+    def to_dict(self) -> dict:
+        return _to_plain(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> EnvCfg:
+        cfg = _from_plain(cls, d, "EnvCfg")
+        cfg.validate()
+        return cfg
+
+    def to_yaml(self, path: str | Path) -> None:
+        Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> EnvCfg:
+        data = yaml.safe_load(Path(path).read_text())
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: expected a mapping of EnvCfg fields, got {type(data).__name__}")
+        return cls.from_dict(data)
+
+
+def _to_plain(obj):
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (tuple, list)):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+def _from_plain(cls, data: dict, where: str):
+    """Builds dataclass `cls` from plain data, checking names and types; errors name the field path."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}; known: {sorted(names)}")
+    kwargs = {}
+    for name, value in data.items():
+        kwargs[name] = _coerce(hints[name], value, f"{where}.{name}")
+    return cls(**kwargs)
+
+
+def _coerce(tp, value, where):
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if dataclasses.is_dataclass(tp):
+        return _from_plain(tp, value, where)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(inner[0], value, where)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{where}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, where) for v in value)
+        if len(value) != len(args):
+            raise ValueError(f"{where}: expected {len(args)} values, got {value!r}")
+        return tuple(_coerce(a, v, where) for a, v in zip(args, value))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where}: expected a string, got {value!r}")
+        return value
+    return value

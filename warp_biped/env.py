@@ -1,0 +1,506 @@
+"""BipedEnv: the A1 walking on its rear legs, as an rsl-rl VecEnv whose whole step runs in Warp kernels.
+
+    from warp_biped import BipedEnv, EnvCfg
+    env = BipedEnv(EnvCfg(num_envs=4096, device="cuda:0"))
+    obs = env.get_observations()                 # TensorDict: policy, privileged, height_scan, amp, history
+    obs, rew, done, extras = env.step(actions)   # actions (N, 12) in [-1, 1]-ish; target = q0 + 0.25 a
+
+One step: actions -> PD targets, kicks/pushes, `decimation` physics substeps (one graph launch), then
+terminations, rewards, the AMP state of s_{t+1} (`extras["amp_obs_next"]`, taken *before* resets), resets of
+the done worlds (new randomized properties, commands, initial states), and the observations of the new states.
+Every observation group is a zero-copy torch view of a Warp array that the kernels overwrite in place; the
+TensorDict returned is the same object every step (copy what you keep). No Python loop over environments and no
+host synchronisation inside `step` (except `notify_model_changed` bookkeeping, see `_apply_properties`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+import torch
+import warp as wp
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from warp_biped import robot
+from warp_biped.config import EnvCfg
+from warp_biped.kernels import actuation, observations, randomization, resets, rewards, terminations
+from warp_biped.kernels.amp_frames import AMP_DIM, amp_frame_kernel
+from warp_biped.kernels.heights import HeightSampler
+from warp_biped.sim import SimCfg, Simulator
+
+NUM_ACTIONS = 12
+
+
+class BipedEnv(VecEnv):
+    """See the module docstring. Construct from an `EnvCfg`; `cfg` is kept (and saved by the trainer)."""
+
+    def __init__(self, cfg: EnvCfg | None = None, **overrides):
+        cfg = cfg or EnvCfg()
+        if overrides:
+            cfg = dataclasses.replace(cfg, **overrides)
+        cfg.validate()
+        self.cfg = cfg
+        self.num_envs = n = cfg.num_envs
+        self.num_actions = NUM_ACTIONS
+        self.max_episode_length = cfg.max_episode_length
+        self.step_dt = cfg.step_dt
+        self._seed = int(cfg.seed)
+        self._host_steps = 0
+
+        self.terrain = self._make_terrain(cfg)
+        sim_cfg = SimCfg(
+            num_worlds=n,
+            device=cfg.device,
+            sim_dt=cfg.sim_dt,
+            decimation=cfg.decimation,
+            kp=cfg.kp,
+            kd=cfg.kd,
+            pose="biped",
+            njmax=cfg.njmax,
+            nconmax=cfg.nconmax,
+            terrain_mesh=None if self.terrain is None else self.terrain.mesh_arrays(),
+        )
+        self.sim = Simulator(sim_cfg)
+        self.wp_device = self.sim.device
+        self.device = str(self.sim.joint_q.device)
+        self._alloc(n)
+        self._build_views(n)
+        # first states: every world "resets" once
+        wp.to_torch(self._reset_mask).fill_(True)
+        self._reset_worlds()
+        self._compute_observations()
+        wp.to_torch(self._reset_mask).fill_(False)
+
+    # ------------------------------------------------------------------ setup
+    def _make_terrain(self, cfg: EnvCfg):
+        if cfg.terrain == "plane":
+            return None
+        from warp_biped.terrains.scene import make_terrain  # lazily: only terrain runs need trimesh
+
+        return make_terrain(cfg)
+
+    def _alloc(self, n: int) -> None:
+        cfg, dev = self.cfg, self.wp_device
+        z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        with wp.ScopedDevice(dev):
+            if self.terrain is None:
+                # flat ground: the same sampler over an all-zero grid, so plane and terrain share one code path
+                self.heights = HeightSampler(
+                    np.zeros((2, 2), np.float32), (-1e4, -1e4), 2e4, n, dev, offset=cfg.height_scan_offset
+                )
+                self.origins_wp = z(n, dtype=wp.vec3)
+            else:
+                self.heights = HeightSampler.from_grid(self.terrain.grid, n, dev, offset=cfg.height_scan_offset)
+                self.origins_wp = self.terrain.origins_wp
+            self.default_q_wp = wp.array(robot.default_joint_pos("biped"), dtype=float)
+            self.default_root_wp = wp.array(robot.default_root_pose("biped"), dtype=float)
+            self.lower_wp = wp.array(robot.JOINT_LOWER, dtype=float)
+            self.upper_wp = wp.array(robot.JOINT_UPPER, dtype=float)
+            mid = 0.5 * (robot.JOINT_LOWER + robot.JOINT_UPPER)
+            half = 0.5 * (robot.JOINT_UPPER - robot.JOINT_LOWER) * cfg.rewards.soft_joint_limit
+            self.soft_lower_wp = wp.array(mid - half, dtype=float)
+            self.soft_upper_wp = wp.array(mid + half, dtype=float)
+            # counters
+            self.step_wp = z(1, dtype=int)
+            self.episode_length_wp = z(n, dtype=int)
+            # actions and step memory
+            self.actions_raw_wp = z(n, NUM_ACTIONS)
+            self.actions_wp = z(n, NUM_ACTIONS)
+            self.last_actions_wp = z(n, NUM_ACTIONS)
+            self.last_joint_vel_wp = z(n, NUM_ACTIONS)
+            self.commands_wp = z(n, 3)
+            # base state
+            self.base_pos_wp = z(n, dtype=wp.vec3)
+            self.base_quat_wp = z(n, dtype=wp.quat)
+            self.lin_vel_b_wp = z(n, dtype=wp.vec3)
+            self.ang_vel_b_wp = z(n, dtype=wp.vec3)
+            self.gravity_b_wp = z(n, dtype=wp.vec3)
+            self.foot_pos_wp = z(n, 6)
+            self.foot_vel_wp = z(n, 6)
+            self.ground_h_wp = z(n)
+            # observation groups
+            self.obs_policy_wp = z(n, observations.POLICY_DIM)
+            self.obs_priv_wp = z(n, observations.PRIVILEGED_DIM)
+            self.obs_amp_wp = z(n, AMP_DIM)
+            self.amp_next_wp = z(n, AMP_DIM)
+            self.history_wp = z(n, observations.HISTORY_LEN, observations.POLICY_DIM)
+            # rewards, terminations
+            self.terms_wp = z(n, rewards.NUM_TERMS)
+            self.reward_wp = z(n)
+            self.episode_sums_wp = z(n, rewards.NUM_TERMS)
+            self.air_time_wp = z(n, 2)
+            self.last_contact_wp = wp.ones((n, 2), dtype=int)
+            self.first_air_wp = z(n, 2)
+            self.terminated_wp = z(n, dtype=int)
+            self.time_out_wp = z(n, dtype=int)
+            self._reset_mask = z(n, dtype=wp.bool)
+            # randomized properties (privileged)
+            self.friction_wp = z(n)
+            self.restitution_wp = z(n)
+            self.payload_wp = z(n)
+            self.payload_offset_wp = z(n, dtype=wp.vec3)
+            self.mass_factors_wp = z(n, observations.NUM_BODIES)
+            self.gain_factors_wp = z(n, 2)
+            # kicks and pushes
+            self.next_kick_wp = z(n, dtype=int)
+            self.push_force_wp = z(n, dtype=wp.vec3)
+            self.push_point_wp = z(n, dtype=wp.vec3)
+            self.push_steps_left_wp = z(n, dtype=int)
+            self.ext_point_wp = z(n, dtype=wp.vec3)
+            # constants as device arrays
+            nb = self.sim.bodies_per_world
+            m = self.sim.model
+            self.nominal_mass_wp = wp.array(m.body_mass.numpy()[:nb].copy(), dtype=float)
+            self.nominal_com_wp = wp.array(m.body_com.numpy()[:nb].copy(), dtype=wp.vec3)
+            self.nominal_inertia_wp = wp.array(m.body_inertia.numpy()[:nb].copy(), dtype=wp.mat33)
+            r = cfg.randomization
+            self.rand_ranges_wp = wp.array(
+                [*r.link_mass, *r.payload, r.payload_offset, *r.friction, *r.restitution, *r.kp_factor, *r.kd_factor],
+                dtype=float,
+            )
+            c = cfg.commands
+            self.cmd_ranges_wp = wp.array([*c.lin_vel_x, *c.lin_vel_y, *c.ang_vel_yaw, c.zero_below], dtype=float)
+            s, nz = cfg.obs_scales, cfg.noise
+            self.obs_scales_wp = wp.array([s.lin_vel, s.ang_vel, s.joint_pos, s.joint_vel, s.clip], dtype=float)
+            self.noise_wp = wp.array([nz.lin_vel, nz.ang_vel, nz.gravity, nz.joint_pos, nz.joint_vel], dtype=float)
+            rw = cfg.rewards
+            self.reward_scales_wp = wp.array([getattr(rw, t) * self.step_dt for t in rewards.REWARD_TERMS], dtype=float)
+            self.reward_params_wp = wp.array(
+                [
+                    rw.base_height_target,
+                    rw.air_time_target,
+                    cfg.termination.contact_force,
+                    self.step_dt,
+                    1.0 if rw.only_positive_rewards else 0.0,
+                ],
+                dtype=float,
+            )
+            self._load_reference_states()
+        self._solref = getattr(self.sim.model, "mujoco", None)
+        self._solref = getattr(self._solref, "solref", None)
+        if self._solref is None:
+            self._solref = z(self.sim.model.shape_count, dtype=wp.vec2)  # restitution has nowhere to go
+
+    def _load_reference_states(self) -> None:
+        cfg, dev = self.cfg, self.wp_device
+        frames = {"root": np.zeros((0, 7)), "vel": np.zeros((0, 6)), "q": np.zeros((0, 12)), "qd": np.zeros((0, 12))}
+        if cfg.init.reference_state_init > 0.0:
+            from warp_biped.refgen.clips import default_clip_files, load_clip
+
+            files = cfg.motion_files or tuple(str(p) for p in default_clip_files())
+            if not files:
+                raise FileNotFoundError("EnvCfg.init.reference_state_init > 0 but no motion clips were found")
+            clips = [load_clip(f) for f in files]
+            frames = {
+                "root": np.concatenate([c.base_pose for c in clips]),
+                "vel": np.concatenate([c.base_twist for c in clips]),
+                "q": np.concatenate([c.joint_pos for c in clips]),
+                "qd": np.concatenate([c.joint_vel for c in clips]),
+            }
+        self.clip_root_wp = wp.array(frames["root"].astype(np.float32), dtype=float, device=dev)
+        self.clip_vel_wp = wp.array(frames["vel"].astype(np.float32), dtype=float, device=dev)
+        self.clip_q_wp = wp.array(frames["q"].astype(np.float32), dtype=float, device=dev)
+        self.clip_qd_wp = wp.array(frames["qd"].astype(np.float32), dtype=float, device=dev)
+
+    def _build_views(self, n: int) -> None:
+        t = wp.to_torch
+        self.obs_buf = TensorDict(
+            {
+                "policy": t(self.obs_policy_wp),
+                "privileged": t(self.obs_priv_wp),
+                "height_scan": t(self.heights.scan_out),
+                "amp": t(self.obs_amp_wp),
+                "history": t(self.history_wp),
+            },
+            batch_size=[n],
+            device=self.device,
+        )
+        self.rew_buf = t(self.reward_wp)
+        self.reset_buf = t(self._reset_mask)
+        self.time_out_buf = t(self.time_out_wp)
+        self.terminated_buf = t(self.terminated_wp)
+        self.commands = t(self.commands_wp)  #: (N, 3) v_x, v_y [m/s], yaw rate [rad/s]
+        self.actions = t(self.actions_wp)
+        self._actions_raw = t(self.actions_raw_wp)
+        self.reward_terms = t(self.terms_wp)  #: (N, terms) this step's terms (scale x dt included)
+        self.episode_sums = t(self.episode_sums_wp)
+        self.amp_obs_next = t(self.amp_next_wp)
+        self._episode_length = t(self.episode_length_wp)
+        self.base_lin_vel = t(self.lin_vel_b_wp)  #: (N, 3) biped frame
+        self.base_ang_vel = t(self.ang_vel_b_wp)
+        self.projected_gravity = t(self.gravity_b_wp)
+        self.base_height = t(self.heights.base_height_out)  #: (N,) trunk origin above terrain
+        self.friction = t(self.friction_wp)
+        self.restitution = t(self.restitution_wp)
+        self.payload = t(self.payload_wp)
+        self.mass_factors = t(self.mass_factors_wp)
+        self.gain_factors = t(self.gain_factors_wp)
+        self._episode_log = {k: torch.zeros((), device=self.device) for k in rewards.REWARD_TERMS}
+
+    # ------------------------------------------------------------------ VecEnv API
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        """(N,) int32 policy steps since each world's reset (a view; assigning copies into it)."""
+        return self._episode_length
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        # rsl-rl assigns a new tensor (init_at_random_ep_len); keep the kernels' buffer and copy into it
+        self._episode_length.copy_(torch.as_tensor(value, device=self.device))
+
+    def get_observations(self) -> TensorDict:
+        return self.obs_buf
+
+    def reset(self) -> TensorDict:
+        """Resets every world (the env also resets done worlds itself inside `step`)."""
+        self.reset_buf.fill_(True)
+        self._reset_worlds()
+        self._compute_observations()
+        self.reset_buf.fill_(False)
+        return self.obs_buf
+
+    def step(self, actions: torch.Tensor):
+        if not isinstance(actions, torch.Tensor) or tuple(actions.shape) != (self.num_envs, NUM_ACTIONS):
+            shape = tuple(actions.shape) if hasattr(actions, "shape") else type(actions).__name__
+            raise ValueError(f"actions must be a tensor of shape ({self.num_envs}, {NUM_ACTIONS}), got {shape}")
+        self._actions_raw.copy_(actions)
+        self._pre_physics()
+        self.sim.step()
+        self._post_physics()
+        extras = {
+            "time_outs": self.time_out_buf,
+            "episode": self._episode_extras(),
+            "amp_obs_next": self.amp_obs_next,
+        }
+        return self.obs_buf, self.rew_buf, self.reset_buf, extras
+
+    # ------------------------------------------------------------------ step parts
+    def _launch(self, kernel, dim, inputs, outputs=()):
+        wp.launch(kernel, dim=dim, inputs=inputs, outputs=list(outputs), device=self.wp_device)
+
+    def _pre_physics(self) -> None:
+        cfg, n, sim = self.cfg, self.num_envs, self.sim
+        self._launch(
+            actuation.actions_to_targets,
+            (n, NUM_ACTIONS),
+            [self.actions_raw_wp, self.default_q_wp, cfg.action_scale, cfg.clip_actions, self.lower_wp, self.upper_wp],
+            [self.actions_wp, sim.joint_targets_wp],
+        )
+        r = cfg.randomization
+        kick_iv = wp.vec2(r.push_interval[0] / self.step_dt, r.push_interval[1] / self.step_dt)
+        self._launch(
+            randomization.kicks_and_pushes,
+            n,
+            [self._seed, self.step_wp, self.episode_length_wp, int(r.enabled and r.push_vel_xy > 0), kick_iv,
+             r.push_vel_xy, self.next_kick_wp, self.push_force_wp, self.push_point_wp, self.push_steps_left_wp,
+             sim._jq2, sim._jqd2, sim.ext_wrench_wp, self.ext_point_wp],
+        )
+
+    def _base_state(self) -> None:
+        sim = self.sim
+        self._launch(
+            observations.base_state,
+            self.num_envs,
+            [sim._jq2, sim.root_vel_wp, sim.state_0.body_q, sim.state_0.body_qd],
+            [self.base_pos_wp, self.base_quat_wp, self.lin_vel_b_wp, self.ang_vel_b_wp, self.gravity_b_wp,
+             self.foot_pos_wp, self.foot_vel_wp],
+        )
+        self.heights.base_height(self.base_pos_wp)
+        # ground height below the base, for the AMP state
+        wp.copy(self.ground_h_wp, self.heights.base_height_out)
+        self._launch(_ground_from_base, self.num_envs, [self.base_pos_wp, self.heights.base_height_out],
+                     [self.ground_h_wp])
+
+    def _amp(self, out) -> None:
+        sim = self.sim
+        self._launch(
+            amp_frame_kernel,
+            self.num_envs,
+            [sim._jq2[:, :7], sim.root_vel_wp, sim._jq2[:, 7:], sim._jqd2[:, 6:], self.foot_pos_wp, self.foot_vel_wp,
+             self.ground_h_wp],
+            [out],
+        )
+
+    def _post_physics(self) -> None:
+        cfg, n, sim = self.cfg, self.num_envs, self.sim
+        contacts = sim.contact_sensor.total_force
+        self._launch(resets.advance, n, [self.step_wp], [self.episode_length_wp])
+        self._base_state()
+        self._launch(
+            rewards.feet_air_time,
+            (n, 2),
+            [contacts, cfg.termination.contact_force, self.step_dt],
+            [self.air_time_wp, self.last_contact_wp, self.first_air_wp],
+        )
+        t = cfg.termination
+        self._launch(
+            terminations.terminations,
+            n,
+            [contacts, self.heights.base_height_out, self.gravity_b_wp, self.episode_length_wp,
+             self.max_episode_length, t.contact_force, t.min_base_height, t.max_tilt],
+            [self.terminated_wp, self.time_out_wp, self._reset_mask],
+        )
+        self._launch(
+            rewards.reward_terms,
+            n,
+            [self.commands_wp, self.lin_vel_b_wp, self.ang_vel_b_wp, self.gravity_b_wp, self.heights.base_height_out,
+             sim.torques_wp, sim._jq2, sim._jqd2, self.last_joint_vel_wp, self.actions_wp, self.last_actions_wp,
+             self.default_q_wp, self.soft_lower_wp, self.soft_upper_wp, contacts, self.first_air_wp,
+             self.terminated_wp, self.reward_scales_wp, self.reward_params_wp],
+            [self.terms_wp, self.reward_wp],
+        )
+        self._launch(rewards.accumulate_episode, (n, rewards.NUM_TERMS), [self.terms_wp], [self.episode_sums_wp])
+        self._amp(self.amp_next_wp)  # s_{t+1} before any reset
+        self._log_finished_episodes()
+        self._launch(
+            resets.remember_step,
+            (n, NUM_ACTIONS),
+            [self.actions_wp, sim._jqd2, self._reset_mask],
+            [self.last_actions_wp, self.last_joint_vel_wp],
+        )
+        self._reset_worlds()
+        self._launch(
+            randomization.sample_commands,
+            n,
+            [self._reset_mask, self.episode_length_wp, max(1, int(round(cfg.commands.resampling_time / self.step_dt))),
+             self._seed, self.step_wp, self.cmd_ranges_wp, int(cfg.commands.fixed is not None),
+             wp.vec3(*(cfg.commands.fixed or (0.0, 0.0, 0.0)))],
+            [self.commands_wp],
+        )
+        self._compute_observations()
+
+    def _reset_worlds(self) -> None:
+        """Resets the worlds flagged in the reset mask: properties, initial states, buffers."""
+        cfg, n, sim = self.cfg, self.num_envs, self.sim
+        if self.terrain is not None and cfg.terrain_curriculum:
+            self.terrain.update_curriculum(self)
+        r = cfg.randomization
+        m = sim.model
+        self._launch(
+            randomization.sample_properties,
+            n,
+            [self._reset_mask, self._seed, self.step_wp, int(r.enabled), self.rand_ranges_wp, self.nominal_mass_wp,
+             self.nominal_com_wp, self.nominal_inertia_wp, cfg.kp, cfg.kd, sim.shapes_per_world],
+            [self.friction_wp, self.restitution_wp, self.payload_wp, self.payload_offset_wp, self.mass_factors_wp,
+             self.gain_factors_wp, m.body_mass, m.body_inv_mass, m.body_com, m.body_inertia, m.body_inv_inertia,
+             m.shape_material_mu, self._solref, sim.kp_wp, sim.kd_wp],
+        )
+        self._apply_properties()
+        mask, root_pose, root_vel, joint_pos, joint_vel = sim.reset_buffers()
+        wp.copy(mask, self._reset_mask)
+        i = cfg.init
+        self._launch(
+            randomization.sample_initial_states,
+            n,
+            [self._reset_mask, self._seed, self.step_wp, self.origins_wp, self.default_root_wp, self.default_q_wp,
+             i.joint_pos_noise, i.base_vel_noise, int(i.random_yaw), self.lower_wp, self.upper_wp,
+             i.reference_state_init, self.clip_root_wp, self.clip_vel_wp, self.clip_q_wp, self.clip_qd_wp],
+            [root_pose, root_vel, joint_pos, joint_vel],
+        )
+        sim.apply_reset()
+        r_iv = wp.vec2(r.push_interval[0] / self.step_dt, r.push_interval[1] / self.step_dt)
+        self._launch(
+            resets.clear_env_buffers,
+            n,
+            [self._reset_mask, self._seed, self.step_wp, r_iv],
+            [self.episode_length_wp, self.episode_sums_wp, self.last_actions_wp, self.last_joint_vel_wp,
+             self.air_time_wp, self.last_contact_wp, self.next_kick_wp, self.push_steps_left_wp],
+        )
+        # a reset world's commands are resampled by sample_commands (mask) right after
+
+    def _apply_properties(self) -> None:
+        """Hands the randomized model arrays to MuJoCo without asking the host whether any world reset (that
+        would be a sync). Shape properties (friction, contact damping) are cheap per-geom copies: every step.
+        Inertial properties re-run MuJoCo's constant setup for all worlds (14 ms at 16 worlds on the CPU here):
+        every `inertia_update_interval` steps, so a reset world gets its new masses within that time."""
+        self.sim.notify_model_changed("shape")
+        if self._host_steps % self.cfg.randomization.inertia_update_interval == 0:
+            self.sim.notify_model_changed("body")
+        self._host_steps += 1
+
+    def _compute_observations(self) -> None:
+        cfg, n, sim = self.cfg, self.num_envs, self.sim
+        self._base_state()
+        self.heights.scan(self.base_pos_wp, self.base_quat_wp)
+        self._launch(
+            observations.policy_obs,
+            n,
+            [self.lin_vel_b_wp, self.ang_vel_b_wp, self.gravity_b_wp, self.commands_wp, sim._jq2, sim._jqd2,
+             self.default_q_wp, self.last_actions_wp, self.obs_scales_wp, self.noise_wp, int(cfg.noise.enabled),
+             self._seed, self.step_wp],
+            [self.obs_policy_wp],
+        )
+        self._launch(
+            observations.privileged_obs,
+            n,
+            [self.friction_wp, self.restitution_wp, sim.contact_sensor.total_force, sim.ext_wrench_wp,
+             self.ext_point_wp, self.payload_wp, self.payload_offset_wp, self.mass_factors_wp, self.gain_factors_wp,
+             self.lin_vel_b_wp, self.heights.base_height_out, cfg.termination.contact_force, cfg.obs_scales.lin_vel],
+            [self.obs_priv_wp],
+        )
+        if cfg.noise.enabled and cfg.noise.height_scan > 0:
+            self._launch(
+                _noisy_scan, (n, self.heights.num_points),
+                [self._seed, self.step_wp, cfg.noise.height_scan], [self.heights.scan_out],
+            )
+        self._amp(self.obs_amp_wp)
+        self._launch(
+            observations.push_history,
+            (n, observations.POLICY_DIM),
+            [self.obs_policy_wp, self._reset_mask],
+            [self.history_wp],
+        )
+
+    def _log_finished_episodes(self) -> None:
+        """extras['episode']: mean per-second value of each term over the episodes that ended this step; when
+        none ended, the previous values stay (computed on device with torch, no host sync)."""
+        done = self.reset_buf.unsqueeze(1).float()
+        count = done.sum()
+        means = (self.episode_sums * done).sum(0) / count.clamp(min=1.0) / self.cfg.episode_length_s
+        any_done = count > 0
+        for k, name in enumerate(rewards.REWARD_TERMS):
+            self._episode_log[name] = torch.where(any_done, means[k], self._episode_log[name])
+
+    def _episode_extras(self) -> dict:
+        return dict(self._episode_log)
+
+    # ------------------------------------------------------------------ evaluation helpers
+    def push(self, env_ids, force=(100.0, 0.0, 0.0), duration: float = 0.1, point=(0.0, 0.0, 0.0)) -> None:
+        """Applies `force` [N] (world frame) at `point` (trunk frame, from the trunk origin) to the trunk of the
+        given envs for `duration` seconds, starting with the next step (rounded to whole policy steps)."""
+        ids = torch.as_tensor(env_ids, device=self.device, dtype=torch.long).reshape(-1)
+        if ids.numel() and (ids.min() < 0 or ids.max() >= self.num_envs):
+            raise ValueError(f"push: env ids must be in [0, {self.num_envs}), got {ids.tolist()}")
+        if duration <= 0:
+            raise ValueError(f"push: duration must be > 0 s, got {duration}")
+        steps = max(1, int(round(duration / self.step_dt)))
+        wp.to_torch(self.push_force_wp)[ids] = torch.tensor(force, dtype=torch.float32, device=self.device)
+        wp.to_torch(self.push_point_wp)[ids] = torch.tensor(point, dtype=torch.float32, device=self.device)
+        wp.to_torch(self.push_steps_left_wp)[ids] = steps
+
+    def set_commands(self, commands) -> None:
+        """Overwrites the commands (N, 3) now (they are still resampled at the resampling time unless
+        EnvCfg.commands.fixed is set)."""
+        self.commands.copy_(torch.as_tensor(commands, dtype=torch.float32, device=self.device).expand(self.num_envs, 3))
+
+
+@wp.kernel
+def _ground_from_base(base_pos: wp.array[wp.vec3], height_above: wp.array[float], ground: wp.array[float]):
+    w = wp.tid()
+    ground[w] = base_pos[w][2] - height_above[w]
+
+
+@wp.kernel
+def _noisy_scan(seed: int, step: wp.array[int], level: float, scan: wp.array2d[float]):
+    w, k = wp.tid()
+    rng = wp.rand_init(seed, (step[0] * scan.shape[0] + w) * 256 + k + 7)
+    scan[w, k] = scan[w, k] + level * (2.0 * wp.randf(rng) - 1.0)
+
+
+def make_env(num_envs: int = 64, device: str = "cpu", **kwargs) -> BipedEnv:
+    """Shorthand: BipedEnv(EnvCfg(num_envs=..., device=..., **kwargs))."""
+    torch.set_num_threads(max(1, min(4, (os.cpu_count() or 2) // 2)))
+    return BipedEnv(EnvCfg(num_envs=num_envs, device=device, **kwargs))
