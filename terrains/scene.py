@@ -1,0 +1,77 @@
+"""The terrain of a BipedEnv: the tile grid, its collision mesh, per-env origins and the curriculum.
+
+`EnvCfg.terrain` selects it: "rough" = the curriculum grid of all types (rows = difficulty levels);
+a type name (e.g. "stairs_up", "uniform") = a grid of that type only, every tile at `terrain_difficulty`.
+"""
+
+from __future__ import annotations
+
+import torch
+import warp as wp
+
+from .curriculum import TerrainCurriculum
+from .grid import TerrainCfg, TerrainGrid
+from .heightfields import TERRAIN_TYPES
+
+MIXED_TYPES = ("slope", "stairs")
+
+
+class TerrainScene:
+    def __init__(self, env_cfg):
+        name = env_cfg.terrain
+        common = dict(tile_size=env_cfg.terrain_tile_size, seed=env_cfg.seed)
+        if name == "rough":
+            tcfg = TerrainCfg(num_rows=env_cfg.terrain_rows, num_cols=env_cfg.terrain_cols, **common)
+            curriculum = env_cfg.terrain_curriculum
+        elif name in TERRAIN_TYPES or name in MIXED_TYPES:
+            tcfg = TerrainCfg.single(name, env_cfg.terrain_difficulty, num_rows=env_cfg.terrain_rows, num_cols=1, **common)
+            curriculum = False
+        else:
+            known = ("plane", "rough") + tuple(TERRAIN_TYPES) + MIXED_TYPES
+            raise ValueError(f"EnvCfg.terrain: unknown terrain {name!r}; expected one of {known}")
+        self.grid = TerrainGrid(tcfg)
+        self.device = wp.get_device(env_cfg.device if env_cfg.device != "cuda" else "cuda:0")
+        tdev = "cpu" if self.device.is_cpu else f"cuda:{self.device.ordinal}"
+        # start robots on the lower half of the levels; they earn the rest
+        max_init = max(0, min(self.grid.tile_origins.shape[0] - 1, self.grid.tile_origins.shape[0] // 2 - 1))
+        self.curriculum = TerrainCurriculum(
+            self.grid.tile_origins,
+            self.grid.tile_size,
+            env_cfg.num_envs,
+            device=tdev,
+            max_init_level=max_init if curriculum else 0,
+            enabled=curriculum,
+            seed=env_cfg.seed,
+        )
+        if not curriculum and name != "rough":
+            # one type: spread the robots over all rows (tiles) of it
+            rows = self.grid.tile_origins.shape[0]
+            self.curriculum.levels[:] = torch.arange(env_cfg.num_envs, device=tdev) % rows
+            self.curriculum.env_origins[:] = self.curriculum.tile_origins[self.curriculum.levels, 0]
+        self._origins = self.curriculum.env_origins.contiguous()
+        self.origins_wp = wp.from_torch(self._origins, dtype=wp.vec3)
+
+    def mesh_arrays(self):
+        return self.grid.mesh_arrays()
+
+    def update_curriculum(self, env) -> None:
+        """Before the done worlds reset: move them a level up or down by how far they walked."""
+        if not self.curriculum.enabled:
+            return
+        done = env.reset_buf
+        ids = done.nonzero(as_tuple=False).flatten()  # a host sync, only in curriculum runs
+        if ids.numel() == 0:
+            return
+        xy = env.sim.root_pose[ids, :2]
+        walked = torch.linalg.norm(xy - self._origins[ids, :2], dim=-1)
+        t = env.episode_length_buf[ids].float() * env.step_dt
+        cmd = torch.linalg.norm(env.commands[ids, :2], dim=-1) * t
+        self.curriculum.update(ids, walked, cmd)
+        self._origins[ids] = self.curriculum.env_origins[ids]
+
+    def mean_level(self) -> torch.Tensor:
+        return self.curriculum.mean_level()
+
+
+def make_terrain(env_cfg) -> TerrainScene:
+    return TerrainScene(env_cfg)
