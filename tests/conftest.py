@@ -6,7 +6,8 @@ import pytest
 import torch
 import warp as wp
 
-wp.config.quiet = True
+wp.config.quiet = True  # Warp < 1.19; in 1.19 `quiet` is gone and log_level does it
+wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
 torch.set_num_threads(1)  # the test machines have 2 shared cores; torch's pool would fight Warp's kernels
 
 SHARED_WORLDS = 8

@@ -216,7 +216,8 @@ def main(argv=None) -> dict:
     import torch
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.quiet = True  # Warp < 1.19
+    wp.config.log_level = getattr(wp, "LOG_WARNING", 30)  # Warp 1.19: module-load logs off
     torch.set_num_threads(1)  # keep torch's pool off the cores Warp and MuJoCo use
     print(f"bench: {opts.bench} on {opts.device}, N = {opts.num_worlds}, {opts.seconds} s each, "
           f"MuJoCo C with {opts.mj_threads} threads, pose {opts.pose}", flush=True)
