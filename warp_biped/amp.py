@@ -346,6 +346,8 @@ class AMPPPO(PPO):
         # The normalizer is a submodule, so its statistics are in the discriminator's state dict
         saved["discriminator_state_dict"] = self.discriminator.state_dict()
         saved["discriminator_optimizer_state_dict"] = self.disc_optimizer.state_dict()
+        # the replay buffer too, so a resumed run trains the discriminator on the same samples
+        saved["amp_replay_buffer"] = self.replay_buffer.state_dict()
         return saved
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
@@ -355,6 +357,8 @@ class AMPPPO(PPO):
                 self.discriminator.load_state_dict(loaded_dict["discriminator_state_dict"], strict=strict)
                 if load_cfg is None or load_cfg.get("optimizer"):
                     self.disc_optimizer.load_state_dict(loaded_dict["discriminator_optimizer_state_dict"])
+                if "amp_replay_buffer" in loaded_dict:
+                    self.replay_buffer.load_state_dict(loaded_dict["amp_replay_buffer"])
             else:
                 warnings.warn("Checkpoint has no discriminator; it starts from scratch.", stacklevel=2)
         return load_iteration

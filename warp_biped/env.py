@@ -467,6 +467,57 @@ class BipedEnv(VecEnv):
     def _episode_extras(self) -> dict:
         return dict(self._episode_log)
 
+    # ------------------------------------------------------------------ checkpointing
+    _MJW_DATA_FIELDS = ("qpos", "qvel", "qacc_warmstart", "ctrl", "act", "qfrc_applied", "xfrc_applied", "time")
+    _MODEL_FIELDS = ("body_mass", "body_inv_mass", "body_com", "body_inertia", "body_inv_inertia",
+                     "shape_material_mu")
+
+    def _state_arrays(self) -> dict:
+        """Every device array that carries state from one step to the next (env, simulator, solver)."""
+        sim = self.sim
+        arrays = {f"env.{k}": v for k, v in vars(self).items() if isinstance(v, wp.array)}
+        for prefix, obj in (("state_0", sim.state_0), ("state_1", sim.state_1), ("control", sim.control)):
+            arrays.update({f"{prefix}.{k}": v for k, v in vars(obj).items() if isinstance(v, wp.array)})
+        arrays.update({f"sim.{k}": v for k, v in vars(sim).items() if isinstance(v, wp.array)})
+        arrays.update({f"model.{k}": getattr(sim.model, k) for k in self._MODEL_FIELDS})
+        arrays["model.solref"] = self._solref
+        arrays["sensor.total_force"] = sim.contact_sensor.total_force
+        arrays["heights.scan_out"] = self.heights.scan_out
+        arrays["heights.base_height_out"] = self.heights.base_height_out
+        data = sim.solver.mjw_data
+        arrays.update({f"mjw.{k}": getattr(data, k) for k in self._MJW_DATA_FIELDS if hasattr(data, k)})
+        return arrays
+
+    def state_dict(self) -> dict:
+        """A copy of the env's full dynamic state (host numpy arrays), for checkpoints: restoring it continues
+        the same episodes, randomized properties and RNG streams."""
+        out = {k: v.numpy().copy() for k, v in self._state_arrays().items()}  # .numpy() is a view on CPU: copy
+        out["host_steps"] = self._host_steps
+        out["episode_log"] = {k: float(v) for k, v in self._episode_log.items()}
+        if self.terrain is not None:
+            out["curriculum_levels"] = self.terrain.curriculum.levels.cpu().numpy().copy()
+            out["curriculum_origins"] = self.terrain.curriculum.env_origins.cpu().numpy().copy()
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        arrays = self._state_arrays()
+        missing = [k for k in arrays if k not in state]
+        if missing:
+            raise ValueError(f"env state is missing {missing[:5]}{'...' if len(missing) > 5 else ''}")
+        for k, a in arrays.items():
+            v = np.asarray(state[k])
+            if v.shape != a.numpy().shape:
+                raise ValueError(f"env state {k!r} has shape {v.shape}, this env needs {a.numpy().shape}")
+            a.assign(wp.array(v, dtype=a.dtype, device=a.device))
+        self._host_steps = int(state["host_steps"])
+        for k, v in state["episode_log"].items():
+            self._episode_log[k] = torch.tensor(v, device=self.device)
+        if self.terrain is not None:
+            self.terrain.curriculum.levels.copy_(torch.as_tensor(state["curriculum_levels"]))
+            self.terrain.curriculum.env_origins.copy_(torch.as_tensor(state["curriculum_origins"]))
+            self.terrain._origins.copy_(self.terrain.curriculum.env_origins)
+        self.sim.notify_model_changed("all")
+
     # ------------------------------------------------------------------ evaluation helpers
     def push(self, env_ids, force=(100.0, 0.0, 0.0), duration: float = 0.1, point=(0.0, 0.0, 0.0)) -> None:
         """Applies `force` [N] (world frame) at `point` (trunk frame, from the trunk origin) to the trunk of the

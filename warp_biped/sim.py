@@ -422,7 +422,7 @@ def main(argv=None) -> None:
     p.add_argument("--kd", type=float, default=1.0)
     a = p.parse_args(argv)
     torch.set_num_threads(min(4, os.cpu_count() or 1))
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # Warp 1.19: quiet was replaced by log_level
     t0 = time.perf_counter()
     sim = Simulator(SimCfg(num_worlds=a.num_worlds, device=a.device, kp=a.kp, kd=a.kd))
     sim.step()

@@ -1,0 +1,425 @@
+"""Train the biped: `python -m warp_biped.train [--device cpu|cuda[:i]] [--stage teacher|student] ...`
+
+Teacher: PPO (rsl-rl-lib's OnPolicyRunner) with the AMP style reward (`warp_biped.amp:AMPPPO`) and the
+teacher model (terrain + privileged encoders). Student: rsl-rl's DistillationRunner with
+`warp_biped.distill:StudentDistillation`, driven by the student, labelled by the frozen teacher.
+
+Runs go to logs/<experiment>/<timestamp>_<run_name>/ with env.yaml and train.yaml (the full configuration),
+tensorboard events, and checkpoints model_<it>.pt written atomically (temporary file, then rename) every
+`save_interval` iterations. `--resume` continues from a run's checkpoint: iteration count, weights, optimizers,
+discriminator, and the env's own state (so a resumed run continues the same episodes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import datetime
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from warp_biped.config import EnvCfg, _from_plain
+from warp_biped.paths import MOTIONS_DIR
+
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass
+class PPOCfg:
+    learning_rate: float = 1e-3
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    clip_param: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    value_loss_coef: float = 1.0
+    entropy_coef: float = 0.005
+    max_grad_norm: float = 1.0
+    desired_kl: float = 0.01
+    schedule: str = "adaptive"
+
+
+@dataclass
+class AMPCfg:
+    style_reward_weight: float = 0.02  #: w_s per step (the env's task terms are scale x dt ~ 0.03 per step)
+    grad_penalty_coef: float = 10.0  #: alpha, eq. 3 of the paper
+    hidden_dims: tuple[int, ...] = (1024, 512)
+    learning_rate: float = 1e-4
+    num_mini_batches: int = 4
+    mini_batch_size: int = 1024
+    replay_buffer_size: int = 100000
+    motion_files: tuple[str, ...] = ()  #: default: the shipped clips walk, run, fast_run
+
+
+@dataclass
+class TrainCfg:
+    experiment: str = "a1_biped"
+    run_name: str = ""
+    stage: str = "teacher"
+    seed: int = 0
+    max_iterations: int = 300
+    num_steps_per_env: int = 24
+    save_interval: int = 50
+    logger: str = "tensorboard"
+    init_at_random_ep_len: bool = True
+    actor_hidden_dims: tuple[int, ...] = (256, 128, 64)
+    critic_hidden_dims: tuple[int, ...] = (512, 256, 128)
+    init_noise_std: float = 1.0
+    ppo: PPOCfg = field(default_factory=PPOCfg)
+    amp: AMPCfg = field(default_factory=AMPCfg)
+    amp_enabled: bool = True
+    # student
+    student_learning_rate: float = 1e-3
+    reconstruction_coef: float = 1.0
+    memory_encoder_dims: tuple[int, ...] = (512, 256)
+
+    def validate(self) -> None:
+        if self.stage not in ("teacher", "student"):
+            raise ValueError(f"TrainCfg.stage must be 'teacher' or 'student', got {self.stage!r}")
+        for name in ("max_iterations", "num_steps_per_env", "save_interval"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v <= 0:
+                raise ValueError(f"TrainCfg.{name} must be a positive integer, got {v!r}")
+        if self.logger not in ("tensorboard", "wandb"):
+            raise ValueError(f"TrainCfg.logger must be 'tensorboard' or 'wandb', got {self.logger!r}")
+
+
+TEACHER_GROUPS = ["policy", "privileged", "height_scan"]
+
+
+def default_motion_files() -> list[str]:
+    return sorted(str(p) for p in MOTIONS_DIR.glob("*.npz") if not p.name.startswith("stand"))
+
+
+def teacher_actor_cfg(tc: TrainCfg) -> dict:
+    return {
+        "class_name": "warp_biped.models:TeacherModel",
+        "hidden_dims": list(tc.actor_hidden_dims),
+        "obs_normalization": True,
+        "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": tc.init_noise_std},
+    }
+
+
+def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
+    """The rsl-rl runner configuration (a plain dict) for the chosen stage."""
+    common = {
+        "num_steps_per_env": tc.num_steps_per_env,
+        "save_interval": tc.save_interval,
+        "logger": tc.logger,
+        "check_for_nan": True,
+        "seed": tc.seed,
+    }
+    if tc.stage == "teacher":
+        alg = {"class_name": "warp_biped.amp:AMPPPO" if tc.amp_enabled else "PPO", **dataclasses.asdict(tc.ppo)}
+        if tc.amp_enabled:
+            files = list(tc.amp.motion_files) or default_motion_files()
+            if not files:
+                raise FileNotFoundError(
+                    f"no motion clips in {MOTIONS_DIR}: run `python -m warp_biped.refgen`, or pass --no-amp"
+                )
+            amp = dataclasses.asdict(tc.amp)
+            amp["motion_files"] = files
+            amp["hidden_dims"] = list(tc.amp.hidden_dims)
+            amp["dt"] = env_cfg.step_dt
+            alg["amp_cfg"] = amp
+        return {
+            **common,
+            "obs_groups": {"actor": list(TEACHER_GROUPS), "critic": list(TEACHER_GROUPS)},
+            "algorithm": alg,
+            "actor": teacher_actor_cfg(tc),
+            "critic": {
+                "class_name": "MLPModel",
+                "hidden_dims": list(tc.critic_hidden_dims),
+                "obs_normalization": True,
+            },
+        }
+    return {
+        **common,
+        "obs_groups": {"student": ["policy", "history"], "teacher": list(TEACHER_GROUPS)},
+        "algorithm": {
+            "class_name": "warp_biped.distill:StudentDistillation",
+            "learning_rate": tc.student_learning_rate,
+            "gradient_length": 1,
+            "num_learning_epochs": 1,
+            "loss_type": "mse",
+            "reconstruction_coef": tc.reconstruction_coef,
+            "init_student_from_teacher": True,
+        },
+        "student": {
+            "class_name": "warp_biped.models:StudentModel",
+            "obs_normalization": True,
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.1},
+            "memory_encoder_dims": list(tc.memory_encoder_dims),
+            "latent_dim": 24,
+        },
+        "teacher": teacher_actor_cfg(tc),
+    }
+
+
+# ---------------------------------------------------------------------------- runners with our checkpoints
+def _atomic_torch_save(obj, path: str) -> None:
+    import torch
+
+    tmp = f"{path}.tmp.{os.getpid()}"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)  # atomic on POSIX: a reader sees the old file or the new one, never half of one
+
+
+def _make_runner_class(base):
+    class Runner(base):
+        """rsl-rl runner whose checkpoints are atomic and carry our configs and the env's state."""
+
+        meta: dict = {}
+
+        def save(self, path: str, infos: dict | None = None) -> None:
+            saved = self.alg.save()
+            saved["iter"] = self.current_learning_iteration
+            saved["infos"] = infos
+            saved["warp_biped"] = {**self.meta, "format": CHECKPOINT_FORMAT}
+            saved["env_state"] = self.env.state_dict()
+            saved["torch_rng"] = _rng_state()
+            _atomic_torch_save(saved, path)
+            self.logger.save_model(path, self.current_learning_iteration)
+
+    Runner.__name__ = f"WarpBiped{base.__name__}"
+    return Runner
+
+
+def _rng_state() -> dict:
+    import torch
+
+    s = {"cpu": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        s["cuda"] = torch.cuda.get_rng_state_all()
+    return s
+
+
+def _set_rng_state(s: dict) -> None:
+    import torch
+
+    torch.set_rng_state(s["cpu"])
+    if "cuda" in s and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(s["cuda"])
+
+
+def read_checkpoint(path: str | Path, map_location="cpu") -> dict:
+    """Loads a warp_biped checkpoint, with errors that name the file and what is wrong."""
+    import torch
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"checkpoint {str(p)!r} does not exist")
+    try:
+        ck = torch.load(p, map_location=map_location, weights_only=False)
+    except Exception as e:
+        raise ValueError(f"checkpoint {str(p)!r} could not be read: {e}") from e
+    if not isinstance(ck, dict) or "warp_biped" not in ck or "actor_state_dict" not in ck and "student_state_dict" not in ck:
+        raise ValueError(f"checkpoint {str(p)!r} is not a warp_biped training checkpoint")
+    return ck
+
+
+# ---------------------------------------------------------------------------- CLI
+def device_defaults(device: str) -> dict:
+    """CPU: a small flat-ground teacher that learns visibly in ~10 minutes on 2 cores. CUDA: the full setup."""
+    if device == "cpu":
+        return {"num_envs": 64, "max_iterations": 250, "terrain": "flat"}
+    return {"num_envs": 4096, "max_iterations": 5000, "terrain": "rough"}
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m warp_biped.train", description=__doc__.split("\n\n")[0])
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:<i>")
+    p.add_argument("--stage", default="teacher", choices=["teacher", "student"])
+    p.add_argument("--terrain", default=None, choices=["flat", "rough"], help="default: flat on CPU, rough on CUDA")
+    p.add_argument("--num_envs", type=int, default=None)
+    p.add_argument("--max_iterations", type=int, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--run_name", default="")
+    p.add_argument("--experiment", default="a1_biped")
+    p.add_argument("--log_root", default="logs")
+    p.add_argument("--resume", action="store_true", help="continue a run (--load_run, --checkpoint)")
+    p.add_argument("--load_run", default=None, help="run folder name under logs/<experiment>/ (default: latest)")
+    p.add_argument("--checkpoint", default=None, help="model_<it>.pt in that run (default: latest) or a path")
+    p.add_argument("--teacher", default=None, help="teacher checkpoint for --stage student")
+    p.add_argument("--logger", default="tensorboard", choices=["tensorboard", "wandb"])
+    p.add_argument("--save_interval", type=int, default=None)
+    p.add_argument("--num_steps_per_env", type=int, default=None)
+    p.add_argument("--no-amp", dest="amp", action="store_false", help="plain PPO without the style reward")
+    p.add_argument("--kp", type=float, default=None, help="PD stiffness (paper 20; the authors' code 80)")
+    p.add_argument("--kd", type=float, default=None)
+    a = p.parse_args(argv)
+    for name in ("num_envs", "max_iterations", "save_interval", "num_steps_per_env"):
+        v = getattr(a, name)
+        if v is not None and v <= 0:
+            p.error(f"--{name} must be a positive integer, got {v}")
+    if a.device != "cpu" and a.device != "cuda" and not a.device.startswith("cuda:"):
+        p.error(f"--device must be cpu, cuda or cuda:<index>, got {a.device!r}")
+    if a.stage == "student" and not a.teacher and not a.resume:
+        p.error("--stage student needs --teacher PATH (a teacher checkpoint), or --resume")
+    if (a.load_run or a.checkpoint) and not a.resume and a.stage == "teacher":
+        p.error("--load_run/--checkpoint are for --resume")
+    return a
+
+
+def resolve_resume(log_root: Path, experiment: str, load_run: str | None, checkpoint: str | None) -> Path:
+    if checkpoint and Path(checkpoint).is_file():
+        return Path(checkpoint)
+    exp = log_root / experiment
+    runs = sorted(d for d in exp.glob("*") if d.is_dir()) if exp.is_dir() else []
+    if load_run:
+        run = exp / load_run
+        if not run.is_dir():
+            raise FileNotFoundError(f"--load_run {load_run!r}: no folder {run}")
+    elif runs:
+        run = runs[-1]
+    else:
+        raise FileNotFoundError(f"--resume: no runs under {exp}")
+    if checkpoint:
+        ck = run / checkpoint
+        if not ck.is_file():
+            raise FileNotFoundError(f"--checkpoint {checkpoint!r}: no file {ck}")
+        return ck
+    cks = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    if not cks:
+        raise FileNotFoundError(f"--resume: no model_<it>.pt in {run}")
+    return cks[-1]
+
+
+def set_threads() -> None:
+    """Small CPUs: one torch thread per core at most, and never more than 4 (oversubscription of 2 shared
+    cores made small runs 30x slower); Warp's CPU kernels are single-threaded anyway."""
+    import torch
+
+    n = os.cpu_count() or 1
+    torch.set_num_threads(max(1, min(4, n // 2 if n > 2 else 1)))
+
+
+def build(args: argparse.Namespace):
+    """Env, runner and run folder from the CLI arguments (also used by tests)."""
+    import torch
+    import warp as wp
+    from rsl_rl.runners import DistillationRunner, OnPolicyRunner
+
+    from warp_biped.env import BipedEnv
+
+    set_threads()
+    wp.config.log_level = wp.LOG_WARNING  # Warp 1.19: quiet was replaced by log_level
+    log_root = Path(args.log_root)
+    resume_path = None
+    if args.resume:
+        resume_path = resolve_resume(log_root, args.experiment, args.load_run, args.checkpoint)
+        ck = read_checkpoint(resume_path)
+        meta = ck["warp_biped"]
+        env_cfg = EnvCfg.from_dict(meta["env_cfg"])
+        tc = _from_plain(TrainCfg, meta["train_cfg"], "TrainCfg")
+        env_cfg.device = args.device
+        if args.max_iterations:
+            tc.max_iterations = args.max_iterations
+        log_dir = resume_path.parent
+    else:
+        d = device_defaults(args.device)
+        env_cfg = EnvCfg(
+            num_envs=args.num_envs or d["num_envs"],
+            device=args.device,
+            seed=args.seed,
+            terrain="plane" if (args.terrain or d["terrain"]) == "flat" else "rough",
+        )
+        if args.kp is not None:
+            env_cfg.kp = args.kp
+        if args.kd is not None:
+            env_cfg.kd = args.kd
+        if args.stage == "student":
+            tck = read_checkpoint(args.teacher)
+            if tck["warp_biped"].get("stage") != "teacher":
+                raise ValueError(f"--teacher {args.teacher!r} is a {tck['warp_biped'].get('stage')} checkpoint")
+            tc = _from_plain(TrainCfg, tck["warp_biped"]["train_cfg"], "TrainCfg")
+            tc.stage = "student"
+            teacher_env = EnvCfg.from_dict(tck["warp_biped"]["env_cfg"])
+            env_cfg.terrain = teacher_env.terrain
+        else:
+            tc = TrainCfg()
+        tc.seed = args.seed
+        tc.run_name = args.run_name
+        tc.experiment = args.experiment
+        tc.logger = args.logger
+        tc.amp_enabled = args.amp and tc.stage == "teacher"
+        tc.max_iterations = args.max_iterations or d["max_iterations"]
+        if args.save_interval:
+            tc.save_interval = args.save_interval
+        if args.num_steps_per_env:
+            tc.num_steps_per_env = args.num_steps_per_env
+        stamp = datetime.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+        name = f"{stamp}_{tc.stage}" + (f"_{tc.run_name}" if tc.run_name else "")
+        log_dir = log_root / tc.experiment / name
+    tc.validate()
+    env_cfg.validate()
+    torch.manual_seed(tc.seed)
+    env = BipedEnv(env_cfg)
+    cfg = runner_cfg(tc, env_cfg)
+    base = OnPolicyRunner if tc.stage == "teacher" else DistillationRunner
+    runner_cls = _make_runner_class(base)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    runner = runner_cls(env, copy.deepcopy(cfg), log_dir=str(log_dir), device=env.device)
+    runner.meta = {"stage": tc.stage, "env_cfg": env_cfg.to_dict(), "train_cfg": _plain(tc)}
+    if resume_path is not None:
+        ck = read_checkpoint(resume_path)
+        runner.load(str(resume_path), map_location=env.device)
+        runner.current_learning_iteration = ck["iter"] + 1  # model_<it>.pt holds the state after iteration it
+        env.load_state_dict(ck["env_state"])
+        _set_rng_state(ck["torch_rng"])
+    elif tc.stage == "student":
+        try:
+            runner.load(args.teacher, map_location=env.device)
+        except RuntimeError as e:
+            raise ValueError(f"--teacher {args.teacher!r} does not fit the student's teacher network: {e}") from e
+        runner.current_learning_iteration = 0
+    env_cfg.to_yaml(log_dir / "env.yaml")
+    (log_dir / "train.yaml").write_text(yaml.safe_dump(_plain(tc), sort_keys=False))
+    (log_dir / "runner.yaml").write_text(yaml.safe_dump(_plain(cfg), sort_keys=False))
+    return env, runner, tc, log_dir
+
+
+def _plain(obj):
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def train(args: argparse.Namespace):
+    env, runner, tc, log_dir = build(args)
+    start = runner.current_learning_iteration
+    remaining = tc.max_iterations - start
+    print(
+        f"[warp_biped] {tc.stage} on {env.device}: {env.num_envs} envs, terrain {env.cfg.terrain}, "
+        f"iterations {start}..{tc.max_iterations - 1}, run {log_dir}",
+        flush=True,
+    )
+    if remaining <= 0:
+        print(f"[warp_biped] nothing to do: the run already reached {tc.max_iterations} iterations")
+        return runner
+    runner.learn(remaining, init_at_random_ep_len=tc.init_at_random_ep_len and start == 0)
+    print(f"[warp_biped] done: checkpoints in {log_dir}", flush=True)
+    return runner
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        train(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
