@@ -179,10 +179,16 @@ class BipedEnv(VecEnv):
                 dtype=float,
             )
             self._load_reference_states()
-        self._solref = getattr(self.sim.model, "mujoco", None)
-        self._solref = getattr(self._solref, "solref", None)
+        mj_attrs = getattr(self.sim.model, "mujoco", None)
+        self._solref = getattr(mj_attrs, "solref", None)
         if self._solref is None:
             self._solref = z(self.sim.model.shape_count, dtype=wp.vec2)  # restitution has nowhere to go
+        else:
+            # SolverMuJoCo reads mujoco.solref only for shapes in SOLREF_MODE_RAW (= 1); otherwise it derives
+            # geom_solref from shape_material_ke/kd and the randomized restitution never reaches the contacts
+            mode = getattr(mj_attrs, "solref_mode", None)
+            if mode is not None:
+                wp.to_torch(mode)[: n * self.sim.shapes_per_world] = 1
 
     def _load_reference_states(self) -> None:
         cfg, dev = self.cfg, self.wp_device
