@@ -71,6 +71,7 @@ class BipedEnv(VecEnv):
         # first states: every world "resets" once
         wp.to_torch(self._reset_mask).fill_(True)
         self._reset_worlds()
+        self._sample_commands()
         self._compute_observations()
         wp.to_torch(self._reset_mask).fill_(False)
 
@@ -264,6 +265,7 @@ class BipedEnv(VecEnv):
         """Resets every world (the env also resets done worlds itself inside `step`)."""
         self.reset_buf.fill_(True)
         self._reset_worlds()
+        self._sample_commands()
         self._compute_observations()
         self.reset_buf.fill_(False)
         return self.obs_buf
@@ -368,15 +370,20 @@ class BipedEnv(VecEnv):
             [self.last_actions_wp, self.last_joint_vel_wp],
         )
         self._reset_worlds()
+        self._sample_commands()
+        self._compute_observations()
+
+    def _sample_commands(self) -> None:
+        """New commands for the worlds in the reset mask and those whose resampling time came."""
+        cfg = self.cfg
         self._launch(
             randomization.sample_commands,
-            n,
+            self.num_envs,
             [self._reset_mask, self.episode_length_wp, max(1, int(round(cfg.commands.resampling_time / self.step_dt))),
              self._seed, self.step_wp, self.cmd_ranges_wp, int(cfg.commands.fixed is not None),
              wp.vec3(*(cfg.commands.fixed or (0.0, 0.0, 0.0)))],
             [self.commands_wp],
         )
-        self._compute_observations()
 
     def _reset_worlds(self) -> None:
         """Resets the worlds flagged in the reset mask: properties, initial states, buffers."""
