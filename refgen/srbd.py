@@ -8,8 +8,11 @@ whole robot relative to that nominal pose, so the trunk orientation is R_srbd * 
 
 Feet: the rear foot centres of the nominal pose, expressed relative to the COM in the SRBD frame, projected
 to the ground contact point (foot sphere bottom). The kinematic box around each is KIN_BOX_HALF (half sizes
-x, y, z in metres): x +-0.12 (fore-aft, along the step), y +-0.08, z +-0.05, chosen so that every corner is
-reachable by the leg within its joint limits at the nominal COM height and orientation (tested).
+x, y, z in metres): x +-0.12 (fore-aft, along the step), y +-0.05, z +-0.05, chosen so that every corner is
+reachable in x and z by the leg within its joint limits at the nominal COM height and orientation (tested).
+Lateral reach is the weak spot: in biped mode the hip-roll axis is vertical, so a foot directly below its hip
+can barely move sideways; y +-0.05 lets the solver sway the COM, and the IK then clips the hip roll at its
+limit in places (up to ~5 cm between FK(joint_pos) and the SRBD foot; see the report).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 
 from warp_biped import paths, robot
 
-KIN_BOX_HALF = np.array([0.12, 0.08, 0.05])
+KIN_BOX_HALF = np.array([0.12, 0.05, 0.05])
 GRAVITY = 9.81
 
 

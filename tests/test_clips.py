@@ -84,3 +84,89 @@ def test_amp_foot_velocity_is_derivative_of_base_frame_position():
                              np.array([x[2] for x in s]), np.array([x[3] for x in s]))
     fd = (out[2, 12:18] - out[0, 12:18]) / (2 * dt)
     np.testing.assert_allclose(out[1, 18:24], fd, atol=2e-3)
+
+
+# ---- shipped clips ------------------------------------------------------------------------------------------
+from warp_biped import robot  # noqa: E402
+from warp_biped.paths import MOTIONS_DIR  # noqa: E402
+from warp_biped.refgen.clips import load_clip  # noqa: E402
+
+CLIPS = {"walk": 0.5, "run": 1.0, "fast_run": 1.5}
+
+
+@pytest.fixture(scope="module", params=sorted(CLIPS))
+def clip(request):
+    return request.param, load_clip(MOTIONS_DIR / f"{request.param}.npz")
+
+
+def test_clip_distance_and_timing(clip):
+    name, c = clip
+    assert c.fps >= 50 and c.duration == pytest.approx(2.4, abs=1e-6)
+    dist = c.base_pose[-1, 0] - c.base_pose[0, 0]
+    assert dist == pytest.approx(CLIPS[name] * 2.4, rel=0.05)
+    assert c.joint_names == robot.JOINT_NAMES
+
+
+def _fd(a, dt):
+    return (a[2:] - a[:-2]) / (2 * dt)
+
+
+def test_clip_velocities_match_finite_differences(clip):
+    _, c = clip
+    dt = 1.0 / c.fps
+    # stored velocities are exact spline derivatives; central differences at 50 Hz differ by O(dt * jump in
+    # acceleration) at the C1 knots of the base spline and at touchdown (tight check at 1 kHz: test_refgen.py)
+    v = c.base_twist[1:-1, :3]
+    np.testing.assert_allclose(_fd(c.base_pose[:, :3].astype(np.float64), dt), v, atol=0.25)
+    fv = c.foot_vel[1:-1]
+    np.testing.assert_allclose(_fd(c.foot_pos.astype(np.float64), dt), fv, atol=0.3)
+    # angular velocity: from the quaternion derivative, w = 2 dq q^-1 (vector part)
+    q = c.base_pose[:, 3:7].astype(np.float64)
+    dq = _fd(q, dt)
+    qc = q[1:-1] * np.array([-1, -1, -1, 1])
+    x1, y1, z1, w1 = dq.T
+    x2, y2, z2, w2 = qc.T
+    w_fd = 2 * np.stack([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                         w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
+    w = c.base_twist[1:-1, 3:]
+    np.testing.assert_allclose(w_fd, w, atol=0.1)
+    jv = c.joint_vel[1:-1]
+    err = np.abs(_fd(c.joint_pos.astype(np.float64), dt) - jv)
+    # 95 % of samples within 10 % of the peak rate: the IK is clipped at the hip-roll limit in places, where
+    # the rate jumps to zero within one frame
+    assert np.quantile(err, 0.95) < 0.1 * np.abs(jv).max() + 0.05
+
+
+def test_clip_amp_frames_match_kernel(clip):
+    _, c = clip
+    got = compute_amp_frames(c.base_pose, c.base_twist, c.joint_pos, c.joint_vel, c.foot_pos, c.foot_vel, 0.0)
+    np.testing.assert_allclose(c.amp_frames, got, atol=1e-5)
+
+
+# ---- malformed clips ----------------------------------------------------------------------------------------
+def _write(tmp_path, **changes):
+    good = dict(np.load(MOTIONS_DIR / "walk.npz"))
+    for k, v in changes.items():
+        if v is None:
+            good.pop(k)
+        else:
+            good[k] = v
+    p = tmp_path / "bad.npz"
+    np.savez(p, **good)
+    return p
+
+
+def test_malformed_clips_raise(tmp_path):
+    good = dict(np.load(MOTIONS_DIR / "walk.npz"))
+    with pytest.raises(ValueError, match="bad.npz.*missing.*joint_vel"):
+        load_clip(_write(tmp_path, joint_vel=None))
+    with pytest.raises(ValueError, match="bad.npz.*base_pose.*shape"):
+        load_clip(_write(tmp_path, base_pose=good["base_pose"][:, :6]))
+    nan = good["foot_pos"].copy()
+    nan[3, 0, 1] = np.nan
+    with pytest.raises(ValueError, match="bad.npz.*foot_pos.*NaN"):
+        load_clip(_write(tmp_path, foot_pos=nan))
+    with pytest.raises(ValueError, match="bad.npz.*fps"):
+        load_clip(_write(tmp_path, fps=np.float64(30.0)))
+    with pytest.raises(ValueError, match="bad.npz.*fps"):
+        load_clip(_write(tmp_path, fps=np.float64(0.0)))

@@ -1,0 +1,49 @@
+"""Solve-time benchmark: per gait (B = 1) and batched throughput (B problems, perturbed speeds, one launch).
+
+python -m warp_biped.refgen --bench [--device cpu] [--bench-sizes 1 16 128] [--bench-json out.json]
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+from .formulation import GAITS, build_problem
+from .solver import solve_gaits
+
+TOWR_NOTE = "TOWR (Winkler et al. 2018) reports < 100 ms per gait with Ipopt (C++, one gait at a time, CPU)"
+
+
+def run_benchmark(device: str = "cpu", sizes=(1, 16, 128), json_path: str | None = None, seed: int = 0):
+    gaits = ["walk", "run", "fast_run"]
+    solve_gaits([build_problem("walk")], device=device)  # warm-up: kernel compile/load
+    per_gait = {}
+    for g in gaits:
+        t0 = time.perf_counter()
+        _, (info,) = solve_gaits([build_problem(g)], device=device)
+        per_gait[g] = {"seconds": time.perf_counter() - t0, "iterations": info.iterations,
+                       "violation": info.violation, "cost": info.cost}
+    rng = np.random.default_rng(seed)
+    batched = {}
+    for b in sizes:
+        probs = [build_problem(gaits[i % 3], GAITS[gaits[i % 3]][4] * rng.uniform(0.9, 1.1)) for i in range(b)]
+        t0 = time.perf_counter()
+        _, infos = solve_gaits(probs, device=device, raise_on_failure=False)
+        dt = time.perf_counter() - t0
+        batched[b] = {"seconds": dt, "gaits_per_s": b / dt, "converged": sum(i.converged for i in infos),
+                      "max_iterations": max(i.iterations for i in infos)}
+    result = {"device": device, "per_gait": per_gait, "batched": batched, "reference": TOWR_NOTE}
+    print(f"refgen benchmark on {device}")
+    print(f"{'gait':10s} {'seconds':>8s} {'iters':>6s} {'violation':>10s}")
+    for g, r in per_gait.items():
+        print(f"{g:10s} {r['seconds']:8.3f} {r['iterations']:6d} {r['violation']:10.2e}")
+    print(f"{'B':>5s} {'seconds':>8s} {'gaits/s':>8s} {'converged':>10s} {'iters':>6s}")
+    for b, r in batched.items():
+        print(f"{b:5d} {r['seconds']:8.2f} {r['gaits_per_s']:8.2f} {r['converged']:>6d}/{b:<3d} {r['max_iterations']:6d}")
+    print(f"compare: {TOWR_NOTE}")
+    if json_path:
+        with open(json_path, "w") as f:
+            json.dump(result, f, indent=2)
+    return result

@@ -1,0 +1,115 @@
+"""SRBD model, gait optimisation (dynamics, friction, box), Warp/Tape gradients, failure reporting."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from warp_biped import robot
+from warp_biped.refgen import ik
+from warp_biped.refgen.formulation import Q_C, Q_P, build_problem
+from warp_biped.refgen.solver import N_EQ, BatchSolver, solve_gaits
+from warp_biped.refgen.srbd import a1_biped_model
+
+DYN_TOL = 1e-3  # force residual / (m g); torque residual / (m g x 0.1 m)
+INEQ_TOL = 1e-3  # friction / unilateral in units of m g, box in metres
+
+
+def test_model_whole_robot_upright():
+    m = a1_biped_model()
+    assert m.mass == pytest.approx(12.453, abs=1e-6)
+    np.testing.assert_allclose(m.inertia, m.inertia.T)
+    assert np.all(np.linalg.eigvalsh(m.inertia) > 0)
+    # upright, legs stretched along z: pitch/roll inertia far above the trunk-alone values (< 0.07)
+    assert m.inertia[0, 0] > 0.2 and m.inertia[1, 1] > 0.2 and m.inertia[2, 2] < m.inertia[0, 0]
+    assert 0.4 < m.com_height < robot.BIPED_BASE_HEIGHT
+    np.testing.assert_allclose(m.foot_nominal[:, 2], -m.com_height)
+
+
+def test_kinematic_box_fore_aft_vertical_corners_reachable():
+    """x/z corners of the box (at nominal lateral offset) reachable by the legs at nominal COM pose.
+    (Lateral: in biped mode the hip-roll axis is vertical, see refgen/srbd.py.)"""
+    m = a1_biped_model()
+    r_t = robot.quat_to_matrix(m.trunk_quat_nominal)
+    for k, leg in enumerate(robot.REAR_LEGS):
+        for sx in (-1, 1):
+            for sz in (-1, 1):
+                contact = m.foot_nominal[k] + m.kin_box_half * np.array([sx, 0, sz])
+                centre = contact + np.array([0, 0, m.foot_radius])
+                p_b = r_t.T @ (centre - m.trunk_offset)
+                ik.leg_ik(p_b[None], leg, clip=False)
+
+
+@pytest.fixture(scope="module")
+def solved():
+    probs = [build_problem("walk"), build_problem("run")]
+    solver = BatchSolver(probs)
+    xs, infos = solver.solve()
+    return probs, solver, xs, infos
+
+
+def test_solution_satisfies_constraints(solved):
+    probs, solver, xs, infos = solved
+    r = solver.residuals(solver.x).numpy()
+    for b, (p, info) in enumerate(zip(probs, infos)):
+        assert info.converged and info.violation < 1e-4, info
+        assert np.abs(r[b, :, :N_EQ]).max() < DYN_TOL
+        assert r[b, :, 6:16].max() < INEQ_TOL  # unilateral + friction pyramid (mu 0.8)
+        assert r[b, :, 16:28].max() < INEQ_TOL  # kinematic box
+        q = p.evaluate(xs[b], p.col_times)
+        feet_stance = q[:, Q_P + 2], q[:, Q_P + 5]
+        assert min(f.min() for f in feet_stance) > -1e-9  # feet never below flat ground
+        assert q[-1, Q_C] == pytest.approx(p.speed * 2.4, abs=1e-9)
+
+
+def test_solution_independent_numpy_dynamics(solved):
+    """Newton-Euler re-evaluated in numpy from the solution: m a = sum f + m g."""
+    probs, _, xs, _ = solved
+    m = a1_biped_model()
+    for p, x in zip(probs, xs):
+        q = p.evaluate(x, p.col_times)
+        f = (q[:, 24:27] + q[:, 27:30]) * m.mass * m.gravity
+        res = m.mass * q[:, 6:9] - f - m.mass * np.array([0, 0, -m.gravity])
+        assert np.abs(res).max() / (m.mass * m.gravity) < DYN_TOL
+
+
+def test_tape_jacobian_matches_finite_differences():
+    s = BatchSolver([build_problem("run", 0.9)])
+    rng = np.random.default_rng(0)
+    x = s.x0 + 0.01 * torch.as_tensor(rng.normal(size=tuple(s.x0.shape)))
+    _, jac = s.local_jacobian(x)
+    u0 = s._quantities(x)
+    eps = 1e-6
+    for q in range(u0.shape[-1]):
+        up, um = u0.clone(), u0.clone()
+        up[..., q] += eps
+        um[..., q] -= eps
+        s.u_t.copy_(up)
+        s._launch()
+        wp.synchronize()
+        rp = s.r_t.clone()
+        s.u_t.copy_(um)
+        s._launch()
+        wp.synchronize()
+        fd = (rp - s.r_t) / (2 * eps)
+        np.testing.assert_allclose(jac[..., q].numpy(), fd.numpy(), atol=1e-6)
+
+
+def test_nonconvergence_raises_naming_gait():
+    with pytest.raises(RuntimeError, match="fast_run"):
+        solve_gaits([build_problem("fast_run")], max_iter=1)
+
+
+def test_stand_converges():
+    _, (info,) = solve_gaits([build_problem("stand")])
+    assert info.converged
+
+
+def test_clip_velocities_are_derivatives_at_1khz(solved):
+    from warp_biped.refgen.clips import clip_from_solution
+
+    probs, _, xs, _ = solved
+    c = clip_from_solution(probs[0], xs[0], fps=1000.0)
+    fd = lambda a: (a[2:].astype(np.float64) - a[:-2]) * 500.0  # noqa: E731
+    np.testing.assert_allclose(fd(c["base_pose"][:, :3]), c["base_twist"][1:-1, :3], atol=0.02)
+    np.testing.assert_allclose(fd(c["foot_pos"]), c["foot_vel"][1:-1], atol=0.03)
