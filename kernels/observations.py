@@ -166,12 +166,13 @@ def privileged_obs(
     for k in range(3):
         obs[w, 14 + k] = 0.01 * ext_wrench[w, k]
         obs[w, 17 + k] = pt[k]
-    # collision states: trunk, then hip/thigh/calf of each leg (bodies 1-3, 5-7, 9-11, 13-15)
+    # collision states as PRIVILEGED_LAYOUT says: trunk, hips FR FL RR RL, thighs x4, calves x4
+    # (leg l's hip/thigh/calf are bodies 1 + 4 l + part)
     obs[w, 20] = wp.where(wp.length(contact_forces[w * NUM_BODIES]) > contact_threshold, 1.0, 0.0)
     for leg in range(4):
         for part in range(3):
             fc = contact_forces[w * NUM_BODIES + 1 + 4 * leg + part]
-            obs[w, 21 + 3 * leg + part] = wp.where(wp.length(fc) > contact_threshold, 1.0, 0.0)
+            obs[w, 21 + 4 * part + leg] = wp.where(wp.length(fc) > contact_threshold, 1.0, 0.0)
     obs[w, 33] = payload[w]
     po = payload_offset[w]
     for k in range(3):
