@@ -1,0 +1,330 @@
+"""Evaluation: the paper's Table II (Succ/Acc per terrain x speed), the push test and the Fig. 3/4 traces.
+
+    python -m warp_biped.eval --checkpoint runs/x/model.pt [--device cuda:0] [--num_envs 256] [--seconds 20]
+        [--out eval_out] [--terrains uniform,wave] [--speeds 0.5,1.0] [--parts table,push,plots]
+
+Protocol (fixed, written into results.json):
+  * one env per terrain, every tile at `difficulty` (default 0.5), seed 0; the env's robots are split into one
+    block of `num_envs` per speed, each block with its own fixed command (v*, 0, 0) for the whole horizon;
+  * robots face +x (no random yaw) and start at the centres of the first `start_rows` tiles of a one-column grid
+    that is long enough for speed x horizon (rows run along +x), so they walk on the terrain the whole time;
+  * the env config is the checkpoint's training one (Policy.env_cfg; EnvCfg() if it has none) with these changes:
+  * observation noise OFF (NoiseCfg: "enabled=False for evaluation"); property randomization ON with the
+    training ranges (the paper's Table I: masses, payload, friction, restitution, gains); the random velocity
+    kicks of training OFF (the push test is the scheduled disturbance); initial-state noise as in training;
+  * the episode limit is set past the horizon, so only terminations end a robot's run.
+  Metric definitions: `warp_biped.metrics`.
+Push test: 100 N along world +x for 0.1 s at t = 2 s, at 1.0 m/s, on flat ground and uniform terrain; a robot
+recovers if it is not terminated within the following 5 s. Plots: see `warp_biped.plots`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from warp_biped import metrics
+from warp_biped.config import EnvCfg
+
+RR_FOOT, RL_FOOT = 12, 16  # body indices within a world (robot.py's depth-first order)
+
+
+@dataclass
+class EvalCfg:
+    device: str = "cpu"
+    num_envs: int | None = None  #: robots per cell; None: 256 on CUDA, 16 on the CPU
+    seconds: float = 20.0  #: horizon (the paper's 1000 steps at 50 Hz)
+    terrains: tuple[str, ...] = metrics.TABLE_TERRAINS
+    speeds: tuple[float, ...] = metrics.TABLE_SPEEDS
+    difficulty: float = 0.5
+    seed: int = 0
+    noise: bool = False
+    randomization: bool = True
+    kicks: bool = False
+    start_rows: int = 2  #: robots start spread over this many tiles (terrain variety), all facing +x
+    margin_m: float = 4.0  #: spare terrain beyond where the fastest robot would get
+    # push test
+    push_terrains: tuple[str, ...] = ("plane", "uniform")
+    push_speed: float = 1.0
+    push_force: float = 100.0
+    push_duration: float = 0.1
+    push_time: float = 2.0
+    recover_s: float = 5.0
+    pre_push_window_s: float = 0.5  #: v_x before the push = its mean over this window
+    # plots (Fig. 3 / Fig. 4)
+    plot_terrains: tuple[str, ...] = ("uniform", "obstacles")
+    plot_envs: int = 4
+    plot_seconds: float = 8.0
+
+    def robots_per_cell(self) -> int:
+        if self.num_envs is not None:
+            return int(self.num_envs)
+        return 256 if self.device.startswith("cuda") else 16
+
+
+# ---------------------------------------------------------------------------------------------------- env setup
+def make_eval_env(terrain: str, num_envs: int, horizon_s: float, max_speed: float, cfg: EvalCfg,
+                  base: EnvCfg | None = None):
+    """A BipedEnv for evaluation on one terrain (see the module docstring for the protocol)."""
+    from warp_biped.env import BipedEnv
+
+    base = base or EnvCfg()
+    rows = 1
+    if terrain != "plane":
+        tile = base.terrain_tile_size
+        # the last starting robot sits at the centre of row start_rows - 1 and must not run off the far end
+        rows = max(1, math.ceil(cfg.start_rows - 0.5 + (max_speed * horizon_s + cfg.margin_m) / tile))
+    env_cfg = dataclasses.replace(
+        base,
+        num_envs=num_envs,
+        device=cfg.device,
+        seed=cfg.seed,
+        terrain=terrain,
+        terrain_difficulty=cfg.difficulty,
+        terrain_curriculum=False,
+        terrain_rows=rows,
+        episode_length_s=horizon_s + 10.0,  # no time-outs inside the horizon
+        # commands are set per env after reset; never resampled inside the horizon
+        commands=dataclasses.replace(base.commands, fixed=None, resampling_time=max(1e4, 10 * horizon_s)),
+        noise=dataclasses.replace(base.noise, enabled=cfg.noise),
+        randomization=dataclasses.replace(
+            base.randomization,
+            enabled=cfg.randomization,
+            push_vel_xy=base.randomization.push_vel_xy if cfg.kicks else 0.0,
+        ),
+        # every robot starts from the biped pose (no reference-state init), facing +x
+        init=dataclasses.replace(base.init, random_yaw=False, reference_state_init=0.0),
+    )
+    env = BipedEnv(env_cfg)
+    if env.terrain is not None:
+        # single-type scenes spread robots over all rows; evaluation wants them on the first rows only, with room
+        # ahead (origins_wp is a zero-copy view of this tensor, so the next reset uses it)
+        tiles = env.terrain.curriculum.tile_origins
+        start = torch.arange(num_envs, device=tiles.device) % min(cfg.start_rows, tiles.shape[0])
+        env.terrain.curriculum.levels[:] = start
+        env.terrain._origins[:] = tiles[start, 0]
+    return env
+
+
+def block_commands(num_envs_per_block: int, speeds, device) -> torch.Tensor:
+    """(B * n, 3) commands: block b has (speeds[b], 0, 0)."""
+    v = torch.tensor([float(s) for s in speeds], dtype=torch.float32, device=device)
+    cmd = torch.zeros(len(speeds) * num_envs_per_block, 3, device=device)
+    cmd[:, 0] = v.repeat_interleave(num_envs_per_block)
+    return cmd
+
+
+def start(env, commands: torch.Tensor):
+    """Resets every robot and gives it `commands`, so that the first observation (and the history it fills)
+    already carries them: reset() samples commands itself, so they are set after it and the observations are
+    recomputed as a reset does (reset mask up, so the history is refilled rather than shifted)."""
+    env.reset()
+    env.set_commands(commands)
+    env.reset_buf.fill_(True)
+    env._compute_observations()  # no public "recompute observations" on BipedEnv yet
+    env.reset_buf.fill_(False)
+    return env.get_observations()
+
+
+# ---------------------------------------------------------------------------------------------------- parts
+@torch.inference_mode()
+def evaluate_terrain(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None) -> dict[float, dict]:
+    """Table II cells of one terrain: {speed: metrics.TrackingRecorder.summary}."""
+    n = cfg.robots_per_cell()
+    speeds = tuple(float(s) for s in cfg.speeds)
+    env = make_eval_env(terrain, n * len(speeds), cfg.seconds, max(speeds), cfg, base)
+    cmd = block_commands(n, speeds, env.device)
+    obs = start(env, cmd)
+    rec = metrics.TrackingRecorder(env.num_envs, env.device)
+    steps = int(round(cfg.seconds / env.step_dt))
+    for _ in range(steps):
+        obs, _, _, _ = env.step(policy(obs))
+        rec.update(env.base_lin_vel[:, 0], cmd[:, 0], env.terminated_buf)
+    return {s: rec.summary(slice(b * n, (b + 1) * n), s, env.step_dt) for b, s in enumerate(speeds)}
+
+
+@torch.inference_mode()
+def push_test(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None, num_envs: int | None = None) -> dict:
+    """Pushes every robot with push_force along world +x for push_duration at push_time, walking at push_speed;
+    returns metrics.push_summary plus the protocol."""
+    n = num_envs or cfg.robots_per_cell()
+    horizon = cfg.push_time + cfg.push_duration + cfg.recover_s
+    env = make_eval_env(terrain, n, horizon, cfg.push_speed, cfg, base)
+    cmd = block_commands(n, [cfg.push_speed], env.device)
+    obs = start(env, cmd)
+    dt = env.step_dt
+    push_step = int(round(cfg.push_time / dt))
+    pre = max(1, int(round(cfg.pre_push_window_s / dt)))
+    total = int(round(horizon / dt))
+    alive = torch.ones(n, dtype=torch.bool, device=env.device)
+    vx_sum = torch.zeros(n, device=env.device)
+    peak = torch.zeros(n, device=env.device)
+    alive_at_push = None
+    for k in range(total):
+        if k == push_step:
+            alive_at_push = alive.clone()
+            v_before = vx_sum / pre
+            env.push(torch.arange(n, device=env.device), (cfg.push_force, 0.0, 0.0), cfg.push_duration)
+        obs, _, _, _ = env.step(policy(obs))
+        alive &= ~env.terminated_buf.bool()
+        vx = env.base_lin_vel[:, 0]
+        if push_step - pre <= k < push_step:
+            vx_sum += torch.where(alive, vx, torch.zeros_like(vx))
+        if k >= push_step:
+            peak = torch.where(alive, torch.maximum(peak, (vx - v_before).abs()), peak)
+    out = metrics.push_summary(alive_at_push, alive_at_push & ~alive, peak)
+    out.update(terrain=terrain, speed=cfg.push_speed, force_n=cfg.push_force, duration_s=cfg.push_duration,
+               impulse_ns=cfg.push_force * max(1, round(cfg.push_duration / dt)) * dt, push_time_s=push_step * dt,
+               recover_s=cfg.recover_s)
+    return out
+
+
+@torch.inference_mode()
+def record_traces(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None, push: bool = True) -> dict:
+    """Per-step traces of `plot_envs` robots walking at push_speed (pushed at push_time if `push`): time, v_x,
+    yaw rate, commands, rear-foot Fz (numpy arrays, (T, N)); `alive` masks the steps before each robot's fall."""
+    n = cfg.plot_envs
+    env = make_eval_env(terrain, n, cfg.plot_seconds, cfg.push_speed, cfg, base)
+    cmd = block_commands(n, [cfg.push_speed], env.device)
+    obs = start(env, cmd)
+    dt = env.step_dt
+    push_step = int(round(cfg.push_time / dt)) if push else -1
+    alive = torch.ones(n, dtype=torch.bool, device=env.device)
+    keys = ("vx", "vx_cmd", "yaw_rate", "yaw_cmd", "fz_rr", "fz_rl", "alive")
+    tr = {k: [] for k in keys}
+    for k in range(int(round(cfg.plot_seconds / dt))):
+        if k == push_step:
+            env.push(torch.arange(n, device=env.device), (cfg.push_force, 0.0, 0.0), cfg.push_duration)
+        obs, _, _, _ = env.step(policy(obs))
+        alive &= ~env.terminated_buf.bool()
+        f = env.sim.contact_forces
+        for name, v in (("vx", env.base_lin_vel[:, 0]), ("vx_cmd", env.commands[:, 0]),
+                        ("yaw_rate", env.base_ang_vel[:, 2]), ("yaw_cmd", env.commands[:, 2]),
+                        ("fz_rr", f[:, RR_FOOT, 2]), ("fz_rl", f[:, RL_FOOT, 2]), ("alive", alive)):
+            tr[name].append(v.detach().clone())
+    out = {k: torch.stack(v).cpu().numpy() for k, v in tr.items()}
+    out["t"] = (np.arange(out["vx"].shape[0]) + 1) * dt
+    out["push"] = (push_step * dt, push_step * dt + max(1, round(cfg.push_duration / dt)) * dt) if push else None
+    out["terrain"] = terrain
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------- driver
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x
+
+
+def run(policy, cfg: EvalCfg, out: str | Path | None = None, parts=("table", "push", "plots"),
+        base: EnvCfg | None = None, checkpoint: str | None = None, log=print) -> dict:
+    """Runs the requested parts; writes table.md, results.json (and plots) under `out` if given."""
+    torch.manual_seed(cfg.seed)
+    if base is None:
+        base = getattr(policy, "env_cfg", None)  # the checkpoint's training env config (gains, scales, ...)
+    out = Path(out) if out is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    res = {
+        "checkpoint": checkpoint,
+        "stage": getattr(policy, "stage", None),
+        "eval_cfg": _jsonable(dataclasses.asdict(cfg)),
+        "robots_per_cell": cfg.robots_per_cell(),
+        "env_cfg_base": _jsonable((base or EnvCfg()).to_dict()),
+        "paper_table_ii": {t: {str(s): {"acc": a, "succ": p} for s, (a, p) in row.items()}
+                           for t, row in metrics.PAPER_TABLE_II.items()},
+    }
+    if "table" in parts:
+        cells = {}
+        for terrain in cfg.terrains:
+            t0 = time.time()
+            cells[terrain] = evaluate_terrain(policy, terrain, cfg, base)
+            log(f"[eval] {terrain}: " + ", ".join(
+                f"{s:g} m/s acc {c['acc']:.1f} succ {c['succ']:.1f}" for s, c in cells[terrain].items())
+                + f" ({time.time() - t0:.0f} s)")
+        table = metrics.markdown_table(cells)
+        log(table)
+        res["table"] = {t: {str(s): c for s, c in row.items()} for t, row in cells.items()}
+        res["table_md"] = table
+        if out is not None:
+            (out / "table.md").write_text(table + "\n")
+    if "push" in parts:
+        res["push"] = {}
+        for terrain in cfg.push_terrains:
+            p = push_test(policy, terrain, cfg, base)
+            res["push"][terrain] = p
+            log(f"[push] {terrain}: recovered {p['num_recovered']}/{p['num_pushed']} ({p['recovery_rate']:.1f} %), "
+                f"peak |dv_x| mean {metrics._fmt(p['peak_dev_mean'])} m/s max {metrics._fmt(p['peak_dev_max'])} m/s")
+    if "plots" in parts and out is not None:
+        from warp_biped import plots
+
+        traces = [record_traces(policy, t, cfg, base) for t in cfg.plot_terrains]
+        res["plots"] = {
+            "velocity": str(plots.plot_velocity_tracking(traces, out / "velocity_tracking.png")),
+            "contact": str(plots.plot_contact_forces(traces, out / "contact_forces.png")),
+        }
+        res["asymmetry"] = {tr["terrain"]: plots.asymmetry(tr) for tr in traces}
+        for t, a in res["asymmetry"].items():
+            log(f"[fz] {t}: mean Fz RL {a['mean_fz_rl']:.1f} N, RR {a['mean_fz_rr']:.1f} N, "
+                f"asymmetry (RL-RR)/mean {a['asymmetry_pct']:+.1f} %")
+    if out is not None:
+        (out / "results.json").write_text(json.dumps(_jsonable(res), indent=2))
+    return res
+
+
+def _floats(s: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in s.split(",") if x.strip())
+
+
+def _names(s: str) -> tuple[str, ...]:
+    return tuple(x.strip() for x in s.split(",") if x.strip())
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(prog="python -m warp_biped.eval", description=__doc__.split("\n")[0])
+    ap.add_argument("--checkpoint", required=True, help="teacher or student checkpoint (warp_biped.policies)")
+    ap.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--num_envs", type=int, default=None, help="robots per cell (default 256 on CUDA, 16 on CPU)")
+    ap.add_argument("--seconds", type=float, default=EvalCfg.seconds)
+    ap.add_argument("--out", default="eval_out")
+    ap.add_argument("--terrains", type=_names, default=EvalCfg.terrains)
+    ap.add_argument("--speeds", type=_floats, default=EvalCfg.speeds)
+    ap.add_argument("--difficulty", type=float, default=EvalCfg.difficulty)
+    ap.add_argument("--seed", type=int, default=EvalCfg.seed)
+    ap.add_argument("--parts", type=_names, default=("table", "push", "plots"), help="any of table,push,plots")
+    ap.add_argument("--noise", action=argparse.BooleanOptionalAction, default=EvalCfg.noise)
+    ap.add_argument("--randomization", action=argparse.BooleanOptionalAction, default=EvalCfg.randomization)
+    ap.add_argument("--env_cfg", default=None, help="EnvCfg YAML to start from (default: the checkpoint's)")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    bad = set(a.parts) - {"table", "push", "plots"}
+    if bad:
+        ap.error(f"--parts: unknown {sorted(bad)}")
+    from warp_biped.policies import load_policy
+
+    try:
+        policy = load_policy(a.checkpoint, a.device)
+    except ValueError as e:
+        raise SystemExit(f"eval: cannot use {a.checkpoint}: {e}") from e
+    cfg = EvalCfg(device=a.device, num_envs=a.num_envs, seconds=a.seconds, terrains=a.terrains, speeds=a.speeds,
+                  difficulty=a.difficulty, seed=a.seed, noise=a.noise, randomization=a.randomization)
+    base = EnvCfg.from_yaml(a.env_cfg) if a.env_cfg else None
+    return run(policy, cfg, a.out, a.parts, base, checkpoint=str(a.checkpoint))
+
+
+if __name__ == "__main__":
+    main()

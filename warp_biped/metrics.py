@@ -1,0 +1,158 @@
+"""Evaluation metrics (the paper's Table II made precise, see DESIGN.md "Evaluation") and the paper's reference numbers.
+
+Definitions, per (terrain, commanded forward speed v*) cell of N robots run for a fixed horizon:
+  Succ % = 100 x (robots with no termination within the horizon) / N. A time-out is not a failure.
+  Acc %  = max(0, 100 x (1 - e / v*)), e = mean over robots of each robot's mean |v_x - v*| over the policy steps
+           it was alive (the step it terminated on is excluded: its state is already the reset one). Each robot
+           weighs the same, however long it lived; robots that never lived a step do not enter e.
+v_x is the base forward velocity in the biped frame (`BipedEnv.base_lin_vel[:, 0]`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+#: Column order and labels of the paper's Table II; keys are `EnvCfg.terrain` names ("slope"/"stairs" mix up/down).
+TABLE_TERRAINS = ("uniform", "wave", "stepping_stones", "slope", "stairs", "obstacles")
+TERRAIN_LABELS = {
+    "uniform": "Uniform",
+    "wave": "Wave",
+    "stepping_stones": "Stepping Stones",
+    "slope": "Sloped",
+    "stairs": "Stairs",
+    "obstacles": "Obstacles",
+    "plane": "Flat",
+    "flat": "Flat",
+}
+TABLE_SPEEDS = (0.5, 1.0, 1.5, 2.0)
+
+#: REFERENCE DATA, not our results: the paper's Table II (Isaac Gym, 500 robots, their terrain difficulties),
+#: as printed: PAPER_TABLE_II[terrain][speed] = (Acc %, Succ %).
+PAPER_TABLE_II: dict[str, dict[float, tuple[float, float]]] = {
+    "uniform": {0.5: (82.76, 92.3), 1.0: (81.29, 90.0), 1.5: (76.60, 86.96), 2.0: (63.73, 79.55)},
+    "wave": {0.5: (80.84, 91.76), 1.0: (79.64, 91.59), 1.5: (77.19, 85.06), 2.0: (66.28, 84.22)},
+    "stepping_stones": {0.5: (80.06, 91.6), 1.0: (77.73, 90.01), 1.5: (73.46, 88.73), 2.0: (64.69, 78.55)},
+    "slope": {0.5: (81.37, 84.21), 1.0: (80.01, 82.14), 1.5: (78.43, 79.5), 2.0: (64.68, 76.23)},
+    "stairs": {0.5: (77.67, 90.09), 1.0: (71.57, 86.14), 1.5: (64.57, 84.91), 2.0: (53.38, 81.53)},
+    "obstacles": {0.5: (80.88, 89.55), 1.0: (73.51, 86.59), 1.5: (71.47, 84.55), 2.0: (61.52, 78.1)},
+}
+
+
+def paper_value(terrain: str, speed: float, which: str) -> float | None:
+    """The paper's Acc ("acc") or Succ ("succ") for a cell, None where the paper has no such cell."""
+    row = PAPER_TABLE_II.get(terrain, {})
+    for v, pair in row.items():
+        if math.isclose(v, speed):
+            return pair[0 if which == "acc" else 1]
+    return None
+
+
+def accuracy(mean_abs_err: float, v_cmd: float) -> float:
+    """Acc % from the mean |v_x - v*| and v* (> 0), floored at 0."""
+    if not v_cmd > 0:
+        raise ValueError(f"accuracy: the commanded speed must be > 0, got {v_cmd}")
+    return max(0.0, 100.0 * (1.0 - mean_abs_err / v_cmd))
+
+
+class TrackingRecorder:
+    """Per-robot accumulators over a rollout, fed once per policy step (all on the env's device, no host sync).
+
+    `update(v_x, v_cmd, terminated)` after each `env.step`: `terminated` (N,) marks robots whose episode ended by
+    termination in that step; their v_x is not counted (it belongs to the reset state) and they stay dead."""
+
+    def __init__(self, num_envs: int, device="cpu"):
+        self.alive = torch.ones(num_envs, dtype=torch.bool, device=device)
+        self.err_sum = torch.zeros(num_envs, dtype=torch.float64, device=device)
+        self.alive_steps = torch.zeros(num_envs, dtype=torch.long, device=device)
+        #: step index (1-based) of each robot's termination, 0 = survived so far
+        self.fall_step = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.steps = 0
+
+    def update(self, v_x: torch.Tensor, v_cmd: torch.Tensor, terminated: torch.Tensor) -> None:
+        self.steps += 1
+        died = self.alive & terminated.bool()
+        self.fall_step[died] = self.steps
+        self.alive &= ~died
+        a = self.alive
+        self.err_sum += torch.where(a, (v_x.double() - v_cmd.double()).abs(), torch.zeros_like(self.err_sum))
+        self.alive_steps += a.long()
+
+    def summary(self, ids: torch.Tensor | slice, v_cmd: float, dt: float) -> dict:
+        """Metrics of the robots `ids` (one cell, commanded speed v_cmd)."""
+        alive = self.alive[ids]
+        steps = self.alive_steps[ids]
+        lived = steps > 0
+        n = int(alive.numel())
+        per_robot = self.err_sum[ids][lived] / steps[lived].double()
+        e = float(per_robot.mean()) if per_robot.numel() else float("nan")
+        falls = self.fall_step[ids][~alive].double() * dt
+        return {
+            "speed": float(v_cmd),
+            "num_robots": n,
+            "num_success": int(alive.sum()),
+            "succ": 100.0 * float(alive.sum()) / max(n, 1),
+            "acc": accuracy(e, v_cmd) if per_robot.numel() else 0.0,
+            "mean_abs_err": e,
+            "num_with_alive_time": int(lived.sum()),
+            "mean_alive_s": float(steps.double().mean()) * dt if n else 0.0,
+            "mean_fall_time_s": float(falls.mean()) if falls.numel() else None,
+            "horizon_s": self.steps * dt,
+        }
+
+
+def push_summary(alive_at_push: torch.Tensor, fell_after: torch.Tensor, peak_dev: torch.Tensor) -> dict:
+    """Push-test metrics. alive_at_push (N,) robots standing when the push began; fell_after (N,) of those, the
+    ones terminated within the recovery window; peak_dev (N,) max |v_x(t) - v_x before the push| while alive in
+    the window [m/s]."""
+    pushed = alive_at_push.bool()
+    rec = pushed & ~fell_after.bool()
+    n = int(pushed.sum())
+    dev = peak_dev[pushed].double()
+    dev_rec = peak_dev[rec].double()
+    return {
+        "num_robots": int(pushed.numel()),
+        "num_pushed": n,
+        "num_fell_before_push": int((~pushed).sum()),
+        "num_recovered": int(rec.sum()),
+        "recovery_rate": 100.0 * int(rec.sum()) / n if n else 0.0,
+        "peak_dev_mean": float(dev.mean()) if n else None,
+        "peak_dev_max": float(dev.max()) if n else None,
+        "peak_dev_mean_recovered": float(dev_rec.mean()) if dev_rec.numel() else None,
+    }
+
+
+def force_asymmetry(fz_left: torch.Tensor, fz_right: torch.Tensor) -> dict:
+    """Mean vertical force of the rear-left and rear-right foot and their asymmetry
+    100 x (L - R) / ((L + R) / 2) (0 = symmetric)."""
+    left, right = float(fz_left.double().mean()), float(fz_right.double().mean())
+    mid = 0.5 * (left + right)
+    return {"mean_fz_rl": left, "mean_fz_rr": right, "asymmetry_pct": 100.0 * (left - right) / mid if mid else 0.0}
+
+
+def _fmt(v, nd=2) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
+def markdown_table(cells: dict[str, dict[float, dict]], reference: bool = True) -> str:
+    """The paper's layout: rows speed x {Acc, Succ}, columns terrains; with `reference`, each entry reads
+    "ours (paper)". cells[terrain][speed] = a `TrackingRecorder.summary` dict."""
+    terrains = list(cells)
+    speeds = sorted({s for t in terrains for s in cells[t]})
+    head = "| Speed | Metric | " + " | ".join(TERRAIN_LABELS.get(t, t) for t in terrains) + " |"
+    lines = [head, "|" + "---|" * (len(terrains) + 2)]
+    for s in speeds:
+        for key, label in (("acc", "Acc (%)"), ("succ", "Succ (%)")):
+            row = []
+            for t in terrains:
+                c = cells[t].get(s)
+                ours = _fmt(c[key]) if c else "–"
+                if reference:
+                    ours += f" ({_fmt(paper_value(t, s, key))})"
+                row.append(ours)
+            lines.append(f"| {s:g} m/s | {label} | " + " | ".join(row) + " |")
+    if reference:
+        lines.append("")
+        lines.append("Entries: ours (paper's Table II, Isaac Gym; reference only, different simulator and terrains).")
+    return "\n".join(lines)
