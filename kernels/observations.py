@@ -153,26 +153,30 @@ def privileged_obs(
     base_height: wp.array[float],
     contact_threshold: float,
     lin_vel_scale: float,
+    reset: wp.array[wp.bool],
     obs: wp.array2d[float],
 ):
+    """A world that was just reset has had no physics step in its new state: its contact forces and external
+    force are those of the previous episode's last state, so they read as zero (no contact, no push)."""
     w = wp.tid()
+    live = wp.where(reset[w], 0.0, 1.0)
     obs[w, 0] = friction[w]
     obs[w, 1] = restitution[w]
     for f in range(4):
         fc = contact_forces[w * NUM_BODIES + 4 + 4 * f]
         for k in range(3):
-            obs[w, 2 + 3 * f + k] = 0.01 * fc[k]
+            obs[w, 2 + 3 * f + k] = 0.01 * fc[k] * live
     pt = ext_point[w]
     for k in range(3):
-        obs[w, 14 + k] = 0.01 * ext_wrench[w, k]
-        obs[w, 17 + k] = pt[k]
+        obs[w, 14 + k] = 0.01 * ext_wrench[w, k] * live
+        obs[w, 17 + k] = pt[k] * live
     # collision states as PRIVILEGED_LAYOUT says: trunk, hips FR FL RR RL, thighs x4, calves x4
     # (leg l's hip/thigh/calf are bodies 1 + 4 l + part)
-    obs[w, 20] = wp.where(wp.length(contact_forces[w * NUM_BODIES]) > contact_threshold, 1.0, 0.0)
+    obs[w, 20] = wp.where(wp.length(contact_forces[w * NUM_BODIES]) > contact_threshold, live, 0.0)
     for leg in range(4):
         for part in range(3):
             fc = contact_forces[w * NUM_BODIES + 1 + 4 * leg + part]
-            obs[w, 21 + 4 * part + leg] = wp.where(wp.length(fc) > contact_threshold, 1.0, 0.0)
+            obs[w, 21 + 4 * part + leg] = wp.where(wp.length(fc) > contact_threshold, live, 0.0)
     obs[w, 33] = payload[w]
     po = payload_offset[w]
     for k in range(3):

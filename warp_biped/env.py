@@ -451,7 +451,8 @@ class BipedEnv(VecEnv):
             n,
             [self.friction_wp, self.restitution_wp, sim.contact_sensor.total_force, sim.ext_wrench_wp,
              self.ext_point_wp, self.payload_wp, self.payload_offset_wp, self.mass_factors_wp, self.gain_factors_wp,
-             self.lin_vel_b_wp, self.heights.base_height_out, cfg.termination.contact_force, cfg.obs_scales.lin_vel],
+             self.lin_vel_b_wp, self.heights.base_height_out, cfg.termination.contact_force, cfg.obs_scales.lin_vel,
+             self._reset_mask],
             [self.obs_priv_wp],
         )
         if cfg.noise.enabled and cfg.noise.height_scan > 0:
