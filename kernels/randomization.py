@@ -4,17 +4,19 @@ Each kernel is one thread per world and acts only where `mask[w]` is set, so res
 others untouched. Random numbers come from Warp's counter-based RNG, seeded per (seed, step, world, purpose),
 so runs are reproducible.
 
-Restitution: SolverMuJoCo ignores it. Here it sets the damping ratio of the robot's contacts (MuJoCo solref
-(timeconst, dampratio)): a contact behaves as a damped spring, and a spring-damper with damping ratio z returns
-e = exp(-pi z / sqrt(1 - z^2)) of the impact speed, so z = -ln(e) / sqrt(pi^2 + ln(e)^2): e = 0 -> z = 1
-(critically damped, no bounce), e -> 1 -> z -> 0 (undamped, full bounce).
+Restitution: SolverMuJoCo ignores it. Here it sets the damping of the robot's contacts: a MuJoCo contact is a
+spring-damper (in acceleration units), and one with damping ratio z returns e = exp(-pi z / sqrt(1 - z^2)) of the
+impact speed, so z = -ln(e) / sqrt(pi^2 + ln(e)^2): e = 0 -> z = 1 (critically damped, no bounce), e -> 1 ->
+z -> 0 (undamped, full bounce). It is written as MuJoCo's direct solref (-stiffness, -damping) with the stiffness
+of MuJoCo's default contact (timeconst 0.02 s, dmax 0.95) and damping 2 z sqrt(stiffness). (The standard form
+(timeconst, dampratio) would not do: there the damping ratio divides the *stiffness*, and small ratios blow up.)
 """
 
 import warp as wp
 
 NUM_JOINTS = 12
 NUM_BODIES = 17
-CONTACT_TIMECONST = 0.02  # MuJoCo's default solref time constant [s]
+CONTACT_STIFFNESS = 1.0 / (0.02 * 0.02 * 0.95 * 0.95)  # MuJoCo's default contact: timeconst 0.02 s, dmax 0.95
 
 # RNG purposes (distinct streams)
 _RNG_PROPS = 1
@@ -114,10 +116,10 @@ def sample_properties(
         body_com[i] = c
         body_inertia[i] = inertia
         body_inv_inertia[i] = wp.inverse(inertia)
-    z = restitution_to_dampratio(e)
+    damping = 2.0 * restitution_to_dampratio(e) * wp.sqrt(CONTACT_STIFFNESS)
     for s in range(shapes_per_world):
         shape_mu[w * shapes_per_world + s] = mu
-        shape_solref[w * shapes_per_world + s] = wp.vec2(CONTACT_TIMECONST, z)
+        shape_solref[w * shapes_per_world + s] = wp.vec2(-CONTACT_STIFFNESS, -damping)
 
 
 @wp.kernel

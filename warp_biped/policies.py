@@ -1,0 +1,85 @@
+"""Load a trained teacher or student from a warp_biped checkpoint, for evaluation, playback and export.
+
+    policy = load_policy("logs/a1_biped/<run>/model_999.pt", device="cpu")
+    actions = policy(env.get_observations())      # deterministic (mean) actions, (N, 12)
+
+The checkpoint carries its training and env configs (see warp_biped.train), so the network is rebuilt exactly;
+a checkpoint of another shape or kind is a ValueError that says what does not fit.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from warp_biped.config import EnvCfg
+
+#: The env's observation groups and their per-env shapes.
+OBS_SHAPES = {"policy": (48,), "privileged": (45,), "height_scan": (187,), "amp": (31,), "history": (45, 48)}
+
+
+def dummy_obs(batch: int = 1, device="cpu") -> TensorDict:
+    return TensorDict(
+        {k: torch.zeros((batch, *s), device=device) for k, s in OBS_SHAPES.items()}, batch_size=[batch], device=device
+    )
+
+
+class Policy:
+    """A deterministic policy: TensorDict of observation groups -> actions."""
+
+    def __init__(self, model: torch.nn.Module, stage: str, env_cfg: EnvCfg, train_cfg: dict, path: str):
+        self.model = model.eval()
+        self.stage = stage
+        self.env_cfg = env_cfg
+        self.train_cfg = train_cfg
+        self.path = path
+
+    @torch.inference_mode()
+    def __call__(self, obs: TensorDict) -> torch.Tensor:
+        return self.model(obs, stochastic_output=False)
+
+    def export_module(self) -> torch.nn.Module:
+        """A TorchScript-able module with the normalizer and encoders inside (see warp_biped.models)."""
+        return self.model.as_jit()
+
+
+def load_policy(path: str | Path, device: str = "cpu") -> Policy:
+    from rsl_rl.utils import resolve_class
+
+    from warp_biped.train import TrainCfg, _from_plain, read_checkpoint, runner_cfg
+
+    ck = read_checkpoint(path, map_location=device)
+    meta = ck["warp_biped"]
+    stage = meta.get("stage")
+    if stage not in ("teacher", "student"):
+        raise ValueError(f"checkpoint {str(path)!r}: unknown stage {stage!r}")
+    env_cfg = EnvCfg.from_dict(meta["env_cfg"])
+    tc = _from_plain(TrainCfg, meta["train_cfg"], "TrainCfg")
+    cfg = runner_cfg(tc, env_cfg) if stage == "student" or not tc.amp_enabled else _teacher_cfg_without_clips(tc)
+    obs = dummy_obs(1, device)
+    if stage == "teacher":
+        groups = {"actor": cfg["obs_groups"]["actor"]}
+        cls, kw = resolve_class(dict(cfg["actor"]))
+        model = cls(obs, groups, "actor", 12, **kw).to(device)
+        state = ck.get("actor_state_dict")
+    else:
+        groups = {"student": cfg["obs_groups"]["student"]}
+        cls, kw = resolve_class(dict(cfg["student"]))
+        model = cls(obs, groups, "student", 12, **kw).to(device)
+        state = ck.get("student_state_dict")
+    if state is None:
+        raise ValueError(f"checkpoint {str(path)!r}: a {stage} checkpoint without its {stage} weights")
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        raise ValueError(f"checkpoint {str(path)!r} does not fit a {stage} network: {e}") from e
+    return Policy(model, stage, env_cfg, meta["train_cfg"], str(path))
+
+
+def _teacher_cfg_without_clips(tc) -> dict:
+    """The actor part of the teacher config does not need the motion clips; avoid requiring them to load."""
+    from warp_biped.train import TEACHER_GROUPS, teacher_actor_cfg
+
+    return {"obs_groups": {"actor": list(TEACHER_GROUPS)}, "actor": teacher_actor_cfg(tc)}
