@@ -1,0 +1,180 @@
+"""Evaluation: metric definitions on hand-computed cases, a tiny eval run producing a well-formed table and JSON,
+the push impulse, and the plots (CPU, few small envs)."""
+
+import json
+import math
+
+import matplotlib.image as mpimg
+import pytest
+import torch
+
+from warp_biped import eval as ev
+from warp_biped import metrics
+
+DT = 0.02
+
+
+class RandomPolicy:
+    """Stands in for warp_biped.policies.Policy: small random actions, deterministic given the seed."""
+
+    stage = "teacher"
+
+    def __init__(self, scale=0.05, seed=0):
+        self.scale = scale
+        self.gen = torch.Generator().manual_seed(seed)
+
+    def __call__(self, obs):
+        n = obs["policy"].shape[0]
+        return self.scale * torch.randn(n, 12, generator=self.gen).to(obs["policy"].device)
+
+
+# ------------------------------------------------------------------------------------------------ metrics
+def test_recorder_fall_at_3s_and_half_speed():
+    steps = int(round(5.0 / DT))
+    rec = metrics.TrackingRecorder(3)
+    cmd = torch.tensor([1.0, 1.0, 2.0])
+    fall_step = int(round(3.0 / DT))  # robot 1 terminates in the step that ends at t = 3 s
+    for k in range(1, steps + 1):
+        # robot 0 walks at half the command, robot 1 exactly until it falls, robot 2 at 3 m/s for 2 commanded
+        v = torch.tensor([0.5, 1.0 if k < fall_step else 7.0, 3.0])  # 7.0: a reset robot's state, must not count
+        rec.update(v, cmd, torch.tensor([0, int(k == fall_step), 0]))
+    half = rec.summary(slice(0, 1), 1.0, DT)
+    assert half["acc"] == pytest.approx(50.0)
+    assert half["succ"] == 100.0 and half["num_success"] == 1
+    assert half["mean_alive_s"] == pytest.approx(5.0)
+    fell = rec.summary(slice(1, 2), 1.0, DT)
+    assert fell["succ"] == 0.0 and fell["num_success"] == 0
+    assert fell["acc"] == pytest.approx(100.0)  # tracked perfectly while alive; the post-reset 7.0 is excluded
+    assert fell["mean_fall_time_s"] == pytest.approx(3.0)
+    assert fell["mean_alive_s"] == pytest.approx(3.0 - DT)
+    both = rec.summary(slice(0, 2), 1.0, DT)
+    assert both["succ"] == 50.0 and both["num_robots"] == 2
+    assert both["acc"] == pytest.approx(75.0)  # each robot weighs the same: e = (0.5 + 0) / 2
+    fast = rec.summary(slice(2, 3), 2.0, DT)
+    assert fast["acc"] == pytest.approx(50.0)
+    assert fast["horizon_s"] == pytest.approx(5.0)
+
+
+def test_accuracy_floor_and_errors():
+    assert metrics.accuracy(0.25, 0.5) == pytest.approx(50.0)
+    assert metrics.accuracy(1.5, 1.0) == 0.0  # floored
+    with pytest.raises(ValueError):
+        metrics.accuracy(0.1, 0.0)
+    rec = metrics.TrackingRecorder(1)
+    rec.update(torch.tensor([0.0]), torch.tensor([1.0]), torch.tensor([1]))  # dead in its first step
+    s = rec.summary(slice(0, 1), 1.0, DT)
+    assert s["succ"] == 0.0 and s["acc"] == 0.0 and s["num_with_alive_time"] == 0
+
+
+def test_push_summary_and_asymmetry():
+    alive_at_push = torch.tensor([True, True, True, False])
+    fell = torch.tensor([False, True, False, False])
+    peak = torch.tensor([0.4, 1.2, 0.6, 9.0])
+    p = metrics.push_summary(alive_at_push, fell, peak)
+    assert p["num_pushed"] == 3 and p["num_recovered"] == 2 and p["num_fell_before_push"] == 1
+    assert p["recovery_rate"] == pytest.approx(200 / 3)
+    assert p["peak_dev_mean"] == pytest.approx(2.2 / 3) and p["peak_dev_max"] == pytest.approx(1.2)
+    assert p["peak_dev_mean_recovered"] == pytest.approx(0.5)
+    a = metrics.force_asymmetry(torch.tensor([110.0, 110.0]), torch.tensor([90.0, 90.0]))
+    assert a["asymmetry_pct"] == pytest.approx(20.0)
+
+
+def test_paper_table_and_markdown_layout():
+    assert set(metrics.PAPER_TABLE_II) == set(metrics.TABLE_TERRAINS)
+    assert metrics.paper_value("stairs", 2.0, "acc") == 53.38
+    assert metrics.paper_value("uniform", 0.5, "succ") == 92.3
+    assert metrics.paper_value("uniform", 0.7, "acc") is None
+    cell = {"acc": 12.5, "succ": 100.0}
+    md = metrics.markdown_table({"uniform": {0.5: cell, 1.0: cell}, "obstacles": {0.5: cell, 1.0: cell}})
+    rows = [ln for ln in md.splitlines() if ln.startswith("| ")]
+    assert rows[0] == "| Speed | Metric | Uniform | Obstacles |"
+    assert len(rows) == 1 + 2 * 2
+    assert rows[1].startswith("| 0.5 m/s | Acc (%) | 12.50 (82.76) | 12.50 (80.88) |")
+    assert rows[4].startswith("| 1 m/s | Succ (%) | 100.00 (90.00) |")
+
+
+# ------------------------------------------------------------------------------------------------ env runs
+def test_block_commands_hold_through_the_run():
+    cfg = ev.EvalCfg(num_envs=2, randomization=False)
+    env = ev.make_eval_env("plane", 4, 0.2, 1.5, cfg)
+    cmd = ev.block_commands(2, (0.5, 1.5), env.device)
+    assert cmd[:, 0].tolist() == [0.5, 0.5, 1.5, 1.5]
+    obs = ev.start(env, cmd)
+    assert torch.equal(env.commands, cmd)
+    before = obs["policy"].clone()
+    for _ in range(5):
+        obs, *_ = env.step(torch.zeros(4, 12))
+    alive = ~env.terminated_buf.bool()
+    assert torch.equal(env.commands[alive], cmd[alive])
+    # the first observation already carried the block commands: the two blocks differ in the command entries
+    assert not torch.allclose(before[0], before[2])
+
+
+def test_eval_run_two_cells_table_json_push_plots(tmp_path):
+    cfg = ev.EvalCfg(num_envs=3, seconds=0.6, terrains=("uniform",), speeds=(0.5, 1.0),
+                     push_terrains=("plane",), push_time=0.2, recover_s=0.3,
+                     plot_terrains=("plane", "uniform"), plot_envs=2, plot_seconds=0.4)
+    lines = []
+    res = ev.run(RandomPolicy(), cfg, tmp_path, checkpoint="dummy.pt", log=lines.append)
+    md = (tmp_path / "table.md").read_text()
+    assert "| Speed | Metric | Uniform |" in md and "(82.76)" in md
+    assert len([ln for ln in md.splitlines() if ln.startswith("| ") and "m/s" in ln]) == 4
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["checkpoint"] == "dummy.pt" and data["stage"] == "teacher"
+    assert data["eval_cfg"]["difficulty"] == 0.5 and data["eval_cfg"]["noise"] is False
+    assert data["paper_table_ii"]["stairs"]["2.0"]["acc"] == 53.38
+    cells = data["table"]["uniform"]
+    assert set(cells) == {"0.5", "1.0"}
+    for s, c in cells.items():
+        assert c["speed"] == float(s)
+        assert c["num_robots"] == 3 and 0 <= c["num_success"] <= 3
+        assert c["succ"] == pytest.approx(100.0 * c["num_success"] / 3)
+        assert 0.0 <= c["acc"] <= 100.0
+        assert c["horizon_s"] == pytest.approx(0.6)
+        assert 0.0 <= c["mean_alive_s"] <= 0.6 + 1e-9
+    p = data["push"]["plane"]
+    assert p["num_robots"] == 3 and p["num_pushed"] + p["num_fell_before_push"] == 3
+    assert 0 <= p["num_recovered"] <= p["num_pushed"]
+    assert p["impulse_ns"] == pytest.approx(10.0)
+    for key in ("velocity", "contact"):
+        img = mpimg.imread(data["plots"][key])
+        assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+        assert img.std() > 0.01  # not a blank canvas
+    for a in data["asymmetry"].values():
+        assert math.isfinite(a["asymmetry_pct"])
+    assert res["table"]["uniform"]["0.5"]["num_robots"] == 3
+    assert any(ln.startswith("[push] plane") for ln in lines)
+
+
+def test_push_applies_documented_impulse():
+    """Two identical robots in free fall (lifted 2 m, nothing but gravity and their own PD acting), one pushed:
+    the difference of their total linear momentum over the push is the push's impulse, 100 N x 0.1 s."""
+    cfg = ev.EvalCfg(randomization=False)
+    env = ev.make_eval_env("plane", 2, 1.0, 1.0, cfg)
+    ev.start(env, torch.zeros(2, 3))
+    sim = env.sim
+    pose = sim.root_pose.clone()
+    pose[:, 2] = 2.0
+    pose[:, :2] = 0.0
+    pose[:, 3:] = pose[0, 3:]  # the same orientation; joints and velocities default (the biped pose at rest)
+    sim.reset(torch.ones(2, dtype=torch.bool), root_pose=pose)
+
+    def momentum():
+        return (sim.body_mass.unsqueeze(-1) * sim.body_qd[..., :3]).sum(1).double()
+
+    p0 = momentum()
+    assert torch.allclose(p0, torch.zeros_like(p0), atol=1e-6)
+    env.push([0], (100.0, 0.0, 0.0), 0.1)
+    for _ in range(int(round(0.1 / env.step_dt))):
+        env.step(torch.zeros(2, 12))
+    assert not env.terminated_buf.any()
+    dp = momentum() - p0
+    diff = dp[0] - dp[1]
+    assert diff[0].item() == pytest.approx(10.0, rel=0.02)
+    assert abs(diff[1].item()) < 0.05 and abs(diff[2].item()) < 0.05
+    # the unpushed robot only fell: its momentum change is gravity's, -M g t along z
+    m = float(sim.body_mass[1].sum())
+    assert dp[1, 2].item() == pytest.approx(-m * 9.81 * 0.1, rel=0.03)
+    # the push is over: the next step applies no force
+    env.step(torch.zeros(2, 12))
+    assert torch.all(sim.ext_wrench == 0)
