@@ -157,6 +157,11 @@ class BipedEnv(VecEnv):
             self.nominal_mass_wp = wp.array(m.body_mass.numpy()[:nb].copy(), dtype=float)
             self.nominal_com_wp = wp.array(m.body_com.numpy()[:nb].copy(), dtype=wp.vec3)
             self.nominal_inertia_wp = wp.array(m.body_inertia.numpy()[:nb].copy(), dtype=wp.mat33)
+            self.pend_mass_wp = wp.clone(m.body_mass)
+            self.pend_inv_mass_wp = wp.clone(m.body_inv_mass)
+            self.pend_com_wp = wp.clone(m.body_com)
+            self.pend_inertia_wp = wp.clone(m.body_inertia)
+            self.pend_inv_inertia_wp = wp.clone(m.body_inv_inertia)
             r = cfg.randomization
             self.rand_ranges_wp = wp.array(
                 [*r.link_mass, *r.payload, r.payload_offset, *r.friction, *r.restitution, *r.kp_factor, *r.kd_factor],
@@ -398,8 +403,8 @@ class BipedEnv(VecEnv):
             [self._reset_mask, self._seed, self.step_wp, int(r.enabled), self.rand_ranges_wp, self.nominal_mass_wp,
              self.nominal_com_wp, self.nominal_inertia_wp, cfg.kp, cfg.kd, sim.shapes_per_world],
             [self.friction_wp, self.restitution_wp, self.payload_wp, self.payload_offset_wp, self.mass_factors_wp,
-             self.gain_factors_wp, m.body_mass, m.body_inv_mass, m.body_com, m.body_inertia, m.body_inv_inertia,
-             m.shape_material_mu, self._solref, sim.kp_wp, sim.kd_wp],
+             self.gain_factors_wp, self.pend_mass_wp, self.pend_inv_mass_wp, self.pend_com_wp, self.pend_inertia_wp,
+             self.pend_inv_inertia_wp, m.shape_material_mu, self._solref, sim.kp_wp, sim.kd_wp],
         )
         self._apply_properties()
         mask, root_pose, root_vel, joint_pos, joint_vel = sim.reset_buffers()
@@ -431,6 +436,13 @@ class BipedEnv(VecEnv):
         every `inertia_update_interval` steps, so a reset world gets its new masses within that time."""
         self.sim.notify_model_changed("shape")
         if self._host_steps % self.cfg.randomization.inertia_update_interval == 0:
+            # sampled inertials wait in pending arrays and enter Newton's model only here, so Newton's model
+            # and MuJoCo's always agree (and a checkpoint of Newton's model restores MuJoCo's exactly)
+            m = self.sim.model
+            for src, dst in ((self.pend_mass_wp, m.body_mass), (self.pend_inv_mass_wp, m.body_inv_mass),
+                             (self.pend_com_wp, m.body_com), (self.pend_inertia_wp, m.body_inertia),
+                             (self.pend_inv_inertia_wp, m.body_inv_inertia)):
+                wp.copy(dst, src)
             self.sim.notify_model_changed("body")
         self._host_steps += 1
 
@@ -530,7 +542,7 @@ class BipedEnv(VecEnv):
             self.terrain.curriculum.levels.copy_(torch.as_tensor(state["curriculum_levels"]))
             self.terrain.curriculum.env_origins.copy_(torch.as_tensor(state["curriculum_origins"]))
             self.terrain._origins.copy_(self.terrain.curriculum.env_origins)
-        self.sim.notify_model_changed("all")
+        self.sim.notify_model_changed("all")  # Newton's model equals what MuJoCo had (see _apply_properties)
 
     # ------------------------------------------------------------------ evaluation helpers
     def push(self, env_ids, force=(100.0, 0.0, 0.0), duration: float = 0.1, point=(0.0, 0.0, 0.0)) -> None:

@@ -50,6 +50,10 @@ class SimCfg:
     use_graph: bool = True  #: capture the substep loop as a graph (CUDA and CPU)
     ground_friction: float = 1.0  #: default friction of the robot's geoms (they carry priority, see a1.xml)
     terrain_mesh: tuple | None = field(default=None, repr=False)  #: (vertices (V,3), faces (F,3)) or None: plane
+    #: (heights (nx, ny), origin (2,), horizontal_scale) as in `TerrainGrid` (heights[i, j] at origin + (i, j) * s):
+    #: the terrain as a `newton.Heightfield` through MuJoCo's own hfield contacts instead of a mesh (no vertical
+    #: walls: steps are one-cell ramps). Exclusive with terrain_mesh. See tools/bench_kernels.py terrain_options.
+    terrain_heightfield: tuple | None = field(default=None, repr=False)
 
     def validate(self) -> None:
         if not isinstance(self.num_worlds, (int, np.integer)) or self.num_worlds <= 0:
@@ -66,6 +70,12 @@ class SimCfg:
                 raise ValueError(f"SimCfg.{name} must be a positive integer, got {v!r}")
         if self.pose not in ("biped", "quadruped"):
             raise ValueError(f"SimCfg.pose must be 'biped' or 'quadruped', got {self.pose!r}")
+        if self.terrain_mesh is not None and self.terrain_heightfield is not None:
+            raise ValueError("SimCfg: give terrain_mesh or terrain_heightfield, not both")
+        if self.terrain_heightfield is not None:
+            h = np.asarray(self.terrain_heightfield[0])
+            if len(self.terrain_heightfield) != 3 or h.ndim != 2 or min(h.shape) < 2:
+                raise ValueError("SimCfg.terrain_heightfield must be (heights (nx, ny) with nx, ny >= 2, origin, scale)")
         path = Path(self.model_file)
         if not path.is_file():
             raise FileNotFoundError(f"SimCfg.model_file {str(path)!r} does not exist")
@@ -139,7 +149,16 @@ class Simulator:
             scene.replicate(robot_builder, n)
             # the robot geoms carry priority, so contacts take their friction; MuJoCo needs mu >= 1e-5 on every geom
             ground_cfg = newton.ModelBuilder.ShapeConfig(mu=1e-3, gap=cfg.contact_gap)
-            if cfg.terrain_mesh is None:
+            if cfg.terrain_heightfield is not None:
+                heights, origin, scale = cfg.terrain_heightfield
+                h = np.asarray(heights, np.float32)
+                nx, ny = h.shape
+                hx, hy = 0.5 * (nx - 1) * float(scale), 0.5 * (ny - 1) * float(scale)
+                # MuJoCo's hfield rows run along y and columns along x: data[r, c] = heights[c, r]
+                hfield = newton.Heightfield(data=np.ascontiguousarray(h.T), nrow=ny, ncol=nx, hx=hx, hy=hy)
+                centre = wp.transform((float(origin[0]) + hx, float(origin[1]) + hy, 0.0), wp.quat_identity())
+                scene.add_shape_heightfield(xform=centre, heightfield=hfield, cfg=ground_cfg, label="terrain")
+            elif cfg.terrain_mesh is None:
                 scene.add_ground_plane(cfg=ground_cfg)
             else:
                 verts, faces = cfg.terrain_mesh
@@ -193,6 +212,11 @@ class Simulator:
         self._build_views()
         self._update_derived()
         self._graph = None
+        if cfg.use_graph:
+            # capture now, from the initial state: every simulator then has the same history (a capture
+            # runs the substeps once eagerly, which moves solver state such as warm starts), so a run
+            # restored from a checkpoint continues exactly as the original did
+            self._capture()
 
     # ------------------------------------------------------------------ views
     def _build_views(self) -> None:

@@ -227,8 +227,9 @@ def read_checkpoint(path: str | Path, map_location="cpu") -> dict:
 def device_defaults(device: str) -> dict:
     """CPU: a small flat-ground teacher that learns visibly in ~10 minutes on 2 cores. CUDA: the full setup."""
     if device == "cpu":
-        return {"num_envs": 64, "max_iterations": 250, "terrain": "flat"}
-    return {"num_envs": 4096, "max_iterations": 5000, "terrain": "rough"}
+        # the discriminator's 1024 x 512 MLP dominates small CPU runs: fewer, smaller AMP batches there
+        return {"num_envs": 64, "max_iterations": 250, "terrain": "flat", "amp_mini_batch": 256, "amp_batches": 2}
+    return {"num_envs": 4096, "max_iterations": 5000, "terrain": "rough", "amp_mini_batch": 4096, "amp_batches": 4}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -349,6 +350,8 @@ def build(args: argparse.Namespace):
         tc.logger = args.logger
         tc.amp_enabled = args.amp and tc.stage == "teacher"
         tc.max_iterations = args.max_iterations or d["max_iterations"]
+        tc.amp.mini_batch_size = d["amp_mini_batch"]
+        tc.amp.num_mini_batches = d["amp_batches"]
         if args.save_interval:
             tc.save_interval = args.save_interval
         if args.num_steps_per_env:

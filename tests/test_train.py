@@ -1,0 +1,80 @@
+"""Training CLI on the CPU: a short teacher run learns, resume reproduces an uninterrupted run, bad input."""
+
+import argparse
+from pathlib import Path
+
+import pytest
+import torch
+
+torch.set_num_threads(1)
+
+from warp_biped import train  # noqa: E402
+
+
+def _args(tmp_path, **kw):
+    a = train.parse_args(["--log_root", str(tmp_path), "--num_envs", "8", "--num_steps_per_env", "8"])
+    for k, v in kw.items():
+        setattr(a, k, v)
+    return a
+
+
+def _actor_weights(runner):
+    return {k: v.detach().clone() for k, v in runner.alg.actor.state_dict().items()}
+
+
+def test_resume_reproduces_uninterrupted_run(tmp_path):
+    full = train.train(_args(tmp_path / "a", max_iterations=3, save_interval=1, run_name="full"))
+    w_full = _actor_weights(full)
+    d_full = {k: v.clone() for k, v in full.alg.discriminator.state_dict().items()}
+    part = train.train(_args(tmp_path / "b", max_iterations=2, save_interval=1, run_name="part"))
+    assert part.current_learning_iteration == 1
+    run = next((tmp_path / "b" / "a1_biped").iterdir())
+    assert (run / "model_1.pt").is_file() and (run / "env.yaml").is_file() and (run / "train.yaml").is_file()
+    assert not list(run.glob("*.tmp.*")), "checkpoints are written to a temporary file, then renamed"
+    resumed = train.train(
+        _args(tmp_path / "b", max_iterations=3, resume=True, load_run=run.name, checkpoint="model_1.pt")
+    )
+    assert resumed.current_learning_iteration == 2
+    for k, v in _actor_weights(resumed).items():
+        torch.testing.assert_close(v, w_full[k], rtol=0, atol=1e-6, msg=f"actor {k} differs after resume")
+    for k, v in resumed.alg.discriminator.state_dict().items():
+        torch.testing.assert_close(v, d_full[k], rtol=0, atol=1e-6, msg=f"discriminator {k} differs after resume")
+
+
+def test_short_teacher_run_task_reward_rises(tmp_path):
+    """30 iterations on flat ground: robots learn to stay up, so the per-episode task reward grows."""
+    args = _args(tmp_path, max_iterations=30, save_interval=100)
+    args.num_envs = 32
+    args.num_steps_per_env = 16
+    env, runner, tc, _ = train.build(args)
+    seen = []
+    orig = runner.logger.log
+
+    def log(**kw):  # record the task terms the env reported over this iteration
+        ep = runner.logger.ep_extras
+        if ep:
+            seen.append(float(sum(e["tracking_lin_vel"] + e["tracking_ang_vel"] for e in ep) / len(ep)))
+        return orig(**kw)
+
+    runner.logger.log = log
+    runner.learn(tc.max_iterations, init_at_random_ep_len=False)
+    first, last = sum(seen[:5]) / 5, sum(seen[-5:]) / 5
+    assert last > 1.5 * first, f"task reward per episode did not rise: first {first:.4f}, last {last:.4f}"
+
+
+def test_bad_cli_values_are_clear_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        train.parse_args(["--num_envs", "0"])
+    assert "--num_envs must be a positive integer" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.parse_args(["--device", "tpu"])
+    with pytest.raises(SystemExit):
+        train.parse_args(["--stage", "student"])  # needs --teacher
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        train.read_checkpoint(missing)
+    junk = tmp_path / "junk.pt"
+    torch.save({"hello": 1}, junk)
+    with pytest.raises(ValueError, match="not a warp_biped training checkpoint"):
+        train.read_checkpoint(junk)
+    assert train.main(["--log_root", str(tmp_path), "--resume", "--load_run", "nothing"]) == 2
