@@ -1,0 +1,110 @@
+"""BipedEnv on a terrain of every type: the height scan against a numpy reference, then a 10k-env-step
+random-action soak with full randomization, noise, frequent kicks and pushes: no NaN/Inf anywhere."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from test_env import np_state, ref_amp
+
+from warp_biped.config import EnvCfg, RandomizationCfg
+from warp_biped.env import BipedEnv
+from warp_biped.kernels.heights import scan_points_xy
+from warp_biped.terrains.heightfields import TERRAIN_TYPES
+
+torch.set_num_threads(1)
+wp.config.quiet = True
+
+N = 8
+
+
+@pytest.fixture(scope="module")
+def env():
+    cfg = EnvCfg(
+        num_envs=N, seed=2, terrain="rough", terrain_rows=2, terrain_cols=8, terrain_tile_size=3.0,
+        randomization=RandomizationCfg(push_interval=(1.0, 2.0)),  # kicks every 1-2 s
+    )
+    return BipedEnv(cfg)
+
+
+def np_terrain_height(grid, x, y) -> np.ndarray:
+    """Height on the mesh's triangles (diagonal (i, j)-(i+1, j+1)), clamped to the grid, in numpy."""
+    h = grid.heights.astype(np.float64)
+    s = grid.horizontal_scale
+    u = np.clip((x - grid.origin[0]) / s, 0, h.shape[0] - 1)
+    v = np.clip((y - grid.origin[1]) / s, 0, h.shape[1] - 1)
+    i = np.minimum(np.floor(u).astype(int), h.shape[0] - 2)
+    j = np.minimum(np.floor(v).astype(int), h.shape[1] - 2)
+    fx, fy = u - i, v - j
+    h00, h10, h01, h11 = h[i, j], h[i + 1, j], h[i, j + 1], h[i + 1, j + 1]
+    lower = h00 + fx * (h10 - h00) + fy * (h11 - h10)  # triangle (i,j), (i+1,j), (i+1,j+1)
+    upper = h00 + fy * (h01 - h00) + fx * (h11 - h01)  # triangle (i,j), (i,j+1), (i+1,j+1)
+    return np.where(fx >= fy, lower, upper)
+
+
+def test_terrain_covers_every_type(env):
+    cur = env.terrain.curriculum
+    assert len(set(cur.types.tolist())) == N
+    names = set(env.terrain.grid.cfg.proportions)
+    assert {"flat", "uniform", "wave", "stepping_stones", "slope", "stairs", "obstacles"} <= names
+    assert all(n in TERRAIN_TYPES or n in ("slope", "stairs") for n in names)
+
+
+def test_height_scan_on_terrain_matches_numpy(env):
+    grid = env.terrain.grid
+    for _ in range(2):
+        st = np_state(env)
+        p, q = st["pos"], st["quat"]
+        yaw = 2 * np.arctan2(q[:, 2], q[:, 3])  # heading: the twist about world z
+        off = scan_points_xy().astype(np.float64)
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        x = p[:, :1] + c * off[None, :, 0] - s * off[None, :, 1]
+        y = p[:, 1:2] + s * off[None, :, 0] + c * off[None, :, 1]
+        h = np_terrain_height(grid, x, y)
+        clean = np.clip(p[:, 2:3] - h - env.cfg.height_scan_offset, -1, 1)
+        scan = env.obs_buf["height_scan"].numpy()
+        # noise is on in this env: U(-level, level) around the clean scan
+        lvl = env.cfg.noise.height_scan
+        assert np.all(np.abs(scan - clean) <= lvl + 1e-4)
+        assert np.abs(scan - clean).max() > 0.5 * lvl
+        assert clean.std(axis=1).max() > 0.05, "some robot stands on uneven ground"
+        # base height above the terrain under the base (privileged and AMP)
+        hb = np_terrain_height(grid, p[:, 0], p[:, 1])
+        np.testing.assert_allclose(env.obs_buf["privileged"][:, 44].numpy(), p[:, 2] - hb, atol=1e-4)
+        np.testing.assert_allclose(env.obs_buf["amp"].numpy(), ref_amp(env, hb), atol=5e-4, rtol=1e-4)
+        # the biped heading equals the scan's yaw for an upright robot
+        heading = np.arctan2(st["Rb"][:, 1, 0], st["Rb"][:, 0, 0])
+        up = st["Rb"][:, 2, 2] > 0.99
+        np.testing.assert_allclose(np.cos(heading[up] - yaw[up]), 1.0, atol=1e-3)
+        env.step(torch.zeros(N, 12))
+
+
+def test_soak_10k_random_steps_every_terrain_no_nan(env):
+    gen = torch.Generator().manual_seed(0)
+    steps = 10_000 // N
+    bad = torch.zeros((), dtype=torch.bool)
+    max_abs = torch.zeros(())
+    resets = torch.zeros(N)
+    for k in range(steps):
+        if k % 97 == 0:
+            env.push(torch.arange(0, N, 3), force=(60.0, -40.0, 20.0), duration=0.2, point=(0.05, 0.0, 0.1))
+        a = torch.randn(N, 12, generator=gen) * 1.5
+        obs, rew, done, extras = env.step(a)
+        vals = [obs[g] for g in ("policy", "privileged", "height_scan", "amp", "history")]
+        vals += [rew, extras["amp_obs_next"], env.reward_terms, env.sim.joint_q, env.sim.joint_qd]
+        for v in vals:
+            bad |= ~torch.isfinite(v).all()
+        max_abs = torch.maximum(max_abs, env.sim.joint_qd[:, :6].abs().max())
+        resets += done.float()
+        for v in extras["episode"].values():
+            bad |= ~torch.isfinite(v).all()
+        if k % 250 == 249:
+            assert not bad, f"non-finite values by step {k}"
+    assert not bad
+    assert float(max_abs) < 100.0, f"root velocity blew up: {float(max_abs)}"
+    assert resets.sum() > 0 and (resets > 0).sum() >= N // 2, "random actions make robots fall and reset"
+    assert math.isfinite(float(env.terrain.mean_level()))
