@@ -133,8 +133,12 @@ def policy_obs(
     obs[w, 10] = wp.clamp(commands[w, 1] * s_lin, -c, c)
     obs[w, 11] = wp.clamp(commands[w, 2] * s_ang, -c, c)
     for j in range(NUM_JOINTS):
-        obs[w, 12 + j] = wp.clamp(noisy(seed, base + 12 + j, joint_q[w, 7 + j] - default_q[j], noise[3], noise_enabled) * scales[2], -c, c)
-        obs[w, 24 + j] = wp.clamp(noisy(seed, base + 24 + j, joint_qd[w, 6 + j], noise[4], noise_enabled) * scales[3], -c, c)
+        obs[w, 12 + j] = wp.clamp(
+            noisy(seed, base + 12 + j, joint_q[w, 7 + j] - default_q[j], noise[3], noise_enabled) * scales[2], -c, c
+        )
+        obs[w, 24 + j] = wp.clamp(
+            noisy(seed, base + 24 + j, joint_qd[w, 6 + j], noise[4], noise_enabled) * scales[3], -c, c
+        )
         obs[w, 36 + j] = wp.clamp(last_actions[w, j], -c, c)
 
 
@@ -182,7 +186,7 @@ def privileged_obs(
     for k in range(3):
         obs[w, 34 + k] = po[k]
     obs[w, 37] = mass_factors[w, 0]
-    s = float(0.0)
+    s = 0.0
     for b in range(1, NUM_BODIES):
         s += mass_factors[w, b]
     obs[w, 38] = s / float(NUM_BODIES - 1)

@@ -38,7 +38,9 @@ def sample_properties(
     seed: int,
     step: wp.array[int],
     enabled: int,
-    ranges: wp.array[float],  # mass lo,hi, payload lo,hi, payload_offset, friction lo,hi, rest lo,hi, kp lo,hi, kd lo,hi
+    ranges: wp.array[
+        float
+    ],  # mass lo,hi, payload lo,hi, payload_offset, friction lo,hi, rest lo,hi, kp lo,hi, kd lo,hi
     nominal_mass: wp.array[float],  # (17,)
     nominal_com: wp.array[wp.vec3],  # (17,)
     nominal_inertia: wp.array[wp.mat33],  # (17,)
@@ -65,12 +67,12 @@ def sample_properties(
     if not mask[w]:
         return
     rng = wp.rand_init(seed, (step[0] * mask.shape[0] + w) * 8 + _RNG_PROPS)
-    mu = float(1.0)
-    e = float(0.0)
-    pm = float(0.0)
+    mu = 1.0
+    e = 0.0
+    pm = 0.0
     po = wp.vec3(0.0, 0.0, 0.0)
-    fkp = float(1.0)
-    fkd = float(1.0)
+    fkp = 1.0
+    fkd = 1.0
     if enabled != 0:
         mu = wp.randf(rng, ranges[5], ranges[6])
         e = wp.randf(rng, ranges[7], ranges[8])
@@ -89,7 +91,7 @@ def sample_properties(
         joint_kp[w, j] = kp * fkp
         joint_kd[w, j] = kd * fkd
     for b in range(NUM_BODIES):
-        f = float(1.0)
+        f = 1.0
         if enabled != 0:
             f = wp.randf(rng, ranges[0], ranges[1])
         mass_factors[w, b] = f
@@ -105,9 +107,7 @@ def sample_properties(
             d2 = po - cn
             eye = wp.identity(n=3, dtype=float)
             inertia = (
-                inertia
-                + m * (wp.dot(d1, d1) * eye - wp.outer(d1, d1))
-                + pm * (wp.dot(d2, d2) * eye - wp.outer(d2, d2))
+                inertia + m * (wp.dot(d1, d1) * eye - wp.outer(d1, d1)) + pm * (wp.dot(d2, d2) * eye - wp.outer(d2, d2))
             )
             m = mt
             c = cn
@@ -183,7 +183,7 @@ def sample_initial_states(
     if not mask[w]:
         return
     rng = wp.rand_init(seed, (step[0] * mask.shape[0] + w) * 8 + _RNG_STATE)
-    yaw = float(0.0)
+    yaw = 0.0
     if random_yaw != 0:
         yaw = wp.randf(rng, -wp.pi, wp.pi)
     qyaw = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)

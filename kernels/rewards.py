@@ -101,10 +101,10 @@ def reward_terms(
     r[3] = dh * dh
     r[4] = v[2] * v[2]
     r[5] = om[0] * om[0] + om[1] * om[1]
-    tau2 = float(0.0)
-    acc2 = float(0.0)
-    rate2 = float(0.0)
-    lim = float(0.0)
+    tau2 = 0.0
+    acc2 = 0.0
+    rate2 = 0.0
+    lim = 0.0
     for j in range(NUM_JOINTS):
         tau2 += torques[w, j] * torques[w, j]
         dq = joint_qd[w, 6 + j]
@@ -119,26 +119,26 @@ def reward_terms(
     r[8] = rate2
     r[9] = lim
     # collisions: hips, thighs, calves (trunk contact terminates, and is penalised by `termination`)
-    ncol = float(0.0)
+    ncol = 0.0
     for leg in range(4):
         for part in range(3):
             if wp.length(contact_forces[w * NUM_BODIES + 1 + 4 * leg + part]) > thr:
                 ncol += 1.0
     r[10] = ncol
     moving = wp.where(commands[w, 0] * commands[w, 0] + commands[w, 1] * commands[w, 1] > 0.01, 1.0, 0.0)
-    air = float(0.0)
+    air = 0.0
     for f in range(2):
         t = first_contact_air[w, f]
         if t > 0.0:
             air += t - air_target
     r[11] = air * moving
-    arm = float(0.0)
+    arm = 0.0
     for j in range(6):  # front legs FR, FL
         d = joint_q[w, 7 + j] - default_q[j]
         arm += d * d
     r[12] = arm
     r[13] = float(terminated[w])
-    s = float(0.0)
+    s = 0.0
     for k in range(NUM_TERMS):
         x = r[k] * scales[k]
         terms[w, k] = x

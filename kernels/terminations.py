@@ -23,7 +23,7 @@ def terminations(
     foot ends the episode. Tilt = angle between the trunk's head axis and world up (gravity in the biped frame
     is (0, 0, -1) when upright)."""
     w = wp.tid()
-    bad = int(0)
+    bad = 0
     base = w * NUM_BODIES
     for b in range(12):  # trunk, FR hip..foot, FL hip..foot, RR hip..calf (0..11 except the RR foot at 12)
         if wp.length(contact_forces[base + b]) > contact_threshold:

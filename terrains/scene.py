@@ -24,7 +24,9 @@ class TerrainScene:
             tcfg = TerrainCfg(num_rows=env_cfg.terrain_rows, num_cols=env_cfg.terrain_cols, **common)
             curriculum = env_cfg.terrain_curriculum
         elif name in TERRAIN_TYPES or name in MIXED_TYPES:
-            tcfg = TerrainCfg.single(name, env_cfg.terrain_difficulty, num_rows=env_cfg.terrain_rows, num_cols=1, **common)
+            tcfg = TerrainCfg.single(
+                name, env_cfg.terrain_difficulty, num_rows=env_cfg.terrain_rows, num_cols=1, **common
+            )
             curriculum = False
         else:
             known = ("plane", "rough") + tuple(TERRAIN_TYPES) + MIXED_TYPES

@@ -1,8 +1,5 @@
 """Training CLI on the CPU: a short teacher run learns, resume reproduces an uninterrupted run, bad input."""
 
-import argparse
-from pathlib import Path
-
 import pytest
 import torch
 

@@ -170,7 +170,9 @@ class EnvCfg:
         if self.commands.resampling_time <= 0:
             raise ValueError(f"EnvCfg.commands.resampling_time must be > 0, got {self.commands.resampling_time!r}")
         if not 0.0 <= self.init.reference_state_init <= 1.0:
-            raise ValueError(f"EnvCfg.init.reference_state_init must be in [0, 1], got {self.init.reference_state_init}")
+            raise ValueError(
+                f"EnvCfg.init.reference_state_init must be in [0, 1], got {self.init.reference_state_init}"
+            )
 
     # ------------------------------------------------------------------ YAML
     def to_dict(self) -> dict:

@@ -307,9 +307,22 @@ class BipedEnv(VecEnv):
         self._launch(
             randomization.kicks_and_pushes,
             n,
-            [self._seed, self.step_wp, self.episode_length_wp, int(r.enabled and r.push_vel_xy > 0), kick_iv,
-             r.push_vel_xy, self.next_kick_wp, self.push_force_wp, self.push_point_wp, self.push_steps_left_wp,
-             sim._jq2, sim._jqd2, sim.ext_wrench_wp, self.ext_point_wp],
+            [
+                self._seed,
+                self.step_wp,
+                self.episode_length_wp,
+                int(r.enabled and r.push_vel_xy > 0),
+                kick_iv,
+                r.push_vel_xy,
+                self.next_kick_wp,
+                self.push_force_wp,
+                self.push_point_wp,
+                self.push_steps_left_wp,
+                sim._jq2,
+                sim._jqd2,
+                sim.ext_wrench_wp,
+                self.ext_point_wp,
+            ],
         )
 
     def _base_state(self) -> None:
@@ -318,22 +331,37 @@ class BipedEnv(VecEnv):
             observations.base_state,
             self.num_envs,
             [sim._jq2, sim.root_vel_wp, sim.state_0.body_q, sim.state_0.body_qd],
-            [self.base_pos_wp, self.base_quat_wp, self.lin_vel_b_wp, self.ang_vel_b_wp, self.gravity_b_wp,
-             self.foot_pos_wp, self.foot_vel_wp],
+            [
+                self.base_pos_wp,
+                self.base_quat_wp,
+                self.lin_vel_b_wp,
+                self.ang_vel_b_wp,
+                self.gravity_b_wp,
+                self.foot_pos_wp,
+                self.foot_vel_wp,
+            ],
         )
         self.heights.base_height(self.base_pos_wp)
         # ground height below the base, for the AMP state
         wp.copy(self.ground_h_wp, self.heights.base_height_out)
-        self._launch(_ground_from_base, self.num_envs, [self.base_pos_wp, self.heights.base_height_out],
-                     [self.ground_h_wp])
+        self._launch(
+            _ground_from_base, self.num_envs, [self.base_pos_wp, self.heights.base_height_out], [self.ground_h_wp]
+        )
 
     def _amp(self, out) -> None:
         sim = self.sim
         self._launch(
             amp_frame_kernel,
             self.num_envs,
-            [sim._jq2[:, :7], sim.root_vel_wp, sim._jq2[:, 7:], sim._jqd2[:, 6:], self.foot_pos_wp, self.foot_vel_wp,
-             self.ground_h_wp],
+            [
+                sim._jq2[:, :7],
+                sim.root_vel_wp,
+                sim._jq2[:, 7:],
+                sim._jqd2[:, 6:],
+                self.foot_pos_wp,
+                self.foot_vel_wp,
+                self.ground_h_wp,
+            ],
             [out],
         )
 
@@ -352,17 +380,42 @@ class BipedEnv(VecEnv):
         self._launch(
             terminations.terminations,
             n,
-            [contacts, self.heights.base_height_out, self.gravity_b_wp, self.episode_length_wp,
-             self.max_episode_length, t.contact_force, t.min_base_height, t.max_tilt],
+            [
+                contacts,
+                self.heights.base_height_out,
+                self.gravity_b_wp,
+                self.episode_length_wp,
+                self.max_episode_length,
+                t.contact_force,
+                t.min_base_height,
+                t.max_tilt,
+            ],
             [self.terminated_wp, self.time_out_wp, self._reset_mask],
         )
         self._launch(
             rewards.reward_terms,
             n,
-            [self.commands_wp, self.lin_vel_b_wp, self.ang_vel_b_wp, self.gravity_b_wp, self.heights.base_height_out,
-             sim.torques_wp, sim._jq2, sim._jqd2, self.last_joint_vel_wp, self.actions_wp, self.last_actions_wp,
-             self.default_q_wp, self.soft_lower_wp, self.soft_upper_wp, contacts, self.first_air_wp,
-             self.terminated_wp, self.reward_scales_wp, self.reward_params_wp],
+            [
+                self.commands_wp,
+                self.lin_vel_b_wp,
+                self.ang_vel_b_wp,
+                self.gravity_b_wp,
+                self.heights.base_height_out,
+                sim.torques_wp,
+                sim._jq2,
+                sim._jqd2,
+                self.last_joint_vel_wp,
+                self.actions_wp,
+                self.last_actions_wp,
+                self.default_q_wp,
+                self.soft_lower_wp,
+                self.soft_upper_wp,
+                contacts,
+                self.first_air_wp,
+                self.terminated_wp,
+                self.reward_scales_wp,
+                self.reward_params_wp,
+            ],
             [self.terms_wp, self.reward_wp],
         )
         self._launch(rewards.accumulate_episode, (n, rewards.NUM_TERMS), [self.terms_wp], [self.episode_sums_wp])
@@ -384,9 +437,16 @@ class BipedEnv(VecEnv):
         self._launch(
             randomization.sample_commands,
             self.num_envs,
-            [self._reset_mask, self.episode_length_wp, max(1, int(round(cfg.commands.resampling_time / self.step_dt))),
-             self._seed, self.step_wp, self.cmd_ranges_wp, int(cfg.commands.fixed is not None),
-             wp.vec3(*(cfg.commands.fixed or (0.0, 0.0, 0.0)))],
+            [
+                self._reset_mask,
+                self.episode_length_wp,
+                max(1, int(round(cfg.commands.resampling_time / self.step_dt))),
+                self._seed,
+                self.step_wp,
+                self.cmd_ranges_wp,
+                int(cfg.commands.fixed is not None),
+                wp.vec3(*(cfg.commands.fixed or (0.0, 0.0, 0.0))),
+            ],
             [self.commands_wp],
         )
 
@@ -400,11 +460,36 @@ class BipedEnv(VecEnv):
         self._launch(
             randomization.sample_properties,
             n,
-            [self._reset_mask, self._seed, self.step_wp, int(r.enabled), self.rand_ranges_wp, self.nominal_mass_wp,
-             self.nominal_com_wp, self.nominal_inertia_wp, cfg.kp, cfg.kd, sim.shapes_per_world],
-            [self.friction_wp, self.restitution_wp, self.payload_wp, self.payload_offset_wp, self.mass_factors_wp,
-             self.gain_factors_wp, self.pend_mass_wp, self.pend_inv_mass_wp, self.pend_com_wp, self.pend_inertia_wp,
-             self.pend_inv_inertia_wp, m.shape_material_mu, self._solref, sim.kp_wp, sim.kd_wp],
+            [
+                self._reset_mask,
+                self._seed,
+                self.step_wp,
+                int(r.enabled),
+                self.rand_ranges_wp,
+                self.nominal_mass_wp,
+                self.nominal_com_wp,
+                self.nominal_inertia_wp,
+                cfg.kp,
+                cfg.kd,
+                sim.shapes_per_world,
+            ],
+            [
+                self.friction_wp,
+                self.restitution_wp,
+                self.payload_wp,
+                self.payload_offset_wp,
+                self.mass_factors_wp,
+                self.gain_factors_wp,
+                self.pend_mass_wp,
+                self.pend_inv_mass_wp,
+                self.pend_com_wp,
+                self.pend_inertia_wp,
+                self.pend_inv_inertia_wp,
+                m.shape_material_mu,
+                self._solref,
+                sim.kp_wp,
+                sim.kd_wp,
+            ],
         )
         self._apply_properties()
         mask, root_pose, root_vel, joint_pos, joint_vel = sim.reset_buffers()
@@ -413,9 +498,24 @@ class BipedEnv(VecEnv):
         self._launch(
             randomization.sample_initial_states,
             n,
-            [self._reset_mask, self._seed, self.step_wp, self.origins_wp, self.default_root_wp, self.default_q_wp,
-             i.joint_pos_noise, i.base_vel_noise, int(i.random_yaw), self.lower_wp, self.upper_wp,
-             i.reference_state_init, self.clip_root_wp, self.clip_vel_wp, self.clip_q_wp, self.clip_qd_wp],
+            [
+                self._reset_mask,
+                self._seed,
+                self.step_wp,
+                self.origins_wp,
+                self.default_root_wp,
+                self.default_q_wp,
+                i.joint_pos_noise,
+                i.base_vel_noise,
+                int(i.random_yaw),
+                self.lower_wp,
+                self.upper_wp,
+                i.reference_state_init,
+                self.clip_root_wp,
+                self.clip_vel_wp,
+                self.clip_q_wp,
+                self.clip_qd_wp,
+            ],
             [root_pose, root_vel, joint_pos, joint_vel],
         )
         sim.apply_reset()
@@ -424,8 +524,16 @@ class BipedEnv(VecEnv):
             resets.clear_env_buffers,
             n,
             [self._reset_mask, self._seed, self.step_wp, r_iv],
-            [self.episode_length_wp, self.episode_sums_wp, self.last_actions_wp, self.last_joint_vel_wp,
-             self.air_time_wp, self.last_contact_wp, self.next_kick_wp, self.push_steps_left_wp],
+            [
+                self.episode_length_wp,
+                self.episode_sums_wp,
+                self.last_actions_wp,
+                self.last_joint_vel_wp,
+                self.air_time_wp,
+                self.last_contact_wp,
+                self.next_kick_wp,
+                self.push_steps_left_wp,
+            ],
         )
         # a reset world's commands are resampled by sample_commands (mask) right after
 
@@ -439,9 +547,13 @@ class BipedEnv(VecEnv):
             # sampled inertials wait in pending arrays and enter Newton's model only here, so Newton's model
             # and MuJoCo's always agree (and a checkpoint of Newton's model restores MuJoCo's exactly)
             m = self.sim.model
-            for src, dst in ((self.pend_mass_wp, m.body_mass), (self.pend_inv_mass_wp, m.body_inv_mass),
-                             (self.pend_com_wp, m.body_com), (self.pend_inertia_wp, m.body_inertia),
-                             (self.pend_inv_inertia_wp, m.body_inv_inertia)):
+            for src, dst in (
+                (self.pend_mass_wp, m.body_mass),
+                (self.pend_inv_mass_wp, m.body_inv_mass),
+                (self.pend_com_wp, m.body_com),
+                (self.pend_inertia_wp, m.body_inertia),
+                (self.pend_inv_inertia_wp, m.body_inv_inertia),
+            ):
                 wp.copy(dst, src)
             self.sim.notify_model_changed("body")
         self._host_steps += 1
@@ -453,24 +565,50 @@ class BipedEnv(VecEnv):
         self._launch(
             observations.policy_obs,
             n,
-            [self.lin_vel_b_wp, self.ang_vel_b_wp, self.gravity_b_wp, self.commands_wp, sim._jq2, sim._jqd2,
-             self.default_q_wp, self.last_actions_wp, self.obs_scales_wp, self.noise_wp, int(cfg.noise.enabled),
-             self._seed, self.step_wp],
+            [
+                self.lin_vel_b_wp,
+                self.ang_vel_b_wp,
+                self.gravity_b_wp,
+                self.commands_wp,
+                sim._jq2,
+                sim._jqd2,
+                self.default_q_wp,
+                self.last_actions_wp,
+                self.obs_scales_wp,
+                self.noise_wp,
+                int(cfg.noise.enabled),
+                self._seed,
+                self.step_wp,
+            ],
             [self.obs_policy_wp],
         )
         self._launch(
             observations.privileged_obs,
             n,
-            [self.friction_wp, self.restitution_wp, sim.contact_sensor.total_force, sim.ext_wrench_wp,
-             self.ext_point_wp, self.payload_wp, self.payload_offset_wp, self.mass_factors_wp, self.gain_factors_wp,
-             self.lin_vel_b_wp, self.heights.base_height_out, cfg.termination.contact_force, cfg.obs_scales.lin_vel,
-             self._reset_mask],
+            [
+                self.friction_wp,
+                self.restitution_wp,
+                sim.contact_sensor.total_force,
+                sim.ext_wrench_wp,
+                self.ext_point_wp,
+                self.payload_wp,
+                self.payload_offset_wp,
+                self.mass_factors_wp,
+                self.gain_factors_wp,
+                self.lin_vel_b_wp,
+                self.heights.base_height_out,
+                cfg.termination.contact_force,
+                cfg.obs_scales.lin_vel,
+                self._reset_mask,
+            ],
             [self.obs_priv_wp],
         )
         if cfg.noise.enabled and cfg.noise.height_scan > 0:
             self._launch(
-                _noisy_scan, (n, self.heights.num_points),
-                [self._seed, self.step_wp, cfg.noise.height_scan], [self.heights.scan_out],
+                _noisy_scan,
+                (n, self.heights.num_points),
+                [self._seed, self.step_wp, cfg.noise.height_scan],
+                [self.heights.scan_out],
             )
         self._amp(self.obs_amp_wp)
         self._launch(
@@ -495,8 +633,7 @@ class BipedEnv(VecEnv):
 
     # ------------------------------------------------------------------ checkpointing
     _MJW_DATA_FIELDS = ("qpos", "qvel", "qacc_warmstart", "ctrl", "act", "qfrc_applied", "xfrc_applied", "time")
-    _MODEL_FIELDS = ("body_mass", "body_inv_mass", "body_com", "body_inertia", "body_inv_inertia",
-                     "shape_material_mu")
+    _MODEL_FIELDS = ("body_mass", "body_inv_mass", "body_com", "body_inertia", "body_inv_inertia", "shape_material_mu")
 
     def _state_arrays(self) -> dict:
         """Every device array that carries state from one step to the next (env, simulator, solver)."""

@@ -52,8 +52,14 @@ def export(checkpoint: str, out_dir: str, onnx: bool = False, atol: float = 1e-5
             raise RuntimeError("ONNX export needs `pip install onnx onnxscript` (extra [onnx])") from e
         opath = out / f"{policy.stage}_policy.onnx"
         names = ["policy_obs", "privileged", "height_scan"] if policy.stage == "teacher" else ["policy_obs", "history"]
-        torch.onnx.export(module, _inputs(policy.stage, obs), str(opath), input_names=names, output_names=["actions"],
-                          dynamic_axes={n: {0: "batch"} for n in names + ["actions"]})
+        torch.onnx.export(
+            module,
+            _inputs(policy.stage, obs),
+            str(opath),
+            input_names=names,
+            output_names=["actions"],
+            dynamic_axes={n: {0: "batch"} for n in names + ["actions"]},
+        )
         written.append(opath)
         try:
             import onnxruntime as ort

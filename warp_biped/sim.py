@@ -75,7 +75,9 @@ class SimCfg:
         if self.terrain_heightfield is not None:
             h = np.asarray(self.terrain_heightfield[0])
             if len(self.terrain_heightfield) != 3 or h.ndim != 2 or min(h.shape) < 2:
-                raise ValueError("SimCfg.terrain_heightfield must be (heights (nx, ny) with nx, ny >= 2, origin, scale)")
+                raise ValueError(
+                    "SimCfg.terrain_heightfield must be (heights (nx, ny) with nx, ny >= 2, origin, scale)"
+                )
         path = Path(self.model_file)
         if not path.is_file():
             raise FileNotFoundError(f"SimCfg.model_file {str(path)!r} does not exist")
@@ -276,8 +278,12 @@ class Simulator:
             if self._pipeline is not None:
                 self._pipeline.collide(s_in, self.contacts)
             self.solver.step(
-                s_in, s_out, self.control, self.contacts if (last or self._pipeline is not None) else None,
-                self.cfg.sim_dt, observables=self._observables if last else None,
+                s_in,
+                s_out,
+                self.control,
+                self.contacts if (last or self._pipeline is not None) else None,
+                self.cfg.sim_dt,
+                observables=self._observables if last else None,
             )
             s_in, s_out = s_out, s_in
         if s_in is not self.state_0:  # odd decimation: bring the result back into state_0 (views point there)
@@ -354,7 +360,13 @@ class Simulator:
     def reset_buffers(self):
         """The device arrays `apply_reset` reads: (mask, root_pose, root_vel, joint_pos, joint_vel). Kernels may
         write them directly (no host round trip), then call `apply_reset()`."""
-        return self._reset_mask, self._reset_root_pose, self._reset_root_vel, self._reset_joint_pos, self._reset_joint_vel
+        return (
+            self._reset_mask,
+            self._reset_root_pose,
+            self._reset_root_vel,
+            self._reset_joint_pos,
+            self._reset_joint_vel,
+        )
 
     def apply_reset(self) -> None:
         """Writes the reset buffers into the masked worlds (see `reset_buffers`)."""
@@ -362,8 +374,13 @@ class Simulator:
             actuation.write_states,
             dim=self.num_worlds,
             inputs=[
-                self._reset_mask, self._reset_root_pose, self._reset_root_vel, self._reset_joint_pos,
-                self._reset_joint_vel, self.model.body_com, self.bodies_per_world,
+                self._reset_mask,
+                self._reset_root_pose,
+                self._reset_root_vel,
+                self._reset_joint_pos,
+                self._reset_joint_vel,
+                self.model.body_com,
+                self.bodies_per_world,
             ],
             outputs=[self._jq2, self._jqd2],
             device=self.device,
@@ -458,7 +475,9 @@ def main(argv=None) -> None:
         sim.step()
         if (i + 1) % int(0.5 / sim.dt) == 0:
             z = sim.root_pose[:, 2]
-            print(f"t={(i + 2) * sim.dt:4.1f} s  base height mean {z.mean():.3f} m  min {z.min():.3f}  max {z.max():.3f}")
+            print(
+                f"t={(i + 2) * sim.dt:4.1f} s  base height mean {z.mean():.3f} m  min {z.min():.3f}  max {z.max():.3f}"
+            )
     wp.synchronize()
     el = time.perf_counter() - t0
     print(

@@ -218,7 +218,12 @@ def read_checkpoint(path: str | Path, map_location="cpu") -> dict:
         ck = torch.load(p, map_location=map_location, weights_only=False)
     except Exception as e:
         raise ValueError(f"checkpoint {str(p)!r} could not be read: {e}") from e
-    if not isinstance(ck, dict) or "warp_biped" not in ck or "actor_state_dict" not in ck and "student_state_dict" not in ck:
+    if (
+        not isinstance(ck, dict)
+        or "warp_biped" not in ck
+        or "actor_state_dict" not in ck
+        and "student_state_dict" not in ck
+    ):
         raise ValueError(f"checkpoint {str(p)!r} is not a warp_biped training checkpoint")
     return ck
 
