@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+from warp_biped.kernels.observations import PRIVILEGED_DIM, PRIVILEGED_LAYOUT
+from warp_biped.kernels.rewards import REWARD_TERMS
 
 from warp_biped import robot
 from warp_biped.config import EnvCfg, NoiseCfg, RandomizationCfg
 from warp_biped.env import BipedEnv
-from warp_biped.kernels.observations import PRIVILEGED_DIM, PRIVILEGED_LAYOUT
-from warp_biped.kernels.rewards import REWARD_TERMS
 
 torch.set_num_threads(1)
 wp.config.quiet = True
@@ -147,9 +147,8 @@ def ref_privileged(env, ext_force: np.ndarray, ext_point: np.ndarray, reset: np.
         "foot_contact_forces": 0.01 * f[:, list(FEET)].reshape(n, 12) * live,
         "external_force": 0.01 * ext_force * live,
         "external_force_point": ext_point * live,
-        "collision_states": np.concatenate(
-            [touching((0,)), touching(HIPS), touching(THIGHS), touching(CALVES)], axis=1
-        ) * live,
+        "collision_states": np.concatenate([touching((0,)), touching(HIPS), touching(THIGHS), touching(CALVES)], axis=1)
+        * live,
         "payload_mass": env.payload.numpy()[:, None],
         "payload_offset": wp.to_torch(env.payload_offset_wp).numpy(),
         "trunk_mass_factor": mf[:, :1],
@@ -172,7 +171,7 @@ def ref_amp(env, ground: np.ndarray | float = 0.0) -> np.ndarray:
     w_b = inv_rotate(r, st["w"])
     cols = [st["q"][:, 6:12], st["dq"][:, 6:12]]
     pf = [inv_rotate(r, st["body_pos"][:, b] - p) for b in (12, 16)]
-    vf = [inv_rotate(r, st["body_vel"][:, b] - v) - np.cross(w_b, pb) for b, pb in zip((12, 16), pf)]
+    vf = [inv_rotate(r, st["body_vel"][:, b] - v) - np.cross(w_b, pb) for b, pb in zip((12, 16), pf, strict=True)]
     cols += pf + vf + [inv_rotate(r, v), w_b, (p[:, 2] - ground)[:, None]]
     return np.concatenate(cols, axis=1)
 
@@ -438,13 +437,26 @@ def _snapshot(e: BipedEnv, ids) -> dict:
     nb = s.bodies_per_world
     sh = s.shapes_per_world
     out = {
-        "joint_q": s.joint_q, "joint_qd": s.joint_qd, "body_q": s.body_q, "body_qd": s.body_qd,
-        "root_vel": s.root_vel, "contact": s.contact_forces, "torques": s.torques, "kp": s.kp, "kd": s.kd,
-        "body_mass": s.body_mass, "body_com": s.body_com, "body_inertia": s.body_inertia,
-        "friction": s.shape_friction, "solref": wp.to_torch(s.model.mujoco.solref)[: e.num_envs * sh].view(
-            e.num_envs, sh, 2),
-        "commands": e.commands, "reward": e.rew_buf, "terms": e.reward_terms, "sums": e.episode_sums,
-        "ep_len": e.episode_length_buf, "amp_next": e.amp_obs_next,
+        "joint_q": s.joint_q,
+        "joint_qd": s.joint_qd,
+        "body_q": s.body_q,
+        "body_qd": s.body_qd,
+        "root_vel": s.root_vel,
+        "contact": s.contact_forces,
+        "torques": s.torques,
+        "kp": s.kp,
+        "kd": s.kd,
+        "body_mass": s.body_mass,
+        "body_com": s.body_com,
+        "body_inertia": s.body_inertia,
+        "friction": s.shape_friction,
+        "solref": wp.to_torch(s.model.mujoco.solref)[: e.num_envs * sh].view(e.num_envs, sh, 2),
+        "commands": e.commands,
+        "reward": e.rew_buf,
+        "terms": e.reward_terms,
+        "sums": e.episode_sums,
+        "ep_len": e.episode_length_buf,
+        "amp_next": e.amp_obs_next,
         "mjw_mass": wp.to_torch(s.solver.mjw_model.body_mass)[:, 1 : nb + 1],
     }
     out.update({f"obs/{k}": v for k, v in e.obs_buf.items()})
@@ -561,5 +573,5 @@ def test_rsl_rl_on_policy_runner_two_iterations(env):
     runner.learn(num_learning_iterations=2)
     assert runner.current_learning_iteration == 1
     after = list(runner.alg.actor.parameters())
-    assert any(not torch.equal(x, y) for x, y in zip(before, after)), "PPO updated the actor"
+    assert any(not torch.equal(x, y) for x, y in zip(before, after, strict=True)), "PPO updated the actor"
     assert all(torch.isfinite(p).all() for p in after)

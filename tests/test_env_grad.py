@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
-
-from warp_biped import robot
 from warp_biped.kernels import observations, rewards
 from warp_biped.kernels.amp_frames import AMP_DIM, amp_frame_kernel
+
+from warp_biped import robot
 
 torch.set_num_threads(1)
 wp.config.quiet = True
@@ -58,8 +58,18 @@ def _state(seed=0) -> dict:
     }
 
 
-DIFF_INPUTS = ("joint_q", "joint_qd", "root_vel", "commands", "torques", "last_joint_vel", "actions", "last_actions",
-               "first_air", "base_height")
+DIFF_INPUTS = (
+    "joint_q",
+    "joint_qd",
+    "root_vel",
+    "commands",
+    "torques",
+    "last_joint_vel",
+    "actions",
+    "last_actions",
+    "first_air",
+    "base_height",
+)
 
 
 def _run(s: dict, grad: bool):
@@ -95,15 +105,61 @@ def _run(s: dict, grad: bool):
     if tape is not None:
         tape.__enter__()
     try:
-        wp.launch(observations.base_state, N, inputs=[arr["joint_q"], arr["root_vel"], body_q, body_qd],
-                  outputs=[base_pos, base_quat, lin, ang, grav, foot_pos, foot_vel], device=dev)
-        wp.launch(observations.policy_obs, N,
-                  inputs=[lin, ang, grav, arr["commands"], arr["joint_q"], arr["joint_qd"], q0, arr["last_actions"],
-                          obs_scales, noise, 0, 0, step], outputs=[obs], device=dev)
-        wp.launch(rewards.reward_terms, N,
-                  inputs=[arr["commands"], lin, ang, grav, arr["base_height"], arr["torques"], arr["joint_q"], arr["joint_qd"],
-                          arr["last_joint_vel"], arr["actions"], arr["last_actions"], q0, soft_lo, soft_hi, contact,
-                          arr["first_air"], terminated, scales_wp, params], outputs=[terms, total], device=dev)
+        wp.launch(
+            observations.base_state,
+            N,
+            inputs=[arr["joint_q"], arr["root_vel"], body_q, body_qd],
+            outputs=[base_pos, base_quat, lin, ang, grav, foot_pos, foot_vel],
+            device=dev,
+        )
+        wp.launch(
+            observations.policy_obs,
+            N,
+            inputs=[
+                lin,
+                ang,
+                grav,
+                arr["commands"],
+                arr["joint_q"],
+                arr["joint_qd"],
+                q0,
+                arr["last_actions"],
+                obs_scales,
+                noise,
+                0,
+                0,
+                step,
+            ],
+            outputs=[obs],
+            device=dev,
+        )
+        wp.launch(
+            rewards.reward_terms,
+            N,
+            inputs=[
+                arr["commands"],
+                lin,
+                ang,
+                grav,
+                arr["base_height"],
+                arr["torques"],
+                arr["joint_q"],
+                arr["joint_qd"],
+                arr["last_joint_vel"],
+                arr["actions"],
+                arr["last_actions"],
+                q0,
+                soft_lo,
+                soft_hi,
+                contact,
+                arr["first_air"],
+                terminated,
+                scales_wp,
+                params,
+            ],
+            outputs=[terms, total],
+            device=dev,
+        )
     finally:
         if tape is not None:
             tape.__exit__(None, None, None)
@@ -111,8 +167,12 @@ def _run(s: dict, grad: bool):
     loss = float((s["W"] * o).sum() + t.sum())
     grads = {}
     if grad:
-        tape.backward(grads={obs: wp.array(s["W"].astype(np.float32), dtype=float, device=dev),
-                             total: wp.ones(N, dtype=float, device=dev)})
+        tape.backward(
+            grads={
+                obs: wp.array(s["W"].astype(np.float32), dtype=float, device=dev),
+                total: wp.ones(N, dtype=float, device=dev),
+            }
+        )
         grads = {k: arr[k].grad.numpy().astype(np.float64) for k in DIFF_INPUTS}
         tape.zero()
     return loss, grads, terms.numpy()
@@ -171,9 +231,13 @@ def test_amp_frame_kernel_gradients():
     rng = np.random.default_rng(1)
     root = np.concatenate([rng.normal(0, 0.1, (N, 3)), robot.BIPED_BASE_QUAT + rng.normal(0, 0.1, (N, 4))], axis=1)
     inputs = {
-        "root_pose": root, "root_vel": rng.normal(0, 1, (N, 6)), "joint_q": rng.normal(0, 1, (N, 12)),
-        "joint_qd": rng.normal(0, 1, (N, 12)), "foot_pos": rng.normal(0, 0.3, (N, 6)),
-        "foot_vel": rng.normal(0, 1, (N, 6)), "ground": rng.normal(0, 0.1, N),
+        "root_pose": root,
+        "root_vel": rng.normal(0, 1, (N, 6)),
+        "joint_q": rng.normal(0, 1, (N, 12)),
+        "joint_qd": rng.normal(0, 1, (N, 12)),
+        "foot_pos": rng.normal(0, 0.3, (N, 6)),
+        "foot_vel": rng.normal(0, 1, (N, 6)),
+        "ground": rng.normal(0, 0.1, N),
     }
     W = rng.normal(0, 1, (N, AMP_DIM))
 
@@ -182,8 +246,14 @@ def test_amp_frame_kernel_gradients():
         out = wp.zeros((N, AMP_DIM), dtype=float, requires_grad=grad)
         tape = wp.Tape()
         with tape:
-            wp.launch(amp_frame_kernel, N, inputs=[arr[k] for k in ("root_pose", "root_vel", "joint_q", "joint_qd",
-                                                                    "foot_pos", "foot_vel", "ground")], outputs=[out])
+            wp.launch(
+                amp_frame_kernel,
+                N,
+                inputs=[
+                    arr[k] for k in ("root_pose", "root_vel", "joint_q", "joint_qd", "foot_pos", "foot_vel", "ground")
+                ],
+                outputs=[out],
+            )
         loss = float((W * out.numpy()).sum())
         if not grad:
             return loss, None
@@ -192,9 +262,17 @@ def test_amp_frame_kernel_gradients():
 
     _, g = run(inputs, True)
     f = lambda st: run(st, False)[0]  # noqa: E731
-    for name, idx in [("root_pose", (0, 0)), ("root_pose", (1, 4)), ("root_pose", (2, 6)), ("root_vel", (0, 1)),
-                      ("root_vel", (1, 4)), ("joint_q", (2, 7)), ("foot_pos", (0, 2)), ("foot_vel", (1, 3)),
-                      ("ground", (2,))]:
+    for name, idx in [
+        ("root_pose", (0, 0)),
+        ("root_pose", (1, 4)),
+        ("root_pose", (2, 6)),
+        ("root_vel", (0, 1)),
+        ("root_vel", (1, 4)),
+        ("joint_q", (2, 7)),
+        ("foot_pos", (0, 2)),
+        ("foot_vel", (1, 3)),
+        ("ground", (2,)),
+    ]:
         fd = _fd(f, inputs, name, idx)
         assert abs(g[name][idx] - fd) <= 1e-2 * abs(fd) + 2e-3, f"{name}{idx}: tape {g[name][idx]:.6g} vs fd {fd:.6g}"
     assert math.isfinite(float(np.abs(g["root_pose"]).sum()))

@@ -22,16 +22,43 @@ wp.config.quiet = True
 
 N = 8
 G0, G1 = [0, 1, 2, 3], [4, 5, 6, 7]
-RANGE_KEYS = ("mass_lo", "mass_hi", "pay_lo", "pay_hi", "offset", "fr_lo", "fr_hi", "re_lo", "re_hi",
-              "kp_lo", "kp_hi", "kd_lo", "kd_hi")
-NEUTRAL = dict(mass_lo=1, mass_hi=1, pay_lo=0, pay_hi=0, offset=0, fr_lo=1, fr_hi=1, re_lo=0, re_hi=0,
-               kp_lo=1, kp_hi=1, kd_lo=1, kd_hi=1)
+RANGE_KEYS = (
+    "mass_lo",
+    "mass_hi",
+    "pay_lo",
+    "pay_hi",
+    "offset",
+    "fr_lo",
+    "fr_hi",
+    "re_lo",
+    "re_hi",
+    "kp_lo",
+    "kp_hi",
+    "kd_lo",
+    "kd_hi",
+)
+NEUTRAL = dict(
+    mass_lo=1,
+    mass_hi=1,
+    pay_lo=0,
+    pay_hi=0,
+    offset=0,
+    fr_lo=1,
+    fr_hi=1,
+    re_lo=0,
+    re_hi=0,
+    kp_lo=1,
+    kp_hi=1,
+    kd_lo=1,
+    kd_hi=1,
+)
 
 
 @pytest.fixture(scope="module")
 def env():
-    cfg = EnvCfg(num_envs=N, seed=11, noise=NoiseCfg(enabled=False),
-                 randomization=RandomizationCfg(inertia_update_interval=1))
+    cfg = EnvCfg(
+        num_envs=N, seed=11, noise=NoiseCfg(enabled=False), randomization=RandomizationCfg(inertia_update_interval=1)
+    )
     e = BipedEnv(cfg)
     e._ranges_default = wp.to_torch(e.rand_ranges_wp).clone()
     yield e
@@ -123,7 +150,11 @@ def test_sampled_values_in_ranges_and_consistent_with_the_model(env):
         eye = np.eye(3)
         for w in range(N):
             d1, d2 = c0[0] - cn[w], po[w] - cn[w]
-            ref = i0[0] * mf[w, 0] + mt[w] * (d1 @ d1 * eye - np.outer(d1, d1)) + pm[w] * (d2 @ d2 * eye - np.outer(d2, d2))
+            ref = (
+                i0[0] * mf[w, 0]
+                + mt[w] * (d1 @ d1 * eye - np.outer(d1, d1))
+                + pm[w] * (d2 @ d2 * eye - np.outer(d2, d2))
+            )
             np.testing.assert_allclose(inertia[w, 0], ref, rtol=1e-4, atol=1e-7)
         mj_mass = env.sim.solver.mjw_model.body_mass.numpy()[:, 1 : nb + 1]
         np.testing.assert_allclose(mj_mass, mass, rtol=1e-5)

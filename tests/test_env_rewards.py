@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
-from test_env import BIPED_R, HIPS, THIGHS, CALVES, pose, random_actions, ref_base, np_state, stage
+from test_env import BIPED_R, CALVES, HIPS, THIGHS, np_state, pose, random_actions, ref_base, stage
+from warp_biped.kernels.rewards import REWARD_TERMS
 
 from warp_biped import robot
-from warp_biped.config import EnvCfg, NoiseCfg
+from warp_biped.config import EnvCfg, NoiseCfg, RandomizationCfg
 from warp_biped.env import BipedEnv
-from warp_biped.kernels.rewards import REWARD_TERMS
 
 torch.set_num_threads(1)
 wp.config.quiet = True
@@ -25,7 +25,10 @@ T = {name: k for k, name in enumerate(REWARD_TERMS)}
 
 @pytest.fixture(scope="module")
 def env():
-    return BipedEnv(EnvCfg(num_envs=N, seed=7, noise=NoiseCfg(enabled=False)))
+    # masses/COMs reach the model every step: with a longer interval a world's COM moves when its pending
+    # inertials are handed over, which changes the trunk-origin velocity after the rewards were computed
+    rnd = RandomizationCfg(inertia_update_interval=1)
+    return BipedEnv(EnvCfg(num_envs=N, seed=7, noise=NoiseCfg(enabled=False), randomization=rnd))
 
 
 class AirTimeRef:
@@ -112,15 +115,19 @@ def test_every_term_matches_numpy_over_a_rollout(env):
         term = env.terminated_buf.numpy().astype(bool)
         np.testing.assert_allclose(
             env.reward_terms.numpy()[:, T["termination"]],
-            np.where(term, env.cfg.rewards.termination * env.step_dt, 0.0), atol=1e-8,
+            np.where(term, env.cfg.rewards.termination * env.step_dt, 0.0),
+            atol=1e-8,
         )
         assert not (term & extras["time_outs"].numpy().astype(bool)).any()
         last_a = np.where(d[:, None], 0.0, act.numpy())
         last_dq = np.where(d[:, None], 0.0, env.sim.joint_vel.numpy())
         air.reset(d)
     assert checked >= 80
-    dense = [k for k, name in enumerate(REWARD_TERMS) if name not in ("collision", "feet_air_time", "termination",
-                                                                      "joint_limits")]
+    dense = [
+        k
+        for k, name in enumerate(REWARD_TERMS)
+        if name not in ("collision", "feet_air_time", "termination", "joint_limits")
+    ]
     assert seen_nonzero[dense].all(), [REWARD_TERMS[k] for k in dense if not seen_nonzero[k]]
 
 
@@ -192,7 +199,8 @@ def test_task_reward_is_the_papers_exp_of_norms(env):
     b = ref_base(env)
     np.testing.assert_allclose(
         got[:, T["tracking_lin_vel"]],
-        rw.tracking_lin_vel * dt * np.exp(-np.linalg.norm(cmd[:2] - b["lin_vel_b"][:, :2], axis=1)), rtol=1e-4,
+        rw.tracking_lin_vel * dt * np.exp(-np.linalg.norm(cmd[:2] - b["lin_vel_b"][:, :2], axis=1)),
+        rtol=1e-4,
     )
 
 
@@ -201,8 +209,9 @@ def test_episode_log_is_the_mean_of_finished_episodes(env):
     sums = np.zeros((N, len(REWARD_TERMS)))
     for k in range(6):
         if k == 5:
-            env.episode_length_buf = torch.tensor([1, env.max_episode_length - 1, env.max_episode_length - 1, 1],
-                                                  dtype=torch.int32)
+            env.episode_length_buf = torch.tensor(
+                [1, env.max_episode_length - 1, env.max_episode_length - 1, 1], dtype=torch.int32
+            )
         _, _, done, extras = env.step(torch.zeros(N, 12))
         sums += env.reward_terms.numpy()
         d = done.numpy()
@@ -218,5 +227,4 @@ def test_episode_log_is_the_mean_of_finished_episodes(env):
     # a step where nothing ends keeps the last finished episodes' values
     _, _, done, extras = env.step(torch.zeros(N, 12))
     if not done.any():
-        np.testing.assert_allclose([float(extras["episode"][n]) for n in REWARD_TERMS], expected, rtol=1e-4,
-                                   atol=1e-9)
+        np.testing.assert_allclose([float(extras["episode"][n]) for n in REWARD_TERMS], expected, rtol=1e-4, atol=1e-9)

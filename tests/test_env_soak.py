@@ -10,11 +10,11 @@ import pytest
 import torch
 import warp as wp
 from test_env import np_state, ref_amp
+from warp_biped.kernels.heights import scan_points_xy
+from warp_biped.terrains.heightfields import TERRAIN_TYPES
 
 from warp_biped.config import EnvCfg, RandomizationCfg
 from warp_biped.env import BipedEnv
-from warp_biped.kernels.heights import scan_points_xy
-from warp_biped.terrains.heightfields import TERRAIN_TYPES
 
 torch.set_num_threads(1)
 wp.config.quiet = True
@@ -25,7 +25,12 @@ N = 8
 @pytest.fixture(scope="module")
 def env():
     cfg = EnvCfg(
-        num_envs=N, seed=2, terrain="rough", terrain_rows=2, terrain_cols=8, terrain_tile_size=3.0,
+        num_envs=N,
+        seed=2,
+        terrain="rough",
+        terrain_rows=2,
+        terrain_cols=8,
+        terrain_tile_size=3.0,
         randomization=RandomizationCfg(push_interval=(1.0, 2.0)),  # kicks every 1-2 s
     )
     return BipedEnv(cfg)
