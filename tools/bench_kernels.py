@@ -150,6 +150,150 @@ def bench_mujoco_c(n: int, opts: argparse.Namespace) -> dict:
     }
 
 
+
+def _bench_grid(opts: argparse.Namespace):
+    """The terrain of terrain_options: the curriculum grid of every type (rows = difficulty 0..1), 4 m tiles."""
+    from warp_biped.terrains import TerrainCfg, TerrainGrid
+
+    return TerrainGrid(TerrainCfg(num_rows=opts.terrain_rows, num_cols=opts.terrain_cols, tile_size=opts.terrain_tile,
+                                  border_width=1.0, seed=0))
+
+
+def _spread_on_terrain(sim, grid, pose: str, seed: int = 0) -> None:
+    """Resets world i to a random xy on the grid's tiles (not only the flat spawn squares), yaw random, feet
+    just above the highest ground under them."""
+    import torch
+
+    from warp_biped import robot
+
+    rng = np.random.default_rng(seed)
+    n = sim.num_worlds
+    root0 = robot.default_root_pose(pose)
+    feet = [sim.body_index(f"{leg}_foot") for leg in robot.LEGS]
+    off = sim.body_q[0, feet, :3].cpu().numpy() - sim.root_pose[0, :3].cpu().numpy()[None]  # (4, 3) yaw 0
+    x0, y0 = 0.5, 0.5
+    x1 = grid.tile_size * grid.cfg.num_rows - 0.5
+    y1 = grid.tile_size * grid.cfg.num_cols - 0.5
+    xy = np.stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n)], -1)
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    c, s = np.cos(yaw), np.sin(yaw)
+    fx = xy[:, :1] + c[:, None] * off[None, :, 0] - s[:, None] * off[None, :, 1]
+    fy = xy[:, 1:] + s[:, None] * off[None, :, 0] + c[:, None] * off[None, :, 1]
+    ground = grid.height_at(fx, fy).max(1)
+    qz = np.stack([np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.cos(yaw / 2)], -1)  # yaw about world z, xyzw
+    q0 = np.broadcast_to(root0[3:], (n, 4))
+    # q = qz * q0 (Hamilton product, xyzw)
+    x1_, y1_, z1_, w1_ = qz.T
+    x2_, y2_, z2_, w2_ = q0.T
+    q = np.stack([w1_ * x2_ + x1_ * w2_ + y1_ * z2_ - z1_ * y2_, w1_ * y2_ - x1_ * z2_ + y1_ * w2_ + z1_ * x2_,
+                  w1_ * z2_ + x1_ * y2_ - y1_ * x2_ + z1_ * w2_, w1_ * w2_ - x1_ * x2_ - y1_ * y2_ - z1_ * z2_], -1)
+    root = np.concatenate([xy, (root0[2] + ground + 0.01)[:, None], q], -1).astype(np.float32)
+    sim.reset(torch.ones(n, dtype=torch.bool), root_pose=torch.from_numpy(root))
+
+
+@register("terrain_options")
+def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
+    """Simulator.step() at N worlds on the plane, on the terrain grid as a trimesh through Newton's
+    CollisionPipeline (SimCfg.terrain_mesh, the BipedEnv path) and as a newton.Heightfield through MuJoCo's hfield
+    contacts (SimCfg.terrain_heightfield). Terrain worlds start at random places of the grid (not the flat spawn
+    squares). Reports physics steps/s per mode, the ratio to the plane, `low`: worlds whose trunk ended less than
+    0.1 m above the ground under it (fallen, e.g. into a stepping-stone pit) and `sunk`: trunk below the surface."""
+    import warp as wp
+
+    from warp_biped.sim import SimCfg, Simulator
+
+    grid = _bench_grid(opts)
+    modes = {}
+    for mode in opts.terrain_modes:
+        kw = {}
+        if mode == "mesh":
+            kw = {"terrain_mesh": grid.mesh_arrays(), "njmax": opts.terrain_njmax}
+        elif mode == "heightfield":
+            hf = (grid.heights, grid.origin, grid.horizontal_scale)
+            kw = {"terrain_heightfield": hf, "njmax": opts.terrain_njmax}
+        t0 = time.perf_counter()
+        sim = Simulator(SimCfg(num_worlds=n, device=opts.device, pose=opts.pose, decimation=DECIMATION,
+                               use_graph=not opts.no_graph, **kw))
+        if mode != "plane":
+            _spread_on_terrain(sim, grid, opts.pose)
+        for _ in range(opts.warmup):
+            sim.step()
+        wp.synchronize()
+        build = time.perf_counter() - t0
+        rates = []
+        for _ in range(opts.repeat):
+            calls, el = _timed(sim.step, wp.synchronize, opts.seconds / opts.repeat, batch=10)
+            rates.append(calls * n / el)
+        pos = sim.root_pose[:, :3].cpu().numpy()
+        above = pos[:, 2] - (grid.height_at(pos[:, 0], pos[:, 1]) if mode != "plane" else 0.0)
+        env = _best_of(rates)
+        modes[mode] = {
+            "physics_steps_per_s": env["best"] * DECIMATION,
+            "env_steps_per_s": env["best"],
+            "env_steps_per_s_windows": env,
+            "build_and_warmup_s": build,
+            "base_height_end": float(above.mean()),
+            "low": int((above < 0.1).sum()),  # trunk < 0.1 m over the ground: fallen (a pit counts too)
+            "sunk": int((above < -0.02).sum()),  # trunk under the ground surface: fell through
+            "njmax": sim.cfg.njmax,
+        }
+        del sim
+    base = modes.get("plane", {}).get("physics_steps_per_s")
+    line = [f"N={n}"]
+    for mode, r in modes.items():
+        r["ratio_to_plane"] = r["physics_steps_per_s"] / base if base else None
+        ratio = f" ({r['ratio_to_plane']:.2f}x plane)" if base and mode != "plane" else ""
+        line.append(f"{mode} {r['physics_steps_per_s']:,.0f}{ratio} low {r['low']} sunk {r['sunk']}")
+    print("  terrain_options " + " | ".join(line), flush=True)
+    main_mode = "mesh" if "mesh" in modes else next(iter(modes))
+    return {**{k: modes[main_mode][k] for k in ("physics_steps_per_s", "env_steps_per_s", "base_height_end")},
+            "reported_mode": main_mode, "modes": modes, "grid_shape": list(grid.heights.shape),
+            "device": opts.device}
+
+
+@register("env_step")
+def bench_env_step(n: int, opts: argparse.Namespace) -> dict:
+    """Full BipedEnv.step (actions -> targets, physics, observations incl. the 187-point height scan, rewards,
+    terminations, resets) with zero actions, on the plane and on "rough" terrain (EnvCfg defaults: the 10 x 12
+    curriculum grid of 8 m tiles, trimesh), env-steps/s; plus MuJoCo C's rollout (the mujoco_c benchmark: bare
+    physics on a plane, --mj_threads threads, always on the CPU) at the same N and the ratios to it."""
+    import torch
+    import warp as wp
+
+    from warp_biped.config import EnvCfg
+    from warp_biped.env import BipedEnv
+
+    terrains = {}
+    for terrain in opts.env_terrains:
+        t0 = time.perf_counter()
+        env = BipedEnv(EnvCfg(num_envs=n, device=opts.device, terrain=terrain))
+        actions = torch.zeros(n, env.num_actions, device=env.device)
+        step = lambda env=env, actions=actions: env.step(actions)  # noqa: E731
+        for _ in range(opts.warmup):
+            step()
+        wp.synchronize()
+        build = time.perf_counter() - t0
+        rates = []
+        for _ in range(opts.repeat):
+            calls, el = _timed(step, wp.synchronize, opts.seconds / opts.repeat, batch=10)
+            rates.append(calls * n / el)
+        r = _best_of(rates)
+        terrains[terrain] = {"env_steps_per_s": r["best"], "physics_steps_per_s": r["best"] * DECIMATION,
+                             "env_steps_per_s_windows": r, "build_and_warmup_s": build,
+                             "base_height_end": float(env.base_height.mean())}
+        del env
+    mj = BENCHMARKS["mujoco_c"](n, opts)
+    line = [f"N={n}"]
+    for terrain, r in terrains.items():
+        r["ratio_to_mujoco_c"] = r["env_steps_per_s"] / mj["env_steps_per_s"]
+        line.append(f"{terrain} {r['env_steps_per_s']:,.0f} env/s ({r['ratio_to_mujoco_c']:.2f}x MuJoCo C)")
+    line.append(f"MuJoCo C {mj['env_steps_per_s']:,.0f} env/s")
+    print("  env_step " + " | ".join(line), flush=True)
+    main = terrains.get("plane") or next(iter(terrains.values()))
+    return {**{k: main[k] for k in ("physics_steps_per_s", "env_steps_per_s", "base_height_end")},
+            "terrains": terrains, "mujoco_c": mj, "device": opts.device}
+
+
 def run(opts: argparse.Namespace) -> dict:
     results: dict[str, dict[int, dict]] = {name: {} for name in opts.bench}
     for n in opts.num_worlds:
@@ -197,6 +341,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="initial pose (quadruped: stands still under Kp 20; the biped falls, adding contacts)")
     p.add_argument("--no_graph", action="store_true", help="step the Simulator eagerly (no graph capture)")
     p.add_argument("--quick", action="store_true", help="N = 16 64 (~30 s warm)")
+    p.add_argument("--terrain_modes", nargs="+", default=["plane", "mesh", "heightfield"],
+                   choices=["plane", "mesh", "heightfield"], help="terrain_options: ground representations")
+    p.add_argument("--terrain_rows", type=int, default=5, help="terrain_options: difficulty rows of 4 m tiles")
+    p.add_argument("--terrain_cols", type=int, default=5, help="terrain_options: type columns")
+    p.add_argument("--terrain_tile", type=float, default=4.0, help="terrain_options: tile size [m]")
+    p.add_argument("--terrain_njmax", type=int, default=128, help="terrain_options: SimCfg.njmax on terrain")
+    p.add_argument("--env_terrains", nargs="+", default=["plane", "rough"], help="env_step: EnvCfg.terrain values")
     p.add_argument("--out", default=None, help="write results as JSON here")
     opts = p.parse_args(argv)
     if opts.num_worlds is None:
