@@ -54,6 +54,10 @@ def np_terrain_height(grid, x, y) -> np.ndarray:
 def test_terrain_covers_every_type(env):
     cur = env.terrain.curriculum
     assert len(set(cur.types.tolist())) == N
+    # 2 levels: robots start on level 0; neither construction nor reset() counts as a finished episode
+    assert cur.levels.tolist() == [0] * N
+    env.reset()
+    assert cur.levels.tolist() == [0] * N
     names = set(env.terrain.grid.cfg.proportions)
     assert {"flat", "uniform", "wave", "stepping_stones", "slope", "stairs", "obstacles"} <= names
     assert all(n in TERRAIN_TYPES or n in ("slope", "stairs") for n in names)

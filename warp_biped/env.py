@@ -427,7 +427,7 @@ class BipedEnv(VecEnv):
             [self.actions_wp, sim._jqd2, self._reset_mask],
             [self.last_actions_wp, self.last_joint_vel_wp],
         )
-        self._reset_worlds()
+        self._reset_worlds(episodes_ended=True)
         self._sample_commands()
         self._compute_observations()
 
@@ -450,10 +450,12 @@ class BipedEnv(VecEnv):
             [self.commands_wp],
         )
 
-    def _reset_worlds(self) -> None:
-        """Resets the worlds flagged in the reset mask: properties, initial states, buffers."""
+    def _reset_worlds(self, episodes_ended: bool = False) -> None:
+        """Resets the worlds flagged in the reset mask: properties, initial states, buffers. The terrain
+        curriculum moves a world only when an episode of it ended (inside `step`), not on the first reset at
+        construction or a `reset()` call, where there is no walked distance to judge."""
         cfg, n, sim = self.cfg, self.num_envs, self.sim
-        if self.terrain is not None and cfg.terrain_curriculum:
+        if episodes_ended and self.terrain is not None and cfg.terrain_curriculum:
             self.terrain.update_curriculum(self)
         r = cfg.randomization
         m = sim.model
