@@ -23,6 +23,7 @@ if [ "$train_s" -gt 0 ]; then
     > "$out/train.log"
   tail -n 30 "$out/train.log"
   run=$(ls -d /tmp/gpu_logs/a1_biped/* 2>/dev/null | tail -1)
+  [ -n "$extra" ] && run=ckpt  # a resumed run writes beside the checkpoint it resumed
   if [ -n "$run" ]; then
     ck=$(ls "$run"/model_*.pt | sort -t_ -k2 -n | tail -1); cp "$ck" "$out/teacher_gpu.pt"
     tar czf "$out/train_run.tgz" -C "$run" --exclude='*.pt' .
