@@ -176,15 +176,44 @@ def _make_runner_class(base):
 
         meta: dict = {}
 
+        def _configure_multi_gpu(self) -> None:
+            from warp_biped import distributed
+
+            distributed.configure_runner(self)  # rsl-rl's hard-codes NCCL and cuda:LOCAL_RANK; ours does gloo too
+
         def save(self, path: str, infos: dict | None = None) -> None:
+            ranks = None
+            if self.is_distributed:  # collective: every rank hands its state to rank 0, which alone writes
+                from warp_biped import distributed
+
+                info = distributed.DistInfo(self.gpu_world_size, self.gpu_global_rank, self.gpu_local_rank)
+                ranks = distributed.gather_to_main(distributed.rank_state(self), info)
+                if not info.is_main:
+                    return
             saved = self.alg.save()
             saved["iter"] = self.current_learning_iteration
             saved["infos"] = infos
             saved["warp_biped"] = {**self.meta, "format": CHECKPOINT_FORMAT}
-            saved["env_state"] = self.env.state_dict()
-            saved["torch_rng"] = _rng_state()
+            if ranks is None:
+                saved["env_state"] = self.env.state_dict()
+                saved["torch_rng"] = _rng_state()
+            else:  # rank 0's entries where single-process tools look for them, every rank's in rank_states
+                saved["env_state"] = ranks[0]["env_state"]
+                saved["torch_rng"] = ranks[0]["torch_rng"]
+                if "amp_replay_buffer" in ranks[0]:
+                    saved["amp_replay_buffer"] = ranks[0]["amp_replay_buffer"]
+                saved["rank_states"] = ranks
             _atomic_torch_save(saved, path)
             self.logger.save_model(path, self.current_learning_iteration)
+
+        def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+            if not self.is_distributed or self.gpu_global_rank == 0:
+                if self.is_distributed and self.logger.log_dir is None:
+                    raise ValueError("rank 0 of a distributed run needs a log_dir: it does the saving others join")
+                return super().learn(num_learning_iterations, init_at_random_ep_len)
+            from warp_biped import distributed
+
+            distributed.learn_following_saves(self, super().learn, num_learning_iterations, init_at_random_ep_len)
 
     Runner.__name__ = f"WarpBiped{base.__name__}"
     return Runner
@@ -258,6 +287,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-amp", dest="amp", action="store_false", help="plain PPO without the style reward")
     p.add_argument("--kp", type=float, default=None, help="PD stiffness (paper 20; the authors' code 80)")
     p.add_argument("--kd", type=float, default=None)
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="one of K processes started by torchrun --nproc_per_node=K; --num_envs is the total (docs/multi_gpu.md)",
+    )
     a = p.parse_args(argv)
     for name in ("num_envs", "max_iterations", "save_interval", "num_steps_per_env"):
         v = getattr(a, name)
@@ -311,15 +345,21 @@ def build(args: argparse.Namespace):
     import warp as wp
     from rsl_rl.runners import DistillationRunner, OnPolicyRunner
 
+    from warp_biped import distributed
     from warp_biped.env import BipedEnv
 
+    info = distributed.launch_info(getattr(args, "distributed", False))
+    device = distributed.rank_device(args.device, info)  # cuda:LOCAL_RANK with K > 1 processes
     set_threads()
+    if info.enabled and device == "cpu":  # the processes share the cores
+        torch.set_num_threads(max(1, torch.get_num_threads() // info.world_size))
     wp.config.log_level = wp.LOG_WARNING  # Warp 1.19: quiet was replaced by log_level
     log_root = Path(args.log_root)
     resume_path = None
     if args.resume:
         resume_path = resolve_resume(log_root, args.experiment, args.load_run, args.checkpoint)
         ck = read_checkpoint(resume_path)
+        distributed.check_world_size(ck, resume_path, info)
         meta = ck["warp_biped"]
         env_cfg = EnvCfg.from_dict(meta["env_cfg"])
         tc = _from_plain(TrainCfg, meta["train_cfg"], "TrainCfg")
@@ -366,29 +406,44 @@ def build(args: argparse.Namespace):
         log_dir = log_root / tc.experiment / name
     tc.validate()
     env_cfg.validate()
-    torch.manual_seed(tc.seed)
-    env = BipedEnv(env_cfg)
+    # K processes: env_cfg is the run's (total num_envs, base seed); each rank simulates its share with seed + rank
+    rank_cfg = distributed.rank_env_cfg(env_cfg, info, device)
+    distributed.init_process_group(info, device)
+    if resume_path is None:
+        log_dir = Path(distributed.broadcast_object(str(log_dir), info))  # rank 0's time stamp names the run
+    torch.manual_seed(tc.seed + info.rank)
+    env = BipedEnv(rank_cfg)
     cfg = runner_cfg(tc, env_cfg)
     base = OnPolicyRunner if tc.stage == "teacher" else DistillationRunner
     runner_cls = _make_runner_class(base)
-    log_dir.mkdir(parents=True, exist_ok=True)
-    runner = runner_cls(env, copy.deepcopy(cfg), log_dir=str(log_dir), device=env.device)
+    if info.is_main:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    # other ranks get no log_dir, so rsl-rl's logger writes nothing there
+    runner = runner_cls(env, copy.deepcopy(cfg), log_dir=str(log_dir) if info.is_main else None, device=env.device)
     runner.meta = {"stage": tc.stage, "env_cfg": env_cfg.to_dict(), "train_cfg": _plain(tc)}
+    if info.enabled:
+        runner.meta["distributed"] = distributed.meta(info, env_cfg, device)
     if resume_path is not None:
         ck = read_checkpoint(resume_path)
         runner.load(str(resume_path), map_location=env.device)
         runner.current_learning_iteration = ck["iter"] + 1  # model_<it>.pt holds the state after iteration it
-        env.load_state_dict(ck["env_state"])
-        _set_rng_state(ck["torch_rng"])
+        if info.enabled:
+            distributed.restore_rank_state(runner, ck, info)  # this rank's env, RNG and replay buffer
+        else:
+            env.load_state_dict(ck["env_state"])
+            _set_rng_state(ck["torch_rng"])
     elif tc.stage == "student":
         try:
             runner.load(args.teacher, map_location=env.device)
         except RuntimeError as e:
             raise ValueError(f"--teacher {args.teacher!r} does not fit the student's teacher network: {e}") from e
         runner.current_learning_iteration = 0
-    env_cfg.to_yaml(log_dir / "env.yaml")
-    (log_dir / "train.yaml").write_text(yaml.safe_dump(_plain(tc), sort_keys=False))
-    (log_dir / "runner.yaml").write_text(yaml.safe_dump(_plain(cfg), sort_keys=False))
+    if info.is_main:
+        env_cfg.to_yaml(log_dir / "env.yaml")
+        (log_dir / "train.yaml").write_text(yaml.safe_dump(_plain(tc), sort_keys=False))
+        (log_dir / "runner.yaml").write_text(yaml.safe_dump(_plain(cfg), sort_keys=False))
+        if info.enabled:
+            (log_dir / "distributed.yaml").write_text(yaml.safe_dump(runner.meta["distributed"], sort_keys=False))
     return env, runner, tc, log_dir
 
 
@@ -406,16 +461,19 @@ def train(args: argparse.Namespace):
     env, runner, tc, log_dir = build(args)
     start = runner.current_learning_iteration
     remaining = tc.max_iterations - start
+    k = runner.gpu_world_size
+    rank = f"rank {runner.gpu_global_rank}/{k} " if k > 1 else ""
     print(
-        f"[warp_biped] {tc.stage} on {env.device}: {env.num_envs} envs, terrain {env.cfg.terrain}, "
-        f"iterations {start}..{tc.max_iterations - 1}, run {log_dir}",
+        f"[warp_biped] {rank}{tc.stage} on {env.device}: {env.num_envs} envs{f' (x {k} processes)' if k > 1 else ''}, "
+        f"terrain {env.cfg.terrain}, iterations {start}..{tc.max_iterations - 1}, run {log_dir}",
         flush=True,
     )
     if remaining <= 0:
         print(f"[warp_biped] nothing to do: the run already reached {tc.max_iterations} iterations")
         return runner
     runner.learn(remaining, init_at_random_ep_len=tc.init_at_random_ep_len and start == 0)
-    print(f"[warp_biped] done: checkpoints in {log_dir}", flush=True)
+    if runner.gpu_global_rank == 0:
+        print(f"[warp_biped] done: checkpoints in {log_dir}", flush=True)
     return runner
 
 
@@ -426,6 +484,11 @@ def main(argv=None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    finally:
+        if args.distributed:
+            from warp_biped import distributed
+
+            distributed.shutdown()
     return 0
 
 
