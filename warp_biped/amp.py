@@ -92,6 +92,9 @@ class Discriminator(nn.Module):
         return lsq + gp, info
 
     def update_normalization(self, *states: torch.Tensor) -> None:
+        # Multi-process runs: rsl-rl's EmpiricalNormalization.update all-reduces the batch count, mean and variance
+        # whenever torch.distributed is initialised, so this is collective (every rank calls it once per
+        # discriminator mini-batch, with equal batch sizes) and all ranks keep the statistics of the union
         self.normalizer.update(torch.cat([s.reshape(-1, self.obs_dim) for s in states], dim=0))
 
 
