@@ -20,6 +20,10 @@ from pathlib import Path
 import pytest
 import torch
 
+pytestmark = pytest.mark.skipif(
+    not (torch.distributed.is_available() and torch.distributed.is_gloo_available()), reason="needs torch's gloo"
+)
+
 NPROC = 2
 ENVS_PER_RANK = 4
 STEPS = 8
