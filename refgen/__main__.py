@@ -14,7 +14,7 @@ from warp_biped.paths import MOTIONS_DIR
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m warp_biped.refgen", description=__doc__)
     ap.add_argument("--out", default=str(MOTIONS_DIR), help="output folder for the npz clips")
-    ap.add_argument("--gaits", nargs="+", default=["walk", "run", "fast_run"])
+    ap.add_argument("--gaits", nargs="+", default=["walk", "run", "fast_run", "stand"])
     ap.add_argument("--speeds", nargs="+", type=float, default=None, help="one forward speed per gait (m/s)")
     ap.add_argument("--mu", type=float, default=0.8, help="friction coefficient of the pyramid")
     ap.add_argument("--device", default="cpu")

@@ -130,9 +130,10 @@ def clip_from_solution(problem: GaitProblem, x: np.ndarray, fps: float = FPS) ->
     base_pos, base_vel, omega, r_trunk, feet, feet_v, feet_b = _kinematics(problem, x, t)
     # Joint velocities: central differences of the IK'd trajectory over +-EPS_T. In biped mode the rear leg
     # points along the hip-roll axis, so the leg Jacobian is singular in the nominal stance and J^-1 v fails.
-    q_rear = ik.rear_legs_ik(feet_b, clip=True)[0]
-    q_m = ik.rear_legs_ik(_kinematics(problem, x, np.clip(t - EPS_T, 0, T_TOTAL))[-1], clip=True)[0]
-    q_p = ik.rear_legs_ik(_kinematics(problem, x, np.clip(t + EPS_T, 0, T_TOTAL))[-1], clip=True)[0]
+    # The hip-roll branch is followed along the trajectory (the shifted samples take the branch nearest to it).
+    q_rear = ik.rear_legs_ik(feet_b, clip=True, track=True)[0]
+    q_m = ik.rear_legs_ik(_kinematics(problem, x, np.clip(t - EPS_T, 0, T_TOTAL))[-1], clip=True, ref=q_rear)[0]
+    q_p = ik.rear_legs_ik(_kinematics(problem, x, np.clip(t + EPS_T, 0, T_TOTAL))[-1], clip=True, ref=q_rear)[0]
     span = np.clip(t + EPS_T, 0, T_TOTAL) - np.clip(t - EPS_T, 0, T_TOTAL)
     qd_rear = np.angle(np.exp(1j * (q_p - q_m))) / span[:, None]
     joint_pos = np.tile(robot.BIPED_JOINT_POS.astype(np.float64), (n, 1))

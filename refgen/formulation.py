@@ -224,3 +224,51 @@ def _initial_guess_and_bounds(p: GaitProblem):
         for t0, t1, _, foff in fs.stances:
             for node in range(N_FORCE_POLYS + 1):
                 x[foff + 6 * node + 2] = 0.5  # half the weight on each foot
+
+
+# ---- structure for the sparse solver ---------------------------------------------------------------------
+def variable_times(p: GaitProblem):
+    """(time (n,), span (n,)): per variable a time key (s) and the length of the interval over which it acts
+    (base node: its two spline intervals; force node: its polynomial pieces; foothold: stance plus the
+    neighbouring swings). The solver orders short-span variables by time (a banded system) and puts long-span
+    ones (footholds, the stand's long force polynomials) in a dense border."""
+    t = np.zeros(p.n)
+    span = np.zeros(p.n)
+    for j in range(N_BASE + 1):
+        t[12 * j : 12 * j + 12] = j * DT_BASE
+        span[12 * j : 12 * j + 12] = 2 * DT_BASE
+    for fs in p.feet:
+        for h in fs.holds:
+            span[h : h + 2] = np.inf
+        for t0, t1, _, foff in fs.stances:
+            h = (t1 - t0) / N_FORCE_POLYS
+            for node in range(N_FORCE_POLYS + 1):
+                t[foff + 6 * node : foff + 6 * node + 6] = t0 + node * h
+                span[foff + 6 * node : foff + 6 * node + 6] = 2 * h
+    return t, span
+
+
+def knot_jump_maps(p: GaitProblem):
+    """Jumps of the base acceleration (COM 3, Euler angles 3) across the interior spline knots, affine in x:
+    per knot j = 1..N_BASE-1, idx (N_BASE-1, 36) the variables of nodes j-1, j, j+1 and D (N_BASE-1, 6, 36)
+    with jump = D x[idx] (cubic Hermite splines are C1, the acceleration jumps at the knots)."""
+    _, _, w2_end = hermite(1.0, DT_BASE)  # second derivative at the end of the interval before the knot
+    _, _, w2_start = hermite(0.0, DT_BASE)  # and at the start of the interval after it
+    # jump = c_dd(start of [j, j+1]) - c_dd(end of [j-1, j]); weights per (node j-1, j, j+1) x (pos, vel)
+    w = np.zeros((3, 2))
+    w[0] -= w2_end[0:2]
+    w[1] -= w2_end[2:4]
+    w[1] += w2_start[0:2]
+    w[2] += w2_start[2:4]
+    nk = N_BASE - 1
+    idx = np.zeros((nk, 36), np.int64)
+    D = np.zeros((nk, 6, 36))
+    for kk, j in enumerate(range(1, N_BASE)):
+        for node in range(3):
+            base = 12 * (j - 1 + node)
+            idx[kk, 12 * node : 12 * node + 12] = np.arange(base, base + 12)
+            for part in range(2):  # c (offset 0) and theta (offset 6)
+                for d in range(3):
+                    for kv in range(2):  # value, derivative variable
+                        D[kk, 3 * part + d, 12 * node + 6 * part + 3 * kv + d] = w[node, kv]
+    return idx, D

@@ -4,8 +4,9 @@ Chain (trunk frame, from warp_biped.robot): p = hip + Rx(q0) u, u = (ux, sy*l1, 
 ux = -l2 sin q1 - l3 sin(q1+q2), uz = -l2 cos q1 - l3 cos(q1+q2), sy = -1 right / +1 left.
   - knee: |p - hip|^2 = l1^2 + l2^2 + l3^2 + 2 l2 l3 cos q2, calf bent backwards (q2 < 0);
   - hip roll: (dy + i dz) = e^{i q0} (sy l1 + i uz), uz = +-sqrt(dy^2 + dz^2 - l1^2); both branches are
-    solved and the one that fits (thigh within its range) kept, on a tie the smaller |q0| (in biped mode uz
-    crosses 0, so a fixed sign would flip the hip by pi);
+    solved and the one that fits (thigh within its range) kept, on a tie the one closest to a reference roll
+    (default 0) or, along a trajectory, to the previous frame's (in biped mode uz crosses 0 during every
+    stance: the foot touches the circle |(dy, dz)| = l1 where the branches meet and the Jacobian is singular);
   - thigh: (-uz) + i(-ux) = (A + iB) e^{i q1}, A = l2 + l3 cos q2, B = l3 sin q2.
 Angles are wrapped into the joint ranges. Targets outside the reachable set are clipped to the joint limits
 (clip=True) or raise ValueError (clip=False); the authors' scripts clipped such that the calf left its limit,
@@ -73,10 +74,14 @@ def leg_jacobian(q: np.ndarray, leg: str) -> np.ndarray:
     return np.stack([j0, j1, j2], axis=-1)
 
 
-def leg_ik(foot: np.ndarray, leg: str, clip: bool = True, tol: float = 1e-4) -> np.ndarray:
+def leg_ik(foot: np.ndarray, leg: str, clip: bool = True, tol: float = 1e-4, ref: np.ndarray | None = None,
+           track: bool = False) -> np.ndarray:
     """(N, 3) foot centres in the trunk frame -> (N, 3) [hip, thigh, calf] within the joint limits.
 
-    clip=False raises ValueError when a target is unreachable within limits by more than tol (metres)."""
+    clip=False raises ValueError when a target is unreachable within limits by more than tol (metres).
+    Of two exact hip-roll branches the one with the roll closest to ref (N, 3) is kept (default: the smaller
+    |roll|); track=True treats the targets as a trajectory and follows the branch from frame to frame (the
+    first frame against ref or 0), so the roll stays continuous where the foot passes the singular circle."""
     p = np.atleast_2d(np.asarray(foot, dtype=np.float64))
     sy = 1.0 if leg[1] == "L" else -1.0
     d = p - hip_position(leg)
@@ -100,10 +105,23 @@ def leg_ik(foot: np.ndarray, leg: str, clip: bool = True, tol: float = 1e-4) -> 
         sol = np.stack([q0c, q1c, q2c], axis=-1)
         sols.append(sol)
         errs.append(np.linalg.norm(leg_fk(sol, leg) - p, axis=-1))
-    # the better fit; on a tie (both exact) the smaller roll, so trajectories do not jump between branches
-    tie = np.abs(errs[0] - errs[1]) < 1e-9
-    first = np.where(tie, np.abs(sols[0][:, 0]) <= np.abs(sols[1][:, 0]), errs[0] < errs[1])
-    q = np.where(first[:, None], sols[0], sols[1])
+    # the better fit; on a tie (both within 0.1 mm) the roll closest to the reference
+    tie = np.abs(errs[0] - errs[1]) < 1e-4
+    if track:
+        q = np.empty_like(sols[0])
+        prev = 0.0 if ref is None else float(np.atleast_2d(ref)[0, 0])
+        for i in range(len(p)):
+            if tie[i]:
+                k = 0 if abs(sols[0][i, 0] - prev) <= abs(sols[1][i, 0] - prev) else 1
+            else:
+                k = 0 if errs[0][i] < errs[1][i] else 1
+            q[i] = sols[k][i]
+            prev = q[i, 0]
+        first = None
+    else:
+        r0 = np.zeros(len(p)) if ref is None else np.atleast_2d(ref)[:, 0]
+        first = np.where(tie, np.abs(sols[0][:, 0] - r0) <= np.abs(sols[1][:, 0] - r0), errs[0] < errs[1])
+        q = np.where(first[:, None], sols[0], sols[1])
     if not clip:
         err = np.linalg.norm(leg_fk(q, leg) - p, axis=-1)
         if np.any(err > tol):
@@ -112,12 +130,17 @@ def leg_ik(foot: np.ndarray, leg: str, clip: bool = True, tol: float = 1e-4) -> 
     return q
 
 
-def rear_legs_ik(feet_trunk: np.ndarray, feet_vel_trunk: np.ndarray | None = None, clip: bool = True):
+def rear_legs_ik(feet_trunk: np.ndarray, feet_vel_trunk: np.ndarray | None = None, clip: bool = True,
+                 ref: np.ndarray | None = None, track: bool = False):
     """(T, 2, 3) RR, RL foot centres (and optionally their velocities relative to the trunk, trunk frame) ->
     (T, 6) joint angles [RR hip, thigh, calf, RL hip, thigh, calf] and (T, 6) joint velocities from the leg
     Jacobian (qd = J^-1 p_dot), or None when no velocities were given."""
     feet_trunk = np.asarray(feet_trunk, dtype=np.float64)
-    q = np.concatenate([leg_ik(feet_trunk[:, k], leg, clip=clip) for k, leg in enumerate(robot.REAR_LEGS)], axis=-1)
+    q = np.concatenate([
+        leg_ik(feet_trunk[:, k], leg, clip=clip, ref=None if ref is None else np.asarray(ref)[:, 3 * k : 3 * k + 3],
+               track=track)
+        for k, leg in enumerate(robot.REAR_LEGS)
+    ], axis=-1)  # fmt: skip
     if feet_vel_trunk is None:
         return q, None
     qd = []

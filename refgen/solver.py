@@ -1,23 +1,40 @@
-"""Batched gait optimisation on Warp: SRBD residuals as a kernel, Jacobians from wp.Tape, augmented Lagrangian
-with Levenberg-Marquardt (Gauss-Newton) steps, normal equations solved with torch batched Cholesky.
+"""Batched gait optimisation on Warp: SRBD residuals as a kernel, Jacobians from one wp.Tape backward pass,
+augmented Lagrangian with Levenberg-Marquardt (Gauss-Newton) steps, and a sparse (banded + dense border)
+Cholesky of the normal equations, batched over the problems with torch.
 
 Structure: every quantity at a collocation point (COM and Euler angles with their derivatives, contact points,
 forces) is affine in the decision vector, u_k = A_k x_S + a_k over a small support S (formulation.py). The
-nonlinear part, u_k -> residuals, is one Warp kernel with one thread per (problem, collocation point). Its
-local Jacobian d r_k / d u_k comes from wp.Tape (one backward pass per residual row, seeded for all threads at
-once: threads share no inputs, so their adjoints do not mix); the chain rule with A_k and a scatter-add gives
-the dense Gauss-Newton matrix of each problem (a few hundred variables).
+nonlinear part, u_k -> residuals, is one Warp kernel with one thread per (problem, collocation point, residual
+row): each thread gets its own copy of u_k, so seeding the adjoint of "its" row with 1 makes one backward pass
+of the tape return the whole local Jacobian d r_k / d u_k (rows never share inputs, adjoints do not mix). The
+chain rule with A_k and a scatter-add give the Gauss-Newton matrix of each problem directly in a sparse layout:
+variables that act over a short time (base nodes, force nodes of short stances) are ordered by time, so their
+block is banded (block size BLOCK, a few blocks wide); footholds and long force polynomials form a dense
+border; block Cholesky plus a Schur complement on the border solves it. Problems that have converged are
+frozen: every iteration only gathers, evaluates and factors the active ones.
 
 Residual rows per collocation point (scaled to be O(1)):
   [0:3]  (m c_dd - sum F - m g) / (m g)                       equality
   [3:6]  (I w_dot + w x I w - sum (p_i - c) x F_i) / (m g L)    equality, L = TORQUE_SCALE_M
   [6:16] per foot: -f_z, +-f_x - mu f_z, +-f_y - mu f_z (forces in m g)   <= 0 (unilateral, friction pyramid)
   [16:28] per foot: +-(R^T (p_i - c) - p_nominal_i) - box_half           <= 0 (kinematic box)
-  [28:38] cost: W_ACC c_dd / g, W_ANG_ACC theta_dd, W_HEIGHT (c_z - h), W_ORI theta   (least squares)
+  [28:38] per foot: leg reach in the trunk frame (metres), <= 0, see _reach_rows: hip-roll circle, hip-roll
+          limit (outer lateral bound), inner lateral bound, max / min hip-foot distance
+  [38:48] cost: W_ACC c_dd / g, W_ANG_ACC theta_dd, W_HEIGHT (c_z - h), W_ORI theta   (least squares)
+plus, outside the kernel, the (linear) jumps of the base acceleration at the spline knots, W_JUMP weighted.
+
+Leg reach (why the box alone is not enough): in biped mode the hip-roll axis is vertical. In the trunk frame, the
+foot centre relative to the hip is Rx(q0) (ux, sy l1, uz) with l1 the thigh offset, so its projection on the
+plane normal to the roll axis, (a, b) = (outward lateral, fore-aft), satisfies a cos q0 + b sin q0 = l1: it lies
+outside the circle of radius l1 (the leg Jacobian is singular on it), on the tangent at angle q0. Hip roll within
++-L needs a cos L - |b| sin L <= l1 (at b = 0 the foot can be at most l1 / cos L - l1 = 3.7 cm outward of the
+nominal), and a foot directly below the hip (b = 0) cannot move inward at all; inward reach comes only with a
+fore-aft offset. The solver therefore keeps the SRBD box for fore-aft/vertical and adds these rows.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -25,14 +42,23 @@ import numpy as np
 import torch
 import warp as wp
 
-from .formulation import NQ_KERNEL, GaitProblem
+from warp_biped import robot
+
+from .formulation import NQ_KERNEL, GaitProblem, knot_jump_maps, variable_times
 
 torch.set_num_threads(1)
 
-N_EQ, N_INEQ, N_COST = 6, 22, 10
+N_EQ, N_INEQ, N_COST = 6, 32, 10
 N_RES = N_EQ + N_INEQ + N_COST
 TORQUE_SCALE_M = 0.1
 W_ACC, W_ANG_ACC, W_HEIGHT, W_ORI = 0.01, 0.01, 0.3, 0.3
+#: weight of the base acceleration jumps at the spline knots (COM in units of g, Euler angles in rad/s^2)
+W_JUMP = 0.02
+#: hip-roll limit used by the reach rows (the joint limit less a margin, rad) and hip-foot distance margin (m)
+HIP_ROLL_MARGIN = 0.1
+REACH_MARGIN = 0.01
+BLOCK = 48  # block size of the banded part
+BORDER_SPAN = 0.3  # s: variables acting over longer go to the dense border
 
 f64 = wp.float64
 
@@ -62,6 +88,24 @@ def _foot_rows(
     _put(out, b, k, bo + 3, -d - half)
 
 
+@wp.func
+def _reach_rows(out: wp.array3d[f64], b: int, k: int, o: int, dh: wp.vec3d, side: f64, leg: wp.vec4d,
+                reach: wp.vec2d):
+    """dh: foot centre minus hip, trunk frame (x = hip-roll axis); side +1 left / -1 right;
+    leg = (l1, cos L, sin L, smoothing of |b|), reach = (max, min) hip-foot distance. Rows in metres, <= 0."""
+    l1 = leg[0]
+    a = side * dh[1]  # outward lateral
+    bb = dh[2]  # fore-aft (trunk z)
+    r2 = a * a + bb * bb
+    out[b, k, o + 0] = (l1 * l1 - r2) / (f64(2.0) * l1)  # outside the hip-roll circle
+    babs = wp.sqrt(bb * bb + leg[3] * leg[3]) - leg[3]
+    out[b, k, o + 1] = a * leg[1] - babs * leg[2] - l1  # some tangent within the roll limit (outer bound)
+    out[b, k, o + 2] = l1 * leg[1] - a  # inner lateral bound
+    d2 = wp.dot(dh, dh)
+    out[b, k, o + 3] = (d2 - reach[0] * reach[0]) / (f64(2.0) * reach[0])
+    out[b, k, o + 4] = (reach[1] * reach[1] - d2) / (f64(2.0) * reach[1])
+
+
 @wp.kernel
 def srbd_residuals(
     u: wp.array3d[f64],
@@ -73,9 +117,17 @@ def srbd_residuals(
     nominal_rl: wp.vec3d,
     box_half: wp.vec3d,
     height: f64,
+    trunk_rot_t: wp.mat33d,
+    trunk_offset: wp.vec3d,
+    hip_rr: wp.vec3d,
+    hip_rl: wp.vec3d,
+    leg: wp.vec4d,
+    reach: wp.vec2d,
     out: wp.array3d[f64],
 ):
-    """One thread per (problem, collocation point): u (B, K, 30) quantities -> out (B, K, 38) residuals."""
+    """One thread per (problem, collocation point): u (B, K, 30) quantities -> out (B, K, 48) residuals.
+    trunk_rot_t: R_trunk_nominal^T; trunk_offset: trunk origin minus COM, SRBD frame, minus the foot radius
+    along z (so that contact point - trunk_offset is the foot centre relative to the trunk origin)."""
     b, k = wp.tid()
     one = f64(1.0)
     c = _v(u, b, k, 0)
@@ -110,12 +162,33 @@ def srbd_residuals(
     torque = wp.cross(p_rr - c, f_rr) + wp.cross(p_rl - c, f_rl)  # in m g metres
     _put(out, b, k, 3, ((iw * wd + wp.cross(w, iw * w)) / mg - torque) / f64(TORQUE_SCALE_M))
     m = mu[b]
-    _foot_rows(out, b, k, 6, 16, f_rr, wp.transpose(rot) * (p_rr - c) - nominal_rr, box_half, m)
-    _foot_rows(out, b, k, 11, 22, f_rl, wp.transpose(rot) * (p_rl - c) - nominal_rl, box_half, m)
-    _put(out, b, k, 28, f64(W_ACC) * cdd / gravity)
-    _put(out, b, k, 31, f64(W_ANG_ACC) * thdd)
-    out[b, k, 34] = f64(W_HEIGHT) * (c[2] - height)
-    _put(out, b, k, 35, f64(W_ORI) * th)
+    e_rr = wp.transpose(rot) * (p_rr - c)  # contact points relative to the COM, SRBD frame
+    e_rl = wp.transpose(rot) * (p_rl - c)
+    _foot_rows(out, b, k, 6, 16, f_rr, e_rr - nominal_rr, box_half, m)
+    _foot_rows(out, b, k, 11, 22, f_rl, e_rl - nominal_rl, box_half, m)
+    _reach_rows(out, b, k, 28, trunk_rot_t * (e_rr - trunk_offset) - hip_rr, -one, leg, reach)
+    _reach_rows(out, b, k, 33, trunk_rot_t * (e_rl - trunk_offset) - hip_rl, one, leg, reach)
+    _put(out, b, k, 38, f64(W_ACC) * cdd / gravity)
+    _put(out, b, k, 41, f64(W_ANG_ACC) * thdd)
+    out[b, k, 44] = f64(W_HEIGHT) * (c[2] - height)
+    _put(out, b, k, 45, f64(W_ORI) * th)
+
+
+def kernel_params(model):
+    """The model constants srbd_residuals takes after u and mu."""
+    from . import ik
+
+    lim = float(robot.JOINT_UPPER[6]) - HIP_ROLL_MARGIN
+    off = np.asarray(model.trunk_offset, np.float64) - np.array([0.0, 0.0, model.foot_radius])
+    rt = robot.quat_to_matrix(model.trunk_quat_nominal).astype(np.float64).T
+    return (
+        f64(model.mass), f64(model.gravity), wp.mat33d(*model.inertia.flatten().tolist()),
+        wp.vec3d(*model.foot_nominal[0]), wp.vec3d(*model.foot_nominal[1]), wp.vec3d(*model.kin_box_half),
+        f64(model.com_height), wp.mat33d(*rt.flatten().tolist()), wp.vec3d(*off),
+        wp.vec3d(*ik.hip_position("RR")), wp.vec3d(*ik.hip_position("RL")),
+        wp.vec4d(ik.L1, math.cos(lim), math.sin(lim), 0.005),
+        wp.vec2d(ik.REACH_MAX - REACH_MARGIN, ik.REACH_MIN + REACH_MARGIN),
+    )  # fmt: skip
 
 
 @dataclass
@@ -129,9 +202,112 @@ class SolveInfo:
     seconds: float
 
 
+def _lower_solve(L, B):
+    """L^-1 B for batched lower-triangular L."""
+    return torch.linalg.solve_triangular(L, B, upper=False)
+
+
+class _SparseSpd:
+    """Batched SPD solve for matrices [[band, border^T], [border, dense]] stored flat per problem:
+    band: (nb, w+1, bs, bs) blocks, [i, d] = block (i, i - d) (the diagonal blocks full), then the
+    band x border part (Nb, Na), the border block (Na, Na), and one trash slot."""
+
+    def __init__(self, nb: int, w: int, bs: int, na: int):
+        self.nb, self.w, self.bs, self.na = nb, w, bs, na
+        self.nband = nb * bs
+        self.o_ba = nb * (w + 1) * bs * bs
+        self.o_aa = self.o_ba + self.nband * na
+        self.trash = self.o_aa + na * na
+        self.size = self.trash + 1
+
+    def flat(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Flat index of entry (p, q) (positions, -1 = fixed variable) or the trash slot for entries that are
+        the transpose of a stored one."""
+        bs, nbd = self.bs, self.nband
+        out = np.full(p.shape, self.trash, np.int64)
+        valid = (p >= 0) & (q >= 0)
+        pb, qb = valid & (p < nbd), valid & (q < nbd)
+        bi, bj = p // bs, q // bs
+        m = pb & qb & (bi >= bj) & (bi - bj <= self.w)
+        out[m] = ((bi[m] * (self.w + 1) + (bi[m] - bj[m])) * bs + p[m] % bs) * bs + q[m] % bs
+        if np.any(pb & qb & (np.abs(bi - bj) > self.w)):
+            raise AssertionError("band width exceeded")
+        m = pb & valid & ~qb
+        out[m] = self.o_ba + p[m] * self.na + (q[m] - nbd)
+        m = valid & ~pb & ~qb
+        out[m] = self.o_aa + (p[m] - nbd) * self.na + (q[m] - nbd)
+        return out
+
+    def diag_index(self) -> np.ndarray:
+        pos = np.arange(self.nband + self.na)
+        return self.flat(pos, pos)
+
+    def solve(self, Hf: torch.Tensor, g: torch.Tensor):
+        """Hf (A, size), g (A, nband + na) -> (solution (A, nband + na), ok (A,) bool)."""
+        nb, w, bs, na = self.nb, self.w, self.bs, self.na
+        A = Hf.shape[0]
+        Hb = Hf[:, : self.o_ba].view(A, nb, w + 1, bs, bs)
+        Hba = Hf[:, self.o_ba : self.o_aa].view(A, nb, bs, na)
+        Haa = Hf[:, self.o_aa : self.trash].view(A, na, na)
+        ok = torch.ones(A, dtype=torch.bool, device=Hf.device)
+        eye = torch.eye(bs, dtype=Hf.dtype, device=Hf.device)
+        L = [[None] * (w + 1) for _ in range(nb)]
+        for i in range(nb):
+            for d in range(w, 0, -1):
+                j = i - d
+                if j < 0:
+                    continue
+                M = Hb[:, i, d]
+                for e in range(d + 1, w + 1):
+                    if i - e >= 0:
+                        M = M - L[i][e] @ L[j][e - d].mT
+                L[i][d] = torch.linalg.solve_triangular(L[j][0].mT, M, upper=True, left=False)
+            M = Hb[:, i, 0]
+            for e in range(1, w + 1):
+                if i - e >= 0:
+                    M = M - L[i][e] @ L[i][e].mT
+            Lii, info = torch.linalg.cholesky_ex(M)
+            bad = info != 0
+            if bool(bad.any()):
+                ok &= ~bad
+                Lii = torch.where(bad[:, None, None], eye, Lii)
+            L[i][0] = Lii
+        # border: Y = Lb^-1 Hba, Schur complement S = Haa - Y^T Y
+        Y = []
+        for i in range(nb):
+            M = Hba[:, i]
+            for d in range(1, w + 1):
+                if i - d >= 0:
+                    M = M - L[i][d] @ Y[i - d]
+            Y.append(_lower_solve(L[i][0], M))
+        Yc = torch.cat(Y, dim=1)  # (A, nband, na)
+        Ls, info = torch.linalg.cholesky_ex(Haa - Yc.mT @ Yc)
+        ok &= info == 0
+        gb = g[:, : self.nband].view(A, nb, bs, 1)
+        z = []
+        for i in range(nb):
+            M = gb[:, i]
+            for d in range(1, w + 1):
+                if i - d >= 0:
+                    M = M - L[i][d] @ z[i - d]
+            z.append(_lower_solve(L[i][0], M))
+        zc = torch.cat(z, dim=1)
+        xa = torch.cholesky_solve(g[:, self.nband :, None] - Yc.mT @ zc, Ls)
+        rhs = (zc - Yc @ xa).view(A, nb, bs, 1)
+        xb = [None] * nb
+        for i in range(nb - 1, -1, -1):
+            M = rhs[:, i]
+            for d in range(1, w + 1):
+                if i + d < nb:
+                    M = M - L[i + d][d].mT @ xb[i + d]
+            xb[i] = torch.linalg.solve_triangular(L[i][0].mT, M, upper=True)
+        sol = torch.cat([torch.cat(xb, dim=1)[..., 0], xa[..., 0]], dim=1)
+        ok &= torch.isfinite(sol).all(dim=1)
+        return torch.nan_to_num(sol), ok
+
+
 class BatchSolver:
-    """B gait problems (any mix of gaits, same collocation grid) solved together; variables padded to the
-    largest problem."""
+    """B gait problems (any mix of gaits, same collocation grid) solved together."""
 
     def __init__(self, problems: list[GaitProblem], device: str = "cpu"):
         self.problems = problems
@@ -142,66 +318,119 @@ class BatchSolver:
         self.B, self.K = len(problems), maps[0][0].shape[0]
         self.S = max(m[0].shape[1] for m in maps)
         self.n = max(p.n for p in problems)
-        idx = np.zeros((self.B, self.K, self.S), np.int64)
-        A = np.zeros((self.B, self.K, NQ_KERNEL, self.S))
-        a = np.zeros((self.B, self.K, NQ_KERNEL))
-        x0 = np.zeros((self.B, self.n))
-        free = np.zeros((self.B, self.n))
+        B, K, S, n = self.B, self.K, self.S, self.n
+        idx = np.zeros((B, K, S), np.int64)
+        A = np.zeros((B, K, NQ_KERNEL, S))
+        a = np.zeros((B, K, NQ_KERNEL))
+        x0 = np.zeros((B, n))
         for b, (p, (i_, A_, a_)) in enumerate(zip(problems, maps)):
             idx[b, :, : i_.shape[1]], A[b, :, :, : i_.shape[1]], a[b] = i_, A_, a_
             x0[b, : p.n] = p.x0
-            free[b, : p.n] = ~p.fixed
+        kidx, D = knot_jump_maps(problems[0])
+        # ---- sparse layout: band (short-span variables by time) + border (long-span), fixed ones dropped
+        pos = np.full((B, n), -1, np.int64)
+        band_n, border_n = [], []
+        orders = []
+        for b, p in enumerate(problems):
+            t, span = variable_times(p)
+            free = ~p.fixed
+            band = np.nonzero(free & (span <= BORDER_SPAN))[0]
+            band = band[np.argsort(t[band], kind="stable")]
+            border = np.nonzero(free & (span > BORDER_SPAN))[0]
+            orders.append((band, border))
+            band_n.append(len(band))
+            border_n.append(len(border))
+        nb = -(-max(band_n) // BLOCK)
+        na = max(1, max(border_n))
+        for b, (band, border) in enumerate(orders):
+            pos[b, band] = np.arange(len(band))
+            pos[b, border] = nb * BLOCK + np.arange(len(border))
+        # block band width from the supports (only entries with a non-zero weight couple variables)
+        w = 0
+        for b in range(B):
+            for sup in [idx[b, k][np.any(A[b, k] != 0, axis=0)] for k in range(K)] + list(kidx):
+                ps = pos[b, sup]
+                ps = ps[(ps >= 0) & (ps < nb * BLOCK)]
+                if len(ps):
+                    w = max(w, int(ps.max() // BLOCK - ps.min() // BLOCK))
+        self.spd = _SparseSpd(nb, w, BLOCK, na)
+        live = np.zeros((B, n), bool)
+        for b in range(B):  # variables that enter any residual (with a non-zero weight)
+            for k in range(K):
+                live[b, idx[b, k][np.any(A[b, k] != 0, axis=0)]] = True
+        sp = self.spd
+        pos_c = pos[np.arange(B)[:, None, None], idx]  # (B, K, S)
+        hflat = sp.flat(np.repeat(pos_c[..., :, None], S, -1), np.repeat(pos_c[..., None, :], S, -2))
+        pos_k = pos[:, kidx]  # (B, Kn, 36)
+        kflat = sp.flat(np.repeat(pos_k[..., :, None], 36, -1), np.repeat(pos_k[..., None, :], 36, -2))
+        gpos = np.where(pos >= 0, pos, sp.nband + sp.na)  # trash slot of the gradient
+        used = np.zeros((B, sp.nband + sp.na + 1), bool)
+        used[np.arange(B)[:, None], gpos] = True
+        pad = (~used[:, :-1]).astype(np.float64)
         t = lambda v, dt=torch.float64: torch.as_tensor(v, dtype=dt, device=self.tdev)  # noqa: E731
-        self.idx, self.A, self.a, self.x0, self.free = t(idx, torch.int64), t(A), t(a), t(x0), t(free)
-        self.flat_hidx = (self.idx[:, :, :, None] * self.n + self.idx[:, :, None, :]).reshape(self.B, -1)
-        self.mu = wp.array(np.array([p.mu for p in problems]), dtype=f64, device=device)
-        self.params = (
-            f64(model.mass), f64(model.gravity), wp.mat33d(*model.inertia.flatten().tolist()),
-            wp.vec3d(*model.foot_nominal[0]), wp.vec3d(*model.foot_nominal[1]), wp.vec3d(*model.kin_box_half),
-            f64(model.com_height),
-        )  # fmt: skip
-        # persistent buffers shared by torch and warp (zero-copy), so iterations allocate no warp arrays
-        self.u_t = torch.zeros((self.B, self.K, NQ_KERNEL), dtype=torch.float64, device=self.tdev)
-        self.ug_t = torch.zeros_like(self.u_t)
-        self.r_t = torch.zeros((self.B, self.K, N_RES), dtype=torch.float64, device=self.tdev)
-        self.rg_t = torch.zeros_like(self.r_t)
-        self.u_wp = wp.from_torch(self.u_t, dtype=f64, grad=self.ug_t, requires_grad=True)
-        self.r_wp = wp.from_torch(self.r_t, dtype=f64, grad=self.rg_t, requires_grad=True)
+        self.idx, self.A, self.a, self.x0 = t(idx, torch.int64), t(A), t(a), t(x0)
+        self.hflat, self.kflat = t(hflat.reshape(B, -1), torch.int64), t(kflat.reshape(B, -1), torch.int64)
+        self.gpos, self.pad = t(gpos, torch.int64), t(pad)
+        self.cidx_flat = t(np.where(pos_c >= 0, pos_c, sp.nband + sp.na).reshape(B, -1), torch.int64)
+        self.kpos_flat = t(np.where(pos_k >= 0, pos_k, sp.nband + sp.na).reshape(B, -1), torch.int64)
+        self.diag_idx = t(sp.diag_index(), torch.int64)
+        self.kidx = t(kidx, torch.int64)
+        scale = np.array([1 / model.gravity] * 3 + [1.0] * 3)  # COM jumps in units of g
+        self.D = t(W_JUMP * scale[None, :, None] * D)  # (Kn, 6, 36)
+        self.h_knot = torch.einsum("krs,krt->kst", self.D, self.D).reshape(-1)
+        self.free = t((pos >= 0) & live)
+        self.mu = t(np.array([p.mu for p in problems]))
+        self.params = kernel_params(model)
 
     # ---- residuals and Jacobians ------------------------------------------------------------------------
-    def _quantities(self, x):
-        xs = torch.gather(x, 1, self.idx.reshape(self.B, -1)).reshape(self.B, self.K, self.S)
-        return torch.einsum("bkqs,bks->bkq", self.A, xs) + self.a
+    def _quantities(self, x, act=None):
+        idx, A, a = (self.idx, self.A, self.a) if act is None else (self.idx[act], self.A[act], self.a[act])
+        xs = torch.gather(x, 1, idx.reshape(len(x), -1)).reshape(idx.shape)
+        return torch.einsum("bkqs,bks->bkq", A, xs) + a
 
-    def _launch(self):
-        wp.launch(srbd_residuals, dim=(self.B, self.K), inputs=[self.u_wp, self.mu, *self.params],
-                  outputs=[self.r_wp], device=self.device)
-
-    def residuals(self, x: torch.Tensor) -> torch.Tensor:
-        self.u_t.copy_(self._quantities(x))
-        self._launch()
+    def _run_kernel(self, u: torch.Tensor, mu: torch.Tensor, tape=None):
+        """u (A, K', 30) -> residuals (A, K', N_RES); with a tape, the warp arrays (for backward)."""
+        u = u.contiguous()
+        r = torch.zeros((*u.shape[:2], N_RES), dtype=torch.float64, device=self.tdev)
+        ug, rg = (torch.zeros_like(u), torch.zeros_like(r)) if tape is not None else (None, None)
+        u_wp = wp.from_torch(u, dtype=f64, grad=ug, requires_grad=tape is not None)
+        r_wp = wp.from_torch(r, dtype=f64, grad=rg, requires_grad=tape is not None)
+        mu_wp = wp.from_torch(mu.contiguous(), dtype=f64)
+        if tape is not None:
+            with tape:
+                wp.launch(srbd_residuals, dim=u.shape[:2], inputs=[u_wp, mu_wp, *self.params], outputs=[r_wp],
+                          device=self.device)
+        else:
+            wp.launch(srbd_residuals, dim=u.shape[:2], inputs=[u_wp, mu_wp, *self.params], outputs=[r_wp],
+                      device=self.device)
         wp.synchronize_device(self.device)
-        return self.r_t.clone()
+        return r, (u_wp, r_wp, ug, rg)
 
-    def local_jacobian(self, x: torch.Tensor):
-        """Residuals (B, K, 38) and d residual / d u (B, K, 38, 30) from wp.Tape."""
-        self.u_t.copy_(self._quantities(x))
+    def residuals(self, x: torch.Tensor, act=None) -> torch.Tensor:
+        mu = self.mu if act is None else self.mu[act]
+        return self._run_kernel(self._quantities(x, act), mu)[0]
+
+    def local_jacobian(self, x: torch.Tensor, act=None):
+        """Residuals (A, K, R) and d residual / d u (A, K, R, 30): one forward and one backward pass of the
+        kernel over (problem, point x row) copies of u, row r of copy r seeded with 1."""
+        mu = self.mu if act is None else self.mu[act]
+        u = self._quantities(x, act)
+        nA, K = u.shape[:2]
+        u_rep = u[:, :, None, :].expand(nA, K, N_RES, NQ_KERNEL).reshape(nA, K * N_RES, NQ_KERNEL)
         tape = wp.Tape()
-        with tape:
-            self._launch()
-        jac = torch.empty((self.B, self.K, N_RES, NQ_KERNEL), dtype=torch.float64, device=self.tdev)
-        for r in range(N_RES):
-            self.rg_t.zero_()
-            self.rg_t[:, :, r] = 1.0
-            self.ug_t.zero_()
-            tape.backward(grads={self.r_wp: self.r_wp.grad})
-            wp.synchronize_device(self.device)
-            jac[:, :, r] = self.ug_t
-        tape.reset()
-        return self.r_t.clone(), jac
+        r, (u_wp, r_wp, ug, rg) = self._run_kernel(u_rep, mu, tape)
+        rg.view(nA, K, N_RES, N_RES).copy_(torch.eye(N_RES, dtype=torch.float64, device=self.tdev))
+        tape.backward(grads={r_wp: r_wp.grad})
+        wp.synchronize_device(self.device)
+        return r.view(nA, K, N_RES, N_RES)[:, :, 0].clone(), ug.view(nA, K, N_RES, NQ_KERNEL)
+
+    def knot_residuals(self, x: torch.Tensor) -> torch.Tensor:
+        """(A, Kn, 6) weighted base-acceleration jumps at the knots."""
+        return torch.einsum("krs,bks->bkr", self.D, x[:, self.kidx])
 
     # ---- augmented Lagrangian ---------------------------------------------------------------------------
-    def _al_residual(self, r, lam, nu, rho):
+    @staticmethod
+    def _al_residual(r, lam, nu, rho):
         """Stacked least-squares residual whose half squared norm is the AL merit (up to constants)."""
         sr = rho.sqrt()[:, None, None]
         eq = sr * (r[..., :N_EQ] + lam / rho[:, None, None])
@@ -216,80 +445,98 @@ class BatchSolver:
         ineq = r[..., N_EQ : N_EQ + N_INEQ].clamp(min=0).amax(dim=(1, 2))
         return torch.maximum(eq, ineq)
 
-    @staticmethod
-    def cost(r):
-        return 0.5 * (r[..., N_EQ + N_INEQ :] ** 2).sum(dim=(1, 2))
+    def cost(self, r, x):
+        return 0.5 * (r[..., N_EQ + N_INEQ :] ** 2).sum(dim=(1, 2)) + 0.5 * (self.knot_residuals(x) ** 2).sum(
+            dim=(1, 2)
+        )
+
+    def _merit(self, r, x, lam, nu, rho):
+        rt, active = self._al_residual(r, lam, nu, rho)
+        return 0.5 * (rt**2).sum(dim=(1, 2)) + 0.5 * (self.knot_residuals(x) ** 2).sum(dim=(1, 2)), rt, active
+
+    def _step(self, act, x, r, jloc, lam, nu, rho, damp):
+        """Damped Gauss-Newton step of the AL merit for the active problems act."""
+        nA, sp = len(act), self.spd
+        merit, rt, active = self._merit(r, x, lam, nu, rho)
+        sr = rho.sqrt()[:, None, None]
+        w = torch.cat([sr.expand(nA, self.K, N_EQ), sr * active,
+                       torch.ones((nA, self.K, N_COST), dtype=torch.float64, device=self.tdev)], dim=-1)
+        js = torch.einsum("bkrq,bkqs->bkrs", jloc * w[..., None], self.A[act])
+        h_loc = torch.einsum("bkrs,bkrt->bkst", js, js).reshape(nA, -1)
+        g_loc = torch.einsum("bkrs,bkr->bks", js, rt).reshape(nA, -1)
+        Hf = torch.zeros((nA, sp.size), dtype=torch.float64, device=self.tdev)
+        Hf.scatter_add_(1, self.hflat[act], h_loc)
+        Hf.scatter_add_(1, self.kflat[act], self.h_knot.expand(nA, -1))
+        g = torch.zeros((nA, sp.nband + sp.na + 1), dtype=torch.float64, device=self.tdev)
+        g.scatter_add_(1, self.cidx_flat[act], g_loc)
+        gk = torch.einsum("krs,bkr->bks", self.D, self.knot_residuals(x)).reshape(nA, -1)
+        g.scatter_add_(1, self.kpos_flat[act], gk)
+        diag = Hf[:, self.diag_idx]
+        pad = self.pad[act]
+        Hf[:, self.diag_idx] = diag + damp[:, None] * (diag + 1e-6) * (1 - pad) + pad + 1e-12
+        sol, ok = sp.solve(Hf, g[:, :-1] * (1 - pad))
+        sol = torch.cat([sol, torch.zeros((nA, 1), dtype=sol.dtype, device=sol.device)], dim=1)
+        step = torch.gather(sol, 1, self.gpos[act]) * self.free[act]
+        return step, ok, merit
 
     def solve(self, max_iter: int = 300, tol: float = 1e-4, raise_on_failure: bool = True, verbose=False):
         t_start = time.perf_counter()
         B, dev = self.B, self.tdev
+        f = dict(dtype=torch.float64, device=dev)
         x = self.x0.clone()
-        lam = torch.zeros((B, self.K, N_EQ), dtype=torch.float64, device=dev)
-        nu = torch.zeros((B, self.K, N_INEQ), dtype=torch.float64, device=dev)
-        rho = torch.full((B,), 100.0, dtype=torch.float64, device=dev)
-        damp = torch.full((B,), 1e-4, dtype=torch.float64, device=dev)
+        lam = torch.zeros((B, self.K, N_EQ), **f)
+        nu = torch.zeros((B, self.K, N_INEQ), **f)
+        rho = torch.full((B,), 100.0, **f)
+        damp = torch.full((B,), 1e-4, **f)
         done = torch.zeros(B, dtype=torch.bool, device=dev)
         iters = torch.zeros(B, dtype=torch.int64, device=dev)
-        eye = torch.eye(self.n, dtype=torch.float64, device=dev)
-        fixed_diag = torch.diag_embed(1.0 - self.free)
+        since_update = torch.zeros(B, dtype=torch.int64, device=dev)
         r, jloc = self.local_jacobian(x)
         viol_prev = self.violation(r)
-        since_update = torch.zeros(B, dtype=torch.int64, device=dev)
+        jloc_all = jloc.clone()
+        r_all = r.clone()
+        done = viol_prev < tol
         for it in range(max_iter):
-            rt, active = self._al_residual(r, lam, nu, rho)
-            merit = 0.5 * (rt**2).sum(dim=(1, 2))
-            # chain rule: d r / d x_S = (d r / d u) A, weighted like the AL residual
-            w = torch.cat([rho.sqrt()[:, None, None].expand(B, self.K, N_EQ),
-                           rho.sqrt()[:, None, None] * active,
-                           torch.ones((B, self.K, N_COST), dtype=torch.float64, device=dev)], dim=-1)
-            js = torch.einsum("bkrq,bkqs->bkrs", jloc * w[..., None], self.A)
-            h_loc = torch.einsum("bkrs,bkrt->bkst", js, js).reshape(B, -1)
-            g_loc = torch.einsum("bkrs,bkr->bks", js, rt).reshape(B, -1)
-            H = torch.zeros((B, self.n * self.n), dtype=torch.float64, device=dev)
-            H.scatter_add_(1, self.flat_hidx, h_loc)
-            H = H.view(B, self.n, self.n)
-            g = torch.zeros((B, self.n), dtype=torch.float64, device=dev)
-            g.scatter_add_(1, self.idx.reshape(B, -1), g_loc)
-            fm = self.free[:, :, None] * self.free[:, None, :]
-            diag = torch.diagonal(H, dim1=1, dim2=2)
-            Hd = H * fm + fixed_diag + torch.diag_embed(damp[:, None] * (diag + 1e-6) * self.free) + 1e-12 * eye
-            L, info = torch.linalg.cholesky_ex(Hd)
-            step = torch.cholesky_solve((g * self.free)[..., None], L)[..., 0]
-            step = torch.where((info == 0)[:, None], step, torch.zeros_like(step))
-            x_try = x - step
-            r_try = self.residuals(x_try)
-            rt_try, _ = self._al_residual(r_try, lam, nu, rho)
-            merit_try = 0.5 * (rt_try**2).sum(dim=(1, 2))
-            accept = (merit_try < merit) & (info == 0) & ~done
-            x = torch.where(accept[:, None], x_try, x)
-            damp = torch.where(accept, (damp / 3).clamp(min=1e-9), (damp * 4).clamp(max=1e12))
-            iters += (~done).to(torch.int64)
-            since_update += 1
-            r, jloc = self.local_jacobian(x)
-            viol = self.violation(r)
+            act = torch.nonzero(~done)[:, 0]
+            if len(act) == 0:
+                break
+            xa, ra, ja = x[act], r_all[act], jloc_all[act]
+            la, na_, rh, dp = lam[act], nu[act], rho[act], damp[act]
+            step, ok, merit = self._step(act, xa, ra, ja, la, na_, rh, dp)
+            x_try = xa - step
+            r_try = self.residuals(x_try, act)
+            merit_try, _, _ = self._merit(r_try, x_try, la, na_, rh)
+            accept = (merit_try < merit) & ok
+            xa = torch.where(accept[:, None], x_try, xa)
+            dp = torch.where(accept, (dp / 3).clamp(min=1e-9), (dp * 4).clamp(max=1e12))
+            iters[act] += 1
+            su = since_update[act] + 1
+            ra, ja = self.local_jacobian(xa, act)
+            viol = self.violation(ra)
             rel = (merit - torch.where(accept, merit_try, merit)) / merit.clamp(min=1e-30)
             # multipliers: when the inner LM has settled (small progress) or after a few steps
-            upd = ~done & accept & ((rel < 1e-2) | (since_update >= 10))
+            upd = accept & ((rel < 1e-2) | (su >= 10))
             if bool(upd.any()):
-                gi = r[..., N_EQ : N_EQ + N_INEQ]
+                gi = ra[..., N_EQ : N_EQ + N_INEQ]
                 m3 = upd[:, None, None]
-                lam = torch.where(m3, lam + rho[:, None, None] * r[..., :N_EQ], lam)
-                nu = torch.where(m3, (nu + rho[:, None, None] * gi).clamp(min=0), nu)
-                grow = upd & (viol > 0.25 * viol_prev)
-                rho = torch.where(grow, (rho * 5).clamp(max=1e8), rho)
-                viol_prev = torch.where(upd, viol, viol_prev)
-                since_update = torch.where(upd, torch.zeros_like(since_update), since_update)
-                damp = torch.where(upd, damp.clamp(max=1e-2), damp)
-            done = done | (viol < tol)
+                la = torch.where(m3, la + rh[:, None, None] * ra[..., :N_EQ], la)
+                na_ = torch.where(m3, (na_ + rh[:, None, None] * gi).clamp(min=0), na_)
+                vp = viol_prev[act]
+                grow = upd & (viol > 0.25 * vp)
+                rh = torch.where(grow, (rh * 5).clamp(max=1e8), rh)
+                viol_prev[act] = torch.where(upd, viol, vp)
+                su = torch.where(upd, torch.zeros_like(su), su)
+                dp = torch.where(upd, dp.clamp(max=1e-2), dp)
+            x[act], r_all[act], jloc_all[act] = xa, ra, ja
+            lam[act], nu[act], rho[act], damp[act], since_update[act] = la, na_, rh, dp, su
+            done[act] = viol < tol
             if verbose:
-                print(it, viol.cpu().numpy(), rho.cpu().numpy(), damp.cpu().numpy(), accept.cpu().numpy(), merit.cpu().numpy())
-            if bool(done.all()):
-                break
+                print(it, len(act), viol.cpu().numpy(), rh.cpu().numpy(), dp.cpu().numpy(), accept.cpu().numpy())
         seconds = time.perf_counter() - t_start
         self.x = x
         xs = x.cpu().numpy()
-        viol = self.violation(r).cpu().numpy()
-        costs = self.cost(r).cpu().numpy()
+        viol = self.violation(r_all).cpu().numpy()
+        costs = self.cost(r_all, x).cpu().numpy()
         infos = [
             SolveInfo(p.gait, p.speed, bool(d), float(v), float(c), int(i), seconds)
             for p, d, v, c, i in zip(self.problems, done.cpu().numpy(), viol, costs, iters.cpu().numpy())

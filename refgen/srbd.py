@@ -10,9 +10,9 @@ Feet: the rear foot centres of the nominal pose, expressed relative to the COM i
 to the ground contact point (foot sphere bottom). The kinematic box around each is KIN_BOX_HALF (half sizes
 x, y, z in metres): x +-0.12 (fore-aft, along the step), y +-0.05, z +-0.05, chosen so that every corner is
 reachable in x and z by the leg within its joint limits at the nominal COM height and orientation (tested).
-Lateral reach is the weak spot: in biped mode the hip-roll axis is vertical, so a foot directly below its hip
-can barely move sideways; y +-0.05 lets the solver sway the COM, and the IK then clips the hip roll at its
-limit in places (up to ~5 cm between FK(joint_pos) and the SRBD foot; see the report).
+Lateral reach is not a box: in biped mode the hip-roll axis is vertical, so a foot directly below its hip
+cannot move inward at all and only ~3.7 cm outward (hip-roll limit); the solver adds leg-reach rows in the
+trunk frame for that (refgen/solver.py, _reach_rows), the y half size here is only a loose outer bound.
 """
 
 from __future__ import annotations

@@ -56,6 +56,7 @@ def test_solution_satisfies_constraints(solved):
         assert np.abs(r[b, :, :N_EQ]).max() < DYN_TOL
         assert r[b, :, 6:16].max() < INEQ_TOL  # unilateral + friction pyramid (mu 0.8)
         assert r[b, :, 16:28].max() < INEQ_TOL  # kinematic box
+        assert r[b, :, 28:38].max() < INEQ_TOL  # leg reach (hip-roll circle and limit, hip-foot distance)
         q = p.evaluate(xs[b], p.col_times)
         feet_stance = q[:, Q_P + 2], q[:, Q_P + 5]
         assert min(f.min() for f in feet_stance) > -1e-9  # feet never below flat ground
@@ -77,22 +78,39 @@ def test_tape_jacobian_matches_finite_differences():
     s = BatchSolver([build_problem("run", 0.9)])
     rng = np.random.default_rng(0)
     x = s.x0 + 0.01 * torch.as_tensor(rng.normal(size=tuple(s.x0.shape)))
-    _, jac = s.local_jacobian(x)
+    r, jac = s.local_jacobian(x)
     u0 = s._quantities(x)
+    np.testing.assert_allclose(r.numpy(), s._run_kernel(u0, s.mu)[0].numpy(), atol=1e-12)
     eps = 1e-6
     for q in range(u0.shape[-1]):
         up, um = u0.clone(), u0.clone()
         up[..., q] += eps
         um[..., q] -= eps
-        s.u_t.copy_(up)
-        s._launch()
-        wp.synchronize()
-        rp = s.r_t.clone()
-        s.u_t.copy_(um)
-        s._launch()
-        wp.synchronize()
-        fd = (rp - s.r_t) / (2 * eps)
+        fd = (s._run_kernel(up, s.mu)[0] - s._run_kernel(um, s.mu)[0]) / (2 * eps)
         np.testing.assert_allclose(jac[..., q].numpy(), fd.numpy(), atol=1e-6)
+
+
+def test_sparse_normal_equations_match_dense():
+    """The banded + border Cholesky solves the scattered Gauss-Newton matrix like a dense solve."""
+    s = BatchSolver([build_problem("walk"), build_problem("stand")])
+    sp, (B, K, S) = s.spd, s.idx.shape
+    n = sp.nband + sp.na
+    gen = torch.Generator().manual_seed(0)
+    h = torch.randn(B, K, S, 7, dtype=torch.float64, generator=gen)
+    Hf = torch.zeros(B, sp.size, dtype=torch.float64)
+    Hf.scatter_add_(1, s.hflat, (h @ h.mT).reshape(B, -1))
+    Hf[:, s.diag_idx] += 1.0
+    pos = s.cidx_flat.view(B, K, S)
+    dense = torch.zeros(B, n + 1, n + 1, dtype=torch.float64)
+    for b in range(B):
+        rows = pos[b][:, :, None].expand(-1, -1, S).reshape(-1)
+        cols = pos[b][:, None, :].expand(-1, S, -1).reshape(-1)
+        dense[b].index_put_((rows, cols), (h[b] @ h[b].mT).reshape(-1), accumulate=True)
+    dense = dense[:, :n, :n] + torch.eye(n, dtype=torch.float64)
+    g = torch.randn(B, n, dtype=torch.float64, generator=gen)
+    sol, ok = sp.solve(Hf, g)
+    assert bool(ok.all())
+    np.testing.assert_allclose(sol.numpy(), torch.linalg.solve(dense, g[..., None])[..., 0].numpy(), atol=1e-9)
 
 
 def test_nonconvergence_raises_naming_gait():
@@ -112,4 +130,5 @@ def test_clip_velocities_are_derivatives_at_1khz(solved):
     c = clip_from_solution(probs[0], xs[0], fps=1000.0)
     fd = lambda a: (a[2:].astype(np.float64) - a[:-2]) * 500.0  # noqa: E731
     np.testing.assert_allclose(fd(c["base_pose"][:, :3]), c["base_twist"][1:-1, :3], atol=0.02)
-    np.testing.assert_allclose(fd(c["foot_pos"]), c["foot_vel"][1:-1], atol=0.03)
+    # at touchdown the central difference straddles the end of the swing: O(1 ms x swing acceleration ~40 m/s^2)
+    np.testing.assert_allclose(fd(c["foot_pos"]), c["foot_vel"][1:-1], atol=0.05)
