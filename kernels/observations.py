@@ -115,30 +115,29 @@ def policy_obs(
     last_actions: wp.array2d[float],
     scales: wp.array[float],  # lin_vel, ang_vel, joint_pos, joint_vel, clip
     noise: wp.array[float],  # lin_vel, ang_vel, gravity, joint_pos, joint_vel
-    noise_enabled: int,
+    noise_enabled: wp.array[int],  # [0]: 1 = on (an array, so a captured graph follows runtime changes)
     seed: int,
     step: wp.array[int],
     obs: wp.array2d[float],
 ):
     w = wp.tid()
+    noise_on = noise_enabled[0]
     base = (step[0] * obs.shape[0] + w) * POLICY_DIM
     s_lin = scales[0]
     c = scales[4]
     s_ang = scales[1]
     for k in range(3):
-        obs[w, k] = wp.clamp(noisy(seed, base + k, lin_vel_b[w][k], noise[0], noise_enabled) * s_lin, -c, c)
-        obs[w, 3 + k] = wp.clamp(noisy(seed, base + 3 + k, ang_vel_b[w][k], noise[1], noise_enabled) * s_ang, -c, c)
-        obs[w, 6 + k] = wp.clamp(noisy(seed, base + 6 + k, gravity_b[w][k], noise[2], noise_enabled), -c, c)
+        obs[w, k] = wp.clamp(noisy(seed, base + k, lin_vel_b[w][k], noise[0], noise_on) * s_lin, -c, c)
+        obs[w, 3 + k] = wp.clamp(noisy(seed, base + 3 + k, ang_vel_b[w][k], noise[1], noise_on) * s_ang, -c, c)
+        obs[w, 6 + k] = wp.clamp(noisy(seed, base + 6 + k, gravity_b[w][k], noise[2], noise_on), -c, c)
     obs[w, 9] = wp.clamp(commands[w, 0] * s_lin, -c, c)
     obs[w, 10] = wp.clamp(commands[w, 1] * s_lin, -c, c)
     obs[w, 11] = wp.clamp(commands[w, 2] * s_ang, -c, c)
     for j in range(NUM_JOINTS):
         obs[w, 12 + j] = wp.clamp(
-            noisy(seed, base + 12 + j, joint_q[w, 7 + j] - default_q[j], noise[3], noise_enabled) * scales[2], -c, c
+            noisy(seed, base + 12 + j, joint_q[w, 7 + j] - default_q[j], noise[3], noise_on) * scales[2], -c, c
         )
-        obs[w, 24 + j] = wp.clamp(
-            noisy(seed, base + 24 + j, joint_qd[w, 6 + j], noise[4], noise_enabled) * scales[3], -c, c
-        )
+        obs[w, 24 + j] = wp.clamp(noisy(seed, base + 24 + j, joint_qd[w, 6 + j], noise[4], noise_on) * scales[3], -c, c)
         obs[w, 36 + j] = wp.clamp(last_actions[w, j], -c, c)
 
 

@@ -126,7 +126,7 @@ def _run(s: dict, grad: bool):
                 arr["last_actions"],
                 obs_scales,
                 noise,
-                0,
+                wp.zeros(1, dtype=int, device=dev),  # noise off
                 0,
                 step,
             ],

@@ -131,6 +131,7 @@ class EnvCfg:
     terrain_cols: int = 12
     terrain_tile_size: float = 8.0
     height_scan_offset: float = 0.5  #: scan = base_z - h - offset, so a standing robot sees about 0
+    use_graph: bool = True  #: capture the env step as graphs (CUDA and CPU); False runs every launch eagerly
     njmax: int = 128  #: constraint rows per world: a fallen robot's contacts need more than 96
     nconmax: int = 32
     commands: CommandsCfg = field(default_factory=CommandsCfg)

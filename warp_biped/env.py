@@ -15,6 +15,7 @@ host synchronisation inside `step` (except `notify_model_changed` bookkeeping, s
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 
@@ -48,6 +49,8 @@ class BipedEnv(VecEnv):
         self.max_episode_length = cfg.max_episode_length
         self.step_dt = cfg.step_dt
         self._seed = int(cfg.seed)
+        self._graphs = None
+        self._eager_steps = 0
         self._host_steps = 0
 
         self.terrain = self._make_terrain(cfg)
@@ -106,6 +109,7 @@ class BipedEnv(VecEnv):
             self.soft_upper_wp = wp.array(mid + half, dtype=float)
             # counters
             self.step_wp = z(1, dtype=int)
+            self.noise_flag_wp = wp.array([int(cfg.noise.enabled)], dtype=int)
             self.episode_length_wp = z(n, dtype=int)
             # actions and step memory
             self.actions_raw_wp = z(n, NUM_ACTIONS)
@@ -266,8 +270,14 @@ class BipedEnv(VecEnv):
     def get_observations(self) -> TensorDict:
         return self.obs_buf
 
+    def _sync_runtime_flags(self) -> None:
+        """Config switches that may change between steps (e.g. noise off for evaluation) live in device arrays
+        read by the kernels, so the captured graphs follow them."""
+        self.noise_flag_wp.fill_(int(self.cfg.noise.enabled))
+
     def reset(self) -> TensorDict:
         """Resets every world (the env also resets done worlds itself inside `step`)."""
+        self._sync_runtime_flags()
         self.reset_buf.fill_(True)
         self._reset_worlds()
         self._sample_commands()
@@ -280,9 +290,31 @@ class BipedEnv(VecEnv):
             shape = tuple(actions.shape) if hasattr(actions, "shape") else type(actions).__name__
             raise ValueError(f"actions must be a tensor of shape ({self.num_envs}, {NUM_ACTIONS}), got {shape}")
         self._actions_raw.copy_(actions)
-        self._pre_physics()
-        self.sim.step()
-        self._post_physics()
+        self._sync_runtime_flags()
+        # two graphs per step (CUDA and CPU): physics through rewards, then resets through observations; between
+        # them the host-side parts (episode logging in torch, the terrain curriculum), after them MuJoCo's
+        # model update. The first step runs eagerly (it loads the kernels a capture may not load).
+        if self._graphs is not None and self.cfg != self._graph_cfg:
+            self._graphs = None  # scalars such as termination thresholds are baked into the graphs: re-record
+        if self._graphs is None and self.cfg.use_graph and self._eager_steps > 0:
+            self._capture_step()
+        if self._graphs is not None:
+            wp.capture_launch(self._graphs[0])
+        else:
+            self._pre_physics()
+            self.sim.step()
+            self._post_physics()
+        self._log_finished_episodes()
+        if self.terrain is not None and self.cfg.terrain_curriculum:
+            self.terrain.update_curriculum(self)
+        if self._graphs is not None:
+            wp.capture_launch(self._graphs[1])
+        else:
+            self._reset_kernels()
+            self._sample_commands()
+            self._compute_observations()
+            self._eager_steps += 1
+        self._apply_properties()
         extras = {
             "time_outs": self.time_out_buf,
             "episode": self._episode_extras(),
@@ -420,16 +452,25 @@ class BipedEnv(VecEnv):
         )
         self._launch(rewards.accumulate_episode, (n, rewards.NUM_TERMS), [self.terms_wp], [self.episode_sums_wp])
         self._amp(self.amp_next_wp)  # s_{t+1} before any reset
-        self._log_finished_episodes()
         self._launch(
             resets.remember_step,
             (n, NUM_ACTIONS),
             [self.actions_wp, sim._jqd2, self._reset_mask],
             [self.last_actions_wp, self.last_joint_vel_wp],
         )
-        self._reset_worlds(episodes_ended=True)
-        self._sample_commands()
-        self._compute_observations()
+
+    def _capture_step(self) -> None:
+        """Records the step's two device parts as graphs (recording does not run them)."""
+        with wp.ScopedCapture(device=self.wp_device) as a:
+            self._pre_physics()
+            self.sim._substeps()  # the simulator's own launches, recorded into this graph
+            self._post_physics()
+        with wp.ScopedCapture(device=self.wp_device) as b:
+            self._reset_kernels()
+            self._sample_commands()
+            self._compute_observations()
+        self._graphs = (a.graph, b.graph)
+        self._graph_cfg = copy.deepcopy(self.cfg)
 
     def _sample_commands(self) -> None:
         """New commands for the worlds in the reset mask and those whose resampling time came."""
@@ -450,13 +491,16 @@ class BipedEnv(VecEnv):
             [self.commands_wp],
         )
 
-    def _reset_worlds(self, episodes_ended: bool = False) -> None:
-        """Resets the worlds flagged in the reset mask: properties, initial states, buffers. The terrain
-        curriculum moves a world only when an episode of it ended (inside `step`), not on the first reset at
-        construction or a `reset()` call, where there is no walked distance to judge."""
+    def _reset_worlds(self) -> None:
+        """Resets the worlds flagged in the reset mask outside `step` (construction, `reset()`): properties,
+        initial states, buffers, then MuJoCo's model update. The terrain curriculum moves a world only when an
+        episode of it ended (inside `step`): here there is no walked distance to judge."""
+        self._reset_kernels()
+        self._apply_properties()
+
+    def _reset_kernels(self) -> None:
+        """Device part of a reset of the masked worlds (captured in the step's second graph)."""
         cfg, n, sim = self.cfg, self.num_envs, self.sim
-        if episodes_ended and self.terrain is not None and cfg.terrain_curriculum:
-            self.terrain.update_curriculum(self)
         r = cfg.randomization
         m = sim.model
         self._launch(
@@ -493,7 +537,6 @@ class BipedEnv(VecEnv):
                 sim.kd_wp,
             ],
         )
-        self._apply_properties()
         mask, root_pose, root_vel, joint_pos, joint_vel = sim.reset_buffers()
         wp.copy(mask, self._reset_mask)
         i = cfg.init
@@ -578,7 +621,7 @@ class BipedEnv(VecEnv):
                 self.last_actions_wp,
                 self.obs_scales_wp,
                 self.noise_wp,
-                int(cfg.noise.enabled),
+                self.noise_flag_wp,
                 self._seed,
                 self.step_wp,
             ],
@@ -605,11 +648,11 @@ class BipedEnv(VecEnv):
             ],
             [self.obs_priv_wp],
         )
-        if cfg.noise.enabled and cfg.noise.height_scan > 0:
+        if cfg.noise.height_scan > 0:
             self._launch(
                 _noisy_scan,
                 (n, self.heights.num_points),
-                [self._seed, self.step_wp, cfg.noise.height_scan],
+                [self._seed, self.step_wp, cfg.noise.height_scan, self.noise_flag_wp],
                 [self.heights.scan_out],
             )
         self._amp(self.obs_amp_wp)
@@ -710,8 +753,10 @@ def _ground_from_base(base_pos: wp.array[wp.vec3], height_above: wp.array[float]
 
 
 @wp.kernel
-def _noisy_scan(seed: int, step: wp.array[int], level: float, scan: wp.array2d[float]):
+def _noisy_scan(seed: int, step: wp.array[int], level: float, enabled: wp.array[int], scan: wp.array2d[float]):
     w, k = wp.tid()
+    if enabled[0] == 0:
+        return
     rng = wp.rand_init(seed, (step[0] * scan.shape[0] + w) * 256 + k + 7)
     scan[w, k] = scan[w, k] + level * (2.0 * wp.randf(rng) - 1.0)
 
