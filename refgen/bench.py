@@ -41,7 +41,8 @@ def run_benchmark(device: str = "cpu", sizes=(1, 16, 128), json_path: str | None
         print(f"{g:10s} {r['seconds']:8.3f} {r['iterations']:6d} {r['violation']:10.2e}")
     print(f"{'B':>5s} {'seconds':>8s} {'gaits/s':>8s} {'converged':>10s} {'iters':>6s}")
     for b, r in batched.items():
-        print(f"{b:5d} {r['seconds']:8.2f} {r['gaits_per_s']:8.2f} {r['converged']:>6d}/{b:<3d} {r['max_iterations']:6d}")
+        conv = f"{r['converged']:>6d}/{b:<3d}"
+        print(f"{b:5d} {r['seconds']:8.2f} {r['gaits_per_s']:8.2f} {conv} {r['max_iterations']:6d}")
     print(f"compare: {TOWR_NOTE}")
     if json_path:
         with open(json_path, "w") as f:

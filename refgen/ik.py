@@ -126,7 +126,9 @@ def leg_ik(foot: np.ndarray, leg: str, clip: bool = True, tol: float = 1e-4, ref
         err = np.linalg.norm(leg_fk(q, leg) - p, axis=-1)
         if np.any(err > tol):
             i = int(np.argmax(err))
-            raise ValueError(f"{leg} foot target {p[i].tolist()} unreachable within joint limits (error {err[i]:.4f} m)")
+            raise ValueError(
+                f"{leg} foot target {p[i].tolist()} unreachable within joint limits (error {err[i]:.4f} m)"
+            )
     return q
 
 

@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-
 from warp_biped.kernels.amp_frames import AMP_DIM, compute_amp_frames
 
 
@@ -70,7 +69,6 @@ def test_amp_foot_velocity_is_derivative_of_base_frame_position():
         ang = 0.7 * t + 0.2
         axis = np.array([0.3, 1.0, -0.2])
         axis = axis / np.linalg.norm(axis)
-        R = _rotmat_from_axis_angle(axis, ang)
         p = np.array([0.5 * t, 0.1 * t * t, 0.4 + 0.05 * math.sin(3 * t)])
         v = np.array([0.5, 0.2 * t, 0.15 * math.cos(3 * t)])
         w = 0.7 * axis
@@ -87,9 +85,10 @@ def test_amp_foot_velocity_is_derivative_of_base_frame_position():
 
 
 # ---- shipped clips ------------------------------------------------------------------------------------------
+from warp_biped.refgen.clips import load_clip  # noqa: E402
+
 from warp_biped import robot  # noqa: E402
 from warp_biped.paths import MOTIONS_DIR  # noqa: E402
-from warp_biped.refgen.clips import load_clip  # noqa: E402
 
 CLIPS = {"walk": 0.5, "run": 1.0, "fast_run": 1.5}
 

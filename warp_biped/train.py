@@ -262,7 +262,7 @@ def device_defaults(device: str) -> dict:
     """CPU: a small flat-ground teacher that learns visibly in ~10 minutes on 2 cores. CUDA: the full setup."""
     if device == "cpu":
         # the discriminator's 1024 x 512 MLP dominates small CPU runs: fewer, smaller AMP batches there
-        return {"num_envs": 64, "max_iterations": 250, "terrain": "flat", "amp_mini_batch": 256, "amp_batches": 2}
+        return {"num_envs": 64, "max_iterations": 500, "terrain": "flat", "amp_mini_batch": 256, "amp_batches": 2}
     return {"num_envs": 4096, "max_iterations": 5000, "terrain": "rough", "amp_mini_batch": 4096, "amp_batches": 4}
 
 
