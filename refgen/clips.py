@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from warp_biped.kernels.amp_frames import AMP_DIM, compute_amp_frames
 
 from warp_biped import robot
-from warp_biped.kernels.amp_frames import AMP_DIM, compute_amp_frames
 
 from . import ik
 from .formulation import Q_C, Q_CD, Q_P, Q_PD, Q_TH, Q_THD, T_TOTAL, GaitProblem

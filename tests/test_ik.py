@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from warp_biped.refgen import ik
 
 from warp_biped import robot
-from warp_biped.refgen import ik
 
 
 def _random_q(rng, n):

@@ -3,13 +3,12 @@
 import numpy as np
 import pytest
 import torch
-import warp as wp
-
-from warp_biped import robot
 from warp_biped.refgen import ik
 from warp_biped.refgen.formulation import Q_C, Q_P, build_problem
 from warp_biped.refgen.solver import N_EQ, BatchSolver, solve_gaits
 from warp_biped.refgen.srbd import a1_biped_model
+
+from warp_biped import robot
 
 DYN_TOL = 1e-3  # force residual / (m g); torque residual / (m g x 0.1 m)
 INEQ_TOL = 1e-3  # friction / unilateral in units of m g, box in metres
