@@ -164,7 +164,14 @@ def test_only_rank0_writes(fresh):
     scratch = tempfile.gettempdir()
     ours = [w for w in r1["writes"] if os.path.realpath(w[1]).startswith(log_root)]
     assert ours == [], f"rank 1 wrote into the run folder: {ours[:10]}"
-    elsewhere = [w for w in r1["writes"] if not os.path.realpath(w[1]).startswith(scratch)]
+    # Warp's kernel cache is shared library state too: on a cold cache every rank compiles (and cleans up) there
+    warp_cache = os.path.realpath(os.environ.get("WARP_CACHE_PATH", os.path.expanduser("~/.cache/warp")))
+
+    def library_scratch(path: str) -> bool:
+        real = os.path.realpath(path)
+        return real.startswith(scratch) or real.startswith(warp_cache) or os.path.basename(path).startswith("wp_")
+
+    elsewhere = [w for w in r1["writes"] if not library_scratch(w[1])]
     assert elsewhere == [], f"rank 1 wrote outside the temp dir: {elsewhere[:10]}"
     run = fresh["run_dir"]
     names = {p.name for p in run.iterdir()}
