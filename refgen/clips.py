@@ -21,7 +21,7 @@ from warp_biped.kernels.amp_frames import AMP_DIM, compute_amp_frames
 from warp_biped import robot
 
 from . import ik
-from .formulation import Q_C, Q_CD, Q_P, Q_PD, Q_TH, Q_THD, T_TOTAL, GaitProblem
+from .formulation import Q_C, Q_CD, Q_P, Q_PD, Q_ROLL, Q_TH, Q_THD, T_TOTAL, GaitProblem
 
 FPS = 50.0
 _SHAPES = {  # field -> trailing shape (after T)
@@ -106,7 +106,8 @@ EPS_T = 1e-4  # s, for the joint-velocity differences
 
 
 def _kinematics(problem: GaitProblem, x: np.ndarray, t: np.ndarray):
-    """Trunk pose and twist, rear foot centres (world and trunk frame) at times t."""
+    """Trunk pose and twist, rear foot centres (world and trunk frame), (n, 6) reference joint angles at t
+    (the hip-roll variables of the solution; zeros for thigh and calf)."""
     model = problem.model
     n = len(t)
     qv = problem.evaluate(x, t)
@@ -120,20 +121,23 @@ def _kinematics(problem: GaitProblem, x: np.ndarray, t: np.ndarray):
     feet = qv[:, Q_P : Q_P + 6].reshape(n, 2, 3) + np.array([0.0, 0.0, model.foot_radius])
     feet_v = qv[:, Q_PD : Q_PD + 6].reshape(n, 2, 3)
     feet_b = np.einsum("tji,tkj->tki", r_trunk, feet - base_pos[:, None])  # R^T (p - base)
-    return base_pos, base_vel, omega, r_trunk, feet, feet_v, feet_b
+    ref = np.zeros((n, 6))
+    ref[:, 0], ref[:, 3] = qv[:, Q_ROLL], qv[:, Q_ROLL + 1]
+    return base_pos, base_vel, omega, r_trunk, feet, feet_v, feet_b, ref
 
 
 def clip_from_solution(problem: GaitProblem, x: np.ndarray, fps: float = FPS) -> dict:
     """The npz fields of a clip for a solved problem."""
     n = int(round(T_TOTAL * fps)) + 1
     t = np.arange(n) / fps
-    base_pos, base_vel, omega, r_trunk, feet, feet_v, feet_b = _kinematics(problem, x, t)
+    base_pos, base_vel, omega, r_trunk, feet, feet_v, feet_b, ref = _kinematics(problem, x, t)
     # Joint velocities: central differences of the IK'd trajectory over +-EPS_T. In biped mode the rear leg
     # points along the hip-roll axis, so the leg Jacobian is singular in the nominal stance and J^-1 v fails.
-    # The hip-roll branch is followed along the trajectory (the shifted samples take the branch nearest to it).
-    q_rear = ik.rear_legs_ik(feet_b, clip=True, track=True)[0]
-    q_m = ik.rear_legs_ik(_kinematics(problem, x, np.clip(t - EPS_T, 0, T_TOTAL))[-1], clip=True, ref=q_rear)[0]
-    q_p = ik.rear_legs_ik(_kinematics(problem, x, np.clip(t + EPS_T, 0, T_TOTAL))[-1], clip=True, ref=q_rear)[0]
+    # The hip-roll branch is the one nearest to the solution's hip-roll variables (the optimisation keeps the
+    # foot on the tangent of the roll circle at that angle), for the shifted samples nearest to q_rear.
+    q_rear = ik.rear_legs_ik(feet_b, clip=True, ref=ref)[0]
+    q_m = ik.rear_legs_ik(_kinematics(problem, x, np.clip(t - EPS_T, 0, T_TOTAL))[-2], clip=True, ref=q_rear)[0]
+    q_p = ik.rear_legs_ik(_kinematics(problem, x, np.clip(t + EPS_T, 0, T_TOTAL))[-2], clip=True, ref=q_rear)[0]
     span = np.clip(t + EPS_T, 0, T_TOTAL) - np.clip(t - EPS_T, 0, T_TOTAL)
     qd_rear = np.angle(np.exp(1j * (q_p - q_m))) / span[:, None]
     joint_pos = np.tile(robot.BIPED_JOINT_POS.astype(np.float64), (n, 1))

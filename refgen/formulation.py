@@ -7,10 +7,13 @@ Decision vector x of one problem (all polynomials cubic Hermite, fixed durations
     crosses t = 0 or t = T gets a virtual foothold before / after the horizon;
   - forces: per foot and stance phase N_FORCE_POLYS polynomials, nodes [f (3), f_dot (3)] in units of m g;
     the force is zero in swing. Swing feet follow a cubic Hermite in xy between the two footholds (zero
-    end velocities) and a fixed two-piece Hermite bump in z (clearance per gait), so swings add no variables.
+    end velocities) and a fixed two-piece Hermite bump in z (clearance per gait), so swings add no variables;
+  - hip roll: per foot one node per collocation point (piecewise linear in between), the roll angle of the
+    leg; the solver ties it to the foot position (an exact reach condition) so that the roll branch of the
+    leg IK is a continuous decision of the optimisation rather than a choice made afterwards.
 
-Everything the residual kernels need at a time t is affine in x: quantities(t) = A(t) x + a(t), 36 values
-(QUANTITY layout below). Collocation points are every DT_COL over [0, T]. The boundary conditions fix base
+Everything the residual kernels need at a time t is affine in x: quantities(t) = A(t) x + a(t), NQ values
+(Q_* layout below). Collocation points are every DT_COL over [0, T]. The boundary conditions fix base
 node variables (initial state at steady speed or at rest; final x = speed * T), so they are handled as fixed
 variables by the solver rather than as constraints.
 """
@@ -25,13 +28,19 @@ from .srbd import SRBDModel, a1_biped_model
 
 T_TOTAL = 2.4
 DT_BASE = 0.05
-DT_COL = 0.04
+DT_COL = 0.02
+#: the dynamics rows are collocated on a coarser grid (every DT_DYN) than the kinematic ones (every DT_COL):
+#: dense dynamics over-constrain the C1 base spline against the stance force polynomials
+DT_DYN = 0.04
 N_BASE = int(round(T_TOTAL / DT_BASE))
 N_COL = int(round(T_TOTAL / DT_COL)) + 1
 N_FORCE_POLYS = 2
-NQ = 36  # quantities per time, see Q_*
-NQ_KERNEL = 30  # the first 30 go to the residual kernel
-Q_C, Q_CD, Q_CDD, Q_TH, Q_THD, Q_THDD, Q_P, Q_F, Q_PD = 0, 3, 6, 9, 12, 15, 18, 24, 30  # Q_P/Q_F/Q_PD: RR 3, RL 3
+NQ = 41  # quantities per time, see Q_*
+NQ_KERNEL = 35  # the first 35 go to the residual kernel
+# Q_P/Q_F/Q_PD: RR 3, RL 3; Q_ROLL / Q_ROLLD: hip-roll angle and its rate (slope of the linear piece) RR, RL;
+# Q_DYN: weight of the dynamics rows at this time (constant: 1 on the DT_DYN grid, else 0)
+Q_C, Q_CD, Q_CDD, Q_TH, Q_THD, Q_THDD, Q_P, Q_F, Q_ROLL, Q_ROLLD, Q_DYN, Q_PD = (
+    0, 3, 6, 9, 12, 15, 18, 24, 30, 32, 34, 35)
 
 #: gait name -> (period s, swing duration s, RL phase lag as a fraction of the period, swing clearance m,
 #: default speed m/s). walk: 2 x 0.07 s double support per cycle; run/fast_run: 2 x 0.05 / 0.06 s flight.
@@ -72,7 +81,13 @@ class GaitProblem:
     x0: np.ndarray
     fixed: np.ndarray  # bool (n,): variables set by the boundary conditions
     clearance: float
+    roll: list = field(default_factory=list)  # per foot the variable offset of its N_COL hip-roll nodes
     col_times: np.ndarray = field(default_factory=lambda: np.linspace(0.0, T_TOTAL, N_COL))
+
+    @property
+    def dyn_times(self) -> np.ndarray:
+        """The collocation times at which the dynamics rows act (every DT_DYN)."""
+        return self.col_times[:: int(round(DT_DYN / DT_COL))]
 
     # ---- affine maps ---------------------------------------------------------------------------------
     def quantity_map(self, t: float):
@@ -94,6 +109,24 @@ class GaitProblem:
                         A[qv + 6 + d, col] += iw2[k]
         for i, fs in enumerate(self.feet):
             self._foot_map(fs, i, t, A, a)
+        # hip roll: piecewise linear between its nodes at the collocation times
+        s = t / DT_COL
+        k = min(int(s), N_COL - 2)
+        s = s - k
+        if s < 1e-9:
+            s = 0.0
+        elif s > 1 - 1e-9:
+            k, s = k + 1, 0.0
+        kd = min(k, N_COL - 2)
+        ratio = int(round(DT_DYN / DT_COL))
+        if s == 0.0 and k % ratio == 0:
+            a[Q_DYN] = 1.0
+        for i, off in enumerate(self.roll):
+            A[Q_ROLL + i, off + k] += 1.0 - s
+            if s > 0.0:
+                A[Q_ROLL + i, off + k + 1] += s
+            A[Q_ROLLD + i, off + kd] -= 1.0 / DT_COL
+            A[Q_ROLLD + i, off + kd + 1] += 1.0 / DT_COL
         return A, a
 
     def _foot_map(self, fs: FootSchedule, i: int, t: float, A, a):
@@ -192,7 +225,11 @@ def build_problem(gait: str, speed: float | None = None, mu: float = 0.8, model:
                 stances.append((t0, t1, h, n))
                 n += 6 * (N_FORCE_POLYS + 1)
         feet.append(FootSchedule(sw, holds, stances))
-    prob = GaitProblem(gait, speed, mu, model, n, feet, np.zeros(n), np.zeros(n, bool), GAITS[gait][3])
+    roll = []
+    for _ in range(2):
+        roll.append(n)
+        n += N_COL
+    prob = GaitProblem(gait, speed, mu, model, n, feet, np.zeros(n), np.zeros(n, bool), GAITS[gait][3], roll)
     _initial_guess_and_bounds(prob)
     return prob
 
@@ -245,6 +282,9 @@ def variable_times(p: GaitProblem):
             for node in range(N_FORCE_POLYS + 1):
                 t[foff + 6 * node : foff + 6 * node + 6] = t0 + node * h
                 span[foff + 6 * node : foff + 6 * node + 6] = 2 * h
+    for off in p.roll:
+        t[off : off + N_COL] = np.arange(N_COL) * DT_COL
+        span[off : off + N_COL] = 2 * DT_COL
     return t, span
 
 

@@ -13,28 +13,31 @@ block is banded (block size BLOCK, a few blocks wide); footholds and long force 
 border; block Cholesky plus a Schur complement on the border solves it. Problems that have converged are
 frozen: every iteration only gathers, evaluates and factors the active ones.
 
-Residual rows per collocation point (scaled to be O(1)):
-  [0:3]  (m c_dd - sum F - m g) / (m g)                       equality
-  [3:6]  (I w_dot + w x I w - sum (p_i - c) x F_i) / (m g L)    equality, L = TORQUE_SCALE_M
-  [6:16] per foot: -f_z, +-f_x - mu f_z, +-f_y - mu f_z (forces in m g)   <= 0 (unilateral, friction pyramid)
-  [16:28] per foot: +-(R^T (p_i - c) - p_nominal_i) - box_half           <= 0 (kinematic box)
-  [28:38] per foot: leg reach in the trunk frame (metres), <= 0, see _reach_rows: hip-roll circle, hip-roll
-          limit (outer lateral bound), inner lateral bound, max / min hip-foot distance
-  [38:48] cost: W_ACC c_dd / g, W_ANG_ACC theta_dd, W_HEIGHT (c_z - h), W_ORI theta   (least squares)
+Residual rows per collocation point (every DT_COL; scaled to be O(1)):
+  [0:3]  (m c_dd - sum F - m g) / (m g)                       equality, only on the DT_DYN grid
+  [3:6]  (I w_dot + w x I w - sum (p_i - c) x F_i) / (m g L)    equality, L = TORQUE_SCALE_M, DT_DYN grid
+  [6:8]  per foot: foot on the tangent of the hip-roll circle at the leg's roll variable (metres), equality
+  [8:18] per foot: -f_z, +-f_x - mu f_z, +-f_y - mu f_z (forces in m g)   <= 0 (unilateral, friction pyramid)
+  [18:30] per foot: +-(R^T (p_i - c) - p_nominal_i) - box_half           <= 0 (kinematic box)
+  [30:38] per foot: max / min hip-foot distance (metres), hip roll within +-(limit - margin)   <= 0
+  [38:52] cost: W_ACC c_dd / g, W_ANG_ACC theta_dd, W_HEIGHT (c_z - h), W_ORI theta, W_ROLL roll,
+          W_ROLL_RATE roll rate   (least squares)
 plus, outside the kernel, the (linear) jumps of the base acceleration at the spline knots, W_JUMP weighted.
 
 Leg reach (why the box alone is not enough): in biped mode the hip-roll axis is vertical. In the trunk frame, the
 foot centre relative to the hip is Rx(q0) (ux, sy l1, uz) with l1 the thigh offset, so its projection on the
 plane normal to the roll axis, (a, b) = (outward lateral, fore-aft), satisfies a cos q0 + b sin q0 = l1: it lies
-outside the circle of radius l1 (the leg Jacobian is singular on it), on the tangent at angle q0. Hip roll within
-+-L needs a cos L - |b| sin L <= l1 (at b = 0 the foot can be at most l1 / cos L - l1 = 3.7 cm outward of the
-nominal), and a foot directly below the hip (b = 0) cannot move inward at all; inward reach comes only with a
-fore-aft offset. The solver therefore keeps the SRBD box for fore-aft/vertical and adds these rows.
+outside the circle of radius l1 (the leg Jacobian is singular on it), on the tangent at angle q0. A foot directly
+below the hip (b = 0) cannot move inward at all, and outward only as far as the roll limit allows. Each foot
+position has two roll angles (branches) that meet on the circle; a reach condition on the foot alone leaves the
+branch open, and the IK afterwards may flip between branches from sample to sample. So the hip roll of each leg
+is a decision variable (formulation.py: one node per collocation point) with the tangent condition as an
+equality and the joint limit as bounds; the hip-foot distance bounds the calf. Thigh and calf then follow from
+the foot position in closed form (ik.py) on the branch the optimisation chose.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -48,10 +51,10 @@ from .formulation import NQ_KERNEL, GaitProblem, knot_jump_maps, variable_times
 
 torch.set_num_threads(1)
 
-N_EQ, N_INEQ, N_COST = 6, 32, 10
+N_EQ, N_INEQ, N_COST = 8, 30, 14
 N_RES = N_EQ + N_INEQ + N_COST
 TORQUE_SCALE_M = 0.1
-W_ACC, W_ANG_ACC, W_HEIGHT, W_ORI = 0.01, 0.01, 0.3, 0.3
+W_ACC, W_ANG_ACC, W_HEIGHT, W_ORI, W_ROLL, W_ROLL_RATE = 0.01, 0.01, 0.3, 0.3, 0.05, 0.01
 #: weight of the base acceleration jumps at the spline knots (COM in units of g, Euler angles in rad/s^2)
 W_JUMP = 0.02
 #: hip-roll limit used by the reach rows (the joint limit less a margin, rad) and hip-foot distance margin (m)
@@ -89,21 +92,20 @@ def _foot_rows(
 
 
 @wp.func
-def _reach_rows(out: wp.array3d[f64], b: int, k: int, o: int, dh: wp.vec3d, side: f64, leg: wp.vec4d,
-                reach: wp.vec2d):
-    """dh: foot centre minus hip, trunk frame (x = hip-roll axis); side +1 left / -1 right;
-    leg = (l1, cos L, sin L, smoothing of |b|), reach = (max, min) hip-foot distance. Rows in metres, <= 0."""
+def _reach_rows(out: wp.array3d[f64], b: int, k: int, eo: int, o: int, dh: wp.vec3d, q0: f64, side: f64,
+                leg: wp.vec4d, reach: wp.vec2d):
+    """dh: foot centre minus hip, trunk frame (x = hip-roll axis); q0 the leg's hip-roll variable; side +1
+    left / -1 right; leg = (l1, roll limit, -, -), reach = (max, min) hip-foot distance. Metres / rad.
+    Equality (row eo): the foot lies on the tangent of the hip-roll circle at angle q0,
+    side (dy cos q0 + dz sin q0) = l1 (the leg chain Rx(q0) (ux, side l1, uz)); inequalities (rows o..o+3)
+    <= 0: hip-foot distance within (min, max) (the calf range), roll within +-limit."""
     l1 = leg[0]
-    a = side * dh[1]  # outward lateral
-    bb = dh[2]  # fore-aft (trunk z)
-    r2 = a * a + bb * bb
-    out[b, k, o + 0] = (l1 * l1 - r2) / (f64(2.0) * l1)  # outside the hip-roll circle
-    babs = wp.sqrt(bb * bb + leg[3] * leg[3]) - leg[3]
-    out[b, k, o + 1] = a * leg[1] - babs * leg[2] - l1  # some tangent within the roll limit (outer bound)
-    out[b, k, o + 2] = l1 * leg[1] - a  # inner lateral bound
+    out[b, k, eo] = side * (dh[1] * wp.cos(q0) + dh[2] * wp.sin(q0)) - l1
     d2 = wp.dot(dh, dh)
-    out[b, k, o + 3] = (d2 - reach[0] * reach[0]) / (f64(2.0) * reach[0])
-    out[b, k, o + 4] = (reach[1] * reach[1] - d2) / (f64(2.0) * reach[1])
+    out[b, k, o + 0] = (d2 - reach[0] * reach[0]) / (f64(2.0) * reach[0])
+    out[b, k, o + 1] = (reach[1] * reach[1] - d2) / (f64(2.0) * reach[1])
+    out[b, k, o + 2] = q0 - leg[1]
+    out[b, k, o + 3] = -q0 - leg[1]
 
 
 @wp.kernel
@@ -125,7 +127,7 @@ def srbd_residuals(
     reach: wp.vec2d,
     out: wp.array3d[f64],
 ):
-    """One thread per (problem, collocation point): u (B, K, 30) quantities -> out (B, K, 48) residuals.
+    """One thread per (problem, collocation point): u (B, K, 35) quantities -> out (B, K, 52) residuals.
     trunk_rot_t: R_trunk_nominal^T; trunk_offset: trunk origin minus COM, SRBD frame, minus the foot radius
     along z (so that contact point - trunk_offset is the foot centre relative to the trunk origin)."""
     b, k = wp.tid()
@@ -157,21 +159,28 @@ def srbd_residuals(
     w = thd[0] * col_r + thd[1] * col_p + thd[2] * col_y
     wd = thdd[0] * col_r + thd[0] * dcol_r + thdd[1] * col_p + thd[1] * dcol_p + thdd[2] * col_y
     iw = rot * inertia * wp.transpose(rot)
-    _put(out, b, k, 0, cdd / gravity - (f_rr + f_rl) + col_y)
+    dyn = u[b, k, 34]  # 0 at collocation points off the dynamics grid
+    _put(out, b, k, 0, dyn * (cdd / gravity - (f_rr + f_rl) + col_y))
     mg = mass * gravity
     torque = wp.cross(p_rr - c, f_rr) + wp.cross(p_rl - c, f_rl)  # in m g metres
-    _put(out, b, k, 3, ((iw * wd + wp.cross(w, iw * w)) / mg - torque) / f64(TORQUE_SCALE_M))
+    _put(out, b, k, 3, dyn * ((iw * wd + wp.cross(w, iw * w)) / mg - torque) / f64(TORQUE_SCALE_M))
     m = mu[b]
     e_rr = wp.transpose(rot) * (p_rr - c)  # contact points relative to the COM, SRBD frame
     e_rl = wp.transpose(rot) * (p_rl - c)
-    _foot_rows(out, b, k, 6, 16, f_rr, e_rr - nominal_rr, box_half, m)
-    _foot_rows(out, b, k, 11, 22, f_rl, e_rl - nominal_rl, box_half, m)
-    _reach_rows(out, b, k, 28, trunk_rot_t * (e_rr - trunk_offset) - hip_rr, -one, leg, reach)
-    _reach_rows(out, b, k, 33, trunk_rot_t * (e_rl - trunk_offset) - hip_rl, one, leg, reach)
+    q_rr = u[b, k, 30]
+    q_rl = u[b, k, 31]
+    _foot_rows(out, b, k, 8, 18, f_rr, e_rr - nominal_rr, box_half, m)
+    _foot_rows(out, b, k, 13, 24, f_rl, e_rl - nominal_rl, box_half, m)
+    _reach_rows(out, b, k, 6, 30, trunk_rot_t * (e_rr - trunk_offset) - hip_rr, q_rr, -one, leg, reach)
+    _reach_rows(out, b, k, 7, 34, trunk_rot_t * (e_rl - trunk_offset) - hip_rl, q_rl, one, leg, reach)
     _put(out, b, k, 38, f64(W_ACC) * cdd / gravity)
     _put(out, b, k, 41, f64(W_ANG_ACC) * thdd)
     out[b, k, 44] = f64(W_HEIGHT) * (c[2] - height)
     _put(out, b, k, 45, f64(W_ORI) * th)
+    out[b, k, 48] = f64(W_ROLL) * q_rr
+    out[b, k, 49] = f64(W_ROLL) * q_rl
+    out[b, k, 50] = f64(W_ROLL_RATE) * u[b, k, 32]
+    out[b, k, 51] = f64(W_ROLL_RATE) * u[b, k, 33]
 
 
 def kernel_params(model):
@@ -186,7 +195,7 @@ def kernel_params(model):
         wp.vec3d(*model.foot_nominal[0]), wp.vec3d(*model.foot_nominal[1]), wp.vec3d(*model.kin_box_half),
         f64(model.com_height), wp.mat33d(*rt.flatten().tolist()), wp.vec3d(*off),
         wp.vec3d(*ik.hip_position("RR")), wp.vec3d(*ik.hip_position("RL")),
-        wp.vec4d(ik.L1, math.cos(lim), math.sin(lim), 0.005),
+        wp.vec4d(ik.L1, lim, 0.0, 0.0),
         wp.vec2d(ik.REACH_MAX - REACH_MARGIN, ik.REACH_MIN + REACH_MARGIN),
     )  # fmt: skip
 
@@ -389,7 +398,7 @@ class BatchSolver:
         return torch.einsum("bkqs,bks->bkq", A, xs) + a
 
     def _run_kernel(self, u: torch.Tensor, mu: torch.Tensor, tape=None):
-        """u (A, K', 30) -> residuals (A, K', N_RES); with a tape, the warp arrays (for backward)."""
+        """u (A, K', NQ_KERNEL) -> residuals (A, K', N_RES); with a tape, the warp arrays (for backward)."""
         u = u.contiguous()
         r = torch.zeros((*u.shape[:2], N_RES), dtype=torch.float64, device=self.tdev)
         ug, rg = (torch.zeros_like(u), torch.zeros_like(r)) if tape is not None else (None, None)

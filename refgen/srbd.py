@@ -11,8 +11,9 @@ to the ground contact point (foot sphere bottom). The kinematic box around each 
 x, y, z in metres): x +-0.12 (fore-aft, along the step), y +-0.05, z +-0.05, chosen so that every corner is
 reachable in x and z by the leg within its joint limits at the nominal COM height and orientation (tested).
 Lateral reach is not a box: in biped mode the hip-roll axis is vertical, so a foot directly below its hip
-cannot move inward at all and only ~3.7 cm outward (hip-roll limit); the solver adds leg-reach rows in the
-trunk frame for that (refgen/solver.py, _reach_rows), the y half size here is only a loose outer bound.
+cannot move inward at all and only ~3.7 cm outward (hip-roll limit); the solver makes each leg's hip roll a
+decision variable tied to the foot (refgen/solver.py, _reach_rows), the y half size here is only a loose
+outer bound.
 """
 
 from __future__ import annotations

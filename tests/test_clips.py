@@ -90,7 +90,7 @@ from warp_biped.refgen.clips import load_clip  # noqa: E402
 from warp_biped import robot  # noqa: E402
 from warp_biped.paths import MOTIONS_DIR  # noqa: E402
 
-CLIPS = {"walk": 0.5, "run": 1.0, "fast_run": 1.5}
+CLIPS = {"walk": 0.5, "run": 1.0, "fast_run": 1.5, "stand": 0.0}
 
 
 @pytest.fixture(scope="module", params=sorted(CLIPS))
@@ -102,7 +102,7 @@ def test_clip_distance_and_timing(clip):
     name, c = clip
     assert c.fps >= 50 and c.duration == pytest.approx(2.4, abs=1e-6)
     dist = c.base_pose[-1, 0] - c.base_pose[0, 0]
-    assert dist == pytest.approx(CLIPS[name] * 2.4, rel=0.05)
+    assert dist == pytest.approx(CLIPS[name] * 2.4, rel=0.05, abs=1e-4)
     assert c.joint_names == robot.JOINT_NAMES
 
 
@@ -110,12 +110,7 @@ def _fd(a, dt):
     return (a[2:] - a[:-2]) / (2 * dt)
 
 
-def test_clip_velocities_match_finite_differences(clip, request):
-    if clip[0] in ("run", "fast_run"):
-        # known defect: the stored angles reproduce the feet (test_clip_joint_angles_reproduce_feet), but along the
-        # singular hip-roll circle the roll branch flips within a frame in parts of these clips, so joint rates
-        # jump; strict, so a fix makes this fail until it is removed
-        request.applymarker(pytest.mark.xfail(reason="hip-roll branch flips break joint rates", strict=True))
+def test_clip_velocities_match_finite_differences(clip):
     _, c = clip
     dt = 1.0 / c.fps
     # stored velocities are exact spline derivatives; central differences at 50 Hz differ by O(dt * jump in

@@ -52,10 +52,11 @@ def test_solution_satisfies_constraints(solved):
     r = solver.residuals(solver.x).numpy()
     for b, (p, info) in enumerate(zip(probs, infos)):
         assert info.converged and info.violation < 1e-4, info
-        assert np.abs(r[b, :, :N_EQ]).max() < DYN_TOL
-        assert r[b, :, 6:16].max() < INEQ_TOL  # unilateral + friction pyramid (mu 0.8)
-        assert r[b, :, 16:28].max() < INEQ_TOL  # kinematic box
-        assert r[b, :, 28:38].max() < INEQ_TOL  # leg reach (hip-roll circle and limit, hip-foot distance)
+        assert np.abs(r[b, :, :6]).max() < DYN_TOL
+        assert np.abs(r[b, :, 6:N_EQ]).max() < 1e-4  # foot on the tangent of the hip-roll circle (metres)
+        assert r[b, :, 8:18].max() < INEQ_TOL  # unilateral + friction pyramid (mu 0.8)
+        assert r[b, :, 18:30].max() < INEQ_TOL  # kinematic box
+        assert r[b, :, 30:38].max() < INEQ_TOL  # leg reach (hip-foot distance, hip-roll limit)
         q = p.evaluate(xs[b], p.col_times)
         feet_stance = q[:, Q_P + 2], q[:, Q_P + 5]
         assert min(f.min() for f in feet_stance) > -1e-9  # feet never below flat ground
@@ -63,11 +64,12 @@ def test_solution_satisfies_constraints(solved):
 
 
 def test_solution_independent_numpy_dynamics(solved):
-    """Newton-Euler re-evaluated in numpy from the solution: m a = sum f + m g."""
+    """Newton-Euler re-evaluated in numpy from the solution: m a = sum f + m g (at the dynamics points)."""
     probs, _, xs, _ = solved
     m = a1_biped_model()
     for p, x in zip(probs, xs):
-        q = p.evaluate(x, p.col_times)
+        assert len(p.dyn_times) == 61 and np.allclose(np.diff(p.dyn_times), 0.04)
+        q = p.evaluate(x, p.dyn_times)
         f = (q[:, 24:27] + q[:, 27:30]) * m.mass * m.gravity
         res = m.mass * q[:, 6:9] - f - m.mass * np.array([0, 0, -m.gravity])
         assert np.abs(res).max() / (m.mass * m.gravity) < DYN_TOL
