@@ -197,8 +197,11 @@ class EnvCfg:
 
 
 def _to_plain(obj):
+    """Dataclasses, dicts, lists and tuples -> plain dicts and lists (YAML-safe)."""
     if dataclasses.is_dataclass(obj):
         return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {k: _to_plain(v) for k, v in obj.items()}
     if isinstance(obj, (tuple, list)):
         return [_to_plain(v) for v in obj]
     return obj

@@ -24,6 +24,7 @@ from pathlib import Path
 import yaml
 
 from warp_biped.config import EnvCfg, _from_plain
+from warp_biped.config import _to_plain as _plain
 from warp_biped.paths import MOTIONS_DIR
 
 CHECKPOINT_FORMAT = 1
@@ -445,16 +446,6 @@ def build(args: argparse.Namespace):
         if info.enabled:
             (log_dir / "distributed.yaml").write_text(yaml.safe_dump(runner.meta["distributed"], sort_keys=False))
     return env, runner, tc, log_dir
-
-
-def _plain(obj):
-    if dataclasses.is_dataclass(obj):
-        return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    return obj
 
 
 def train(args: argparse.Namespace):
