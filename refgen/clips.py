@@ -21,7 +21,7 @@ from warp_biped.kernels.amp_frames import AMP_DIM, compute_amp_frames
 from warp_biped import robot
 
 from . import ik
-from .formulation import Q_C, Q_CD, Q_P, Q_PD, Q_ROLL, Q_TH, Q_THD, T_TOTAL, GaitProblem
+from .formulation import DT_COL, N_COL, Q_C, Q_CD, Q_P, Q_PD, Q_TH, Q_THD, T_TOTAL, GaitProblem, hermite
 
 FPS = 50.0
 _SHAPES = {  # field -> trailing shape (after T)
@@ -103,11 +103,11 @@ def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
 
 
 EPS_T = 1e-4  # s, for the joint-velocity differences
+ROLL_TAU = 3e-4  # m, largest foot error the hip roll may trade for continuity (ik.leg_ik_roll)
 
 
 def _kinematics(problem: GaitProblem, x: np.ndarray, t: np.ndarray):
-    """Trunk pose and twist, rear foot centres (world and trunk frame), (n, 6) reference joint angles at t
-    (the hip-roll variables of the solution; zeros for thigh and calf)."""
+    """Trunk pose and twist, rear foot centres (world and trunk frame) at times t."""
     model = problem.model
     n = len(t)
     qv = problem.evaluate(x, t)
@@ -121,23 +121,45 @@ def _kinematics(problem: GaitProblem, x: np.ndarray, t: np.ndarray):
     feet = qv[:, Q_P : Q_P + 6].reshape(n, 2, 3) + np.array([0.0, 0.0, model.foot_radius])
     feet_v = qv[:, Q_PD : Q_PD + 6].reshape(n, 2, 3)
     feet_b = np.einsum("tji,tkj->tki", r_trunk, feet - base_pos[:, None])  # R^T (p - base)
-    ref = np.zeros((n, 6))
-    ref[:, 0], ref[:, 3] = qv[:, Q_ROLL], qv[:, Q_ROLL + 1]
-    return base_pos, base_vel, omega, r_trunk, feet, feet_v, feet_b, ref
+    return base_pos, base_vel, omega, r_trunk, feet, feet_v, feet_b
+
+
+def roll_reference(problem: GaitProblem, x: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(len(t), 2) hip rolls RR, RL: C1 cubic (Catmull-Rom) through the solution's roll nodes (the solver's
+    own interpolation is piecewise linear, whose rate jumps at every node)."""
+    out = np.zeros((len(t), 2))
+    tc = np.clip(t, 0.0, T_TOTAL)
+    j = np.minimum((tc / DT_COL).astype(int), N_COL - 2)
+    s = tc / DT_COL - j
+    w0, _, _ = hermite(s, DT_COL)  # (4, len(t))
+    for i, off in enumerate(problem.roll):
+        nodes = x[off : off + N_COL]
+        vel = np.gradient(nodes, DT_COL)
+        out[:, i] = w0[0] * nodes[j] + w0[1] * vel[j] + w0[2] * nodes[j + 1] + w0[3] * vel[j + 1]
+    return out
+
+
+def _rear_ik(problem: GaitProblem, x: np.ndarray, t: np.ndarray) -> np.ndarray:
+    feet_b = _kinematics(problem, x, t)[-1]
+    roll = roll_reference(problem, x, t)
+    return np.concatenate(
+        [ik.leg_ik_roll(feet_b[:, k], leg, roll[:, k], tau=ROLL_TAU) for k, leg in enumerate(robot.REAR_LEGS)], axis=-1
+    )
 
 
 def clip_from_solution(problem: GaitProblem, x: np.ndarray, fps: float = FPS) -> dict:
     """The npz fields of a clip for a solved problem."""
     n = int(round(T_TOTAL * fps)) + 1
     t = np.arange(n) / fps
-    base_pos, base_vel, omega, r_trunk, feet, feet_v, feet_b, ref = _kinematics(problem, x, t)
+    base_pos, base_vel, omega, r_trunk, feet, feet_v, feet_b = _kinematics(problem, x, t)
     # Joint velocities: central differences of the IK'd trajectory over +-EPS_T. In biped mode the rear leg
     # points along the hip-roll axis, so the leg Jacobian is singular in the nominal stance and J^-1 v fails.
-    # The hip-roll branch is the one nearest to the solution's hip-roll variables (the optimisation keeps the
-    # foot on the tangent of the roll circle at that angle), for the shifted samples nearest to q_rear.
-    q_rear = ik.rear_legs_ik(feet_b, clip=True, ref=ref)[0]
-    q_m = ik.rear_legs_ik(_kinematics(problem, x, np.clip(t - EPS_T, 0, T_TOTAL))[-2], clip=True, ref=q_rear)[0]
-    q_p = ik.rear_legs_ik(_kinematics(problem, x, np.clip(t + EPS_T, 0, T_TOTAL))[-2], clip=True, ref=q_rear)[0]
+    # The hip roll follows the solution's roll variables (the optimisation keeps the foot on the tangent of the
+    # roll circle at that angle), clipped to the rolls that reach the foot within ROLL_TAU (ik.leg_ik_roll):
+    # continuous through the singular circle, where the exact branches meet and a per-sample IK flips.
+    q_rear = _rear_ik(problem, x, t)
+    q_m = _rear_ik(problem, x, np.clip(t - EPS_T, 0, T_TOTAL))
+    q_p = _rear_ik(problem, x, np.clip(t + EPS_T, 0, T_TOTAL))
     span = np.clip(t + EPS_T, 0, T_TOTAL) - np.clip(t - EPS_T, 0, T_TOTAL)
     qd_rear = np.angle(np.exp(1j * (q_p - q_m))) / span[:, None]
     joint_pos = np.tile(robot.BIPED_JOINT_POS.astype(np.float64), (n, 1))

@@ -28,7 +28,7 @@ from .srbd import SRBDModel, a1_biped_model
 
 T_TOTAL = 2.4
 DT_BASE = 0.05
-DT_COL = 0.02
+DT_COL = 0.01
 #: the dynamics rows are collocated on a coarser grid (every DT_DYN) than the kinematic ones (every DT_COL):
 #: dense dynamics over-constrain the C1 base spline against the stance force polynomials
 DT_DYN = 0.04

@@ -150,3 +150,39 @@ def rear_legs_ik(feet_trunk: np.ndarray, feet_vel_trunk: np.ndarray | None = Non
         jac = leg_jacobian(q[:, 3 * k : 3 * k + 3], leg)
         qd.append(np.linalg.solve(jac, np.asarray(feet_vel_trunk, dtype=np.float64)[:, k][..., None])[..., 0])
     return q, np.concatenate(qd, axis=-1)
+
+
+def leg_ik_roll(foot: np.ndarray, leg: str, roll_ref: np.ndarray, tau: float = 5e-4) -> np.ndarray:
+    """(N, 3) foot centres (trunk frame) and (N,) reference hip rolls -> (N, 3) joint angles within limits,
+    the roll as close to roll_ref as a foot error of at most tau (metres) allows.
+
+    The foot off the leg plane at roll q0 is f(q0) = sy (dy cos q0 + dz sin q0) - l1 = r cos(q0 - phi) - l1;
+    |f| <= tau holds on one interval around each exact branch, and the two merge into one near the singular
+    circle (r <= l1 + tau), where the exact roll is most sensitive to the foot. Clipping a smooth reference roll
+    (the optimisation's roll variables) into that set gives a continuous roll through the circle instead of a
+    flip between branches; thigh and calf then solve the remaining in-plane target exactly (calf clipped to
+    its limits where out of reach)."""
+    p = np.atleast_2d(np.asarray(foot, dtype=np.float64))
+    ref = np.asarray(roll_ref, dtype=np.float64).reshape(-1)
+    sy = 1.0 if leg[1] == "L" else -1.0
+    d = p - hip_position(leg)
+    A, Bz = sy * d[:, 1], sy * d[:, 2]
+    r = np.hypot(A, Bz)
+    phi = np.arctan2(Bz, A)
+    rs = np.maximum(r, 1e-12)
+    a_lo = np.arccos(np.clip((L1 + tau) / rs, -1.0, 1.0))
+    a_hi = np.arccos(np.clip((L1 - tau) / rs, -1.0, 1.0))
+    rel = np.angle(np.exp(1j * (ref - phi)))  # ref - phi in (-pi, pi]
+    # nearest point of [a_lo, a_hi] u [-a_hi, -a_lo] (merged into [-a_hi, a_hi] when a_lo = 0)
+    up = np.clip(rel, a_lo, a_hi)
+    dn = np.clip(rel, -a_hi, -a_lo)
+    q0 = phi + np.where(np.abs(up - rel) <= np.abs(dn - rel), up, dn)
+    q0 = np.clip(q0, LOWER[0], UPPER[0])
+    c, s = np.cos(q0), np.sin(q0)
+    ux = d[:, 0]
+    uz = -s * d[:, 1] + c * d[:, 2]  # u = Rx(-q0) d
+    c2 = (ux**2 + uz**2 - L2**2 - L3**2) / (2 * L2 * L3)
+    q2 = np.clip(-np.arccos(np.clip(c2, -1.0, 1.0)), LOWER[2], UPPER[2])
+    q1 = _wrap(np.arctan2(-ux, -uz) - np.arctan2(L3 * np.sin(q2), L2 + L3 * np.cos(q2)), LOWER[1])
+    q1 = np.clip(q1, LOWER[1], UPPER[1])
+    return np.stack([q0, q1, q2], axis=-1)

@@ -74,3 +74,18 @@ def test_joint_velocities_from_jacobian():
     for k, leg in enumerate(("RR", "RL")):
         v = np.einsum("nij,nj->ni", ik.leg_jacobian(q_ik[:, 3 * k : 3 * k + 3], leg), qd_ik[:, 3 * k : 3 * k + 3])
         np.testing.assert_allclose(v, fv[:, k], atol=1e-8)
+
+
+@pytest.mark.parametrize("leg", ["RR", "RL"])
+def test_ik_roll_reference(leg):
+    """leg_ik_roll: exact with the true roll as reference; with a perturbed one the roll moves no further from
+    it than a foot error of tau allows, joints within limits."""
+    rng = np.random.default_rng(3)
+    q = _random_q(rng, 2000)
+    q[:, 1], q[:, 2] = rng.uniform(1.8, 3.0, 2000), rng.uniform(-2.5, -1.0, 2000)
+    target = ik.leg_fk(q, leg)
+    np.testing.assert_allclose(ik.leg_ik_roll(target, leg, q[:, 0]), q, atol=1e-9)
+    sol = ik.leg_ik_roll(target, leg, q[:, 0] + rng.normal(0, 0.05, 2000), tau=5e-4)
+    err = np.linalg.norm(ik.leg_fk(sol, leg) - target, axis=-1)
+    assert err.max() < 5e-4 + 1e-9
+    assert np.all(sol >= ik.LOWER - 1e-9) and np.all(sol <= ik.UPPER + 1e-9)

@@ -133,3 +133,15 @@ def test_clip_velocities_are_derivatives_at_1khz(solved):
     np.testing.assert_allclose(fd(c["base_pose"][:, :3]), c["base_twist"][1:-1, :3], atol=0.02)
     # at touchdown the central difference straddles the end of the swing: O(1 ms x swing acceleration ~40 m/s^2)
     np.testing.assert_allclose(fd(c["foot_pos"]), c["foot_vel"][1:-1], atol=0.05)
+
+
+def test_run_joint_angles_continuous_at_1khz(solved):
+    """No hip-roll branch flips: at 1 kHz every rear joint moves < 0.02 rad per ms (20 rad/s) in the run.
+    (Known gap: the walk still has swings where the foot passes ~1 mm outside the singular circle and the
+    optimised roll itself flips by ~0.25 rad within 10 ms, so the walk is not checked here.)"""
+    from warp_biped.refgen.clips import clip_from_solution
+
+    probs, _, xs, _ = solved
+    c = clip_from_solution(probs[1], xs[1], fps=1000.0)
+    q = c["joint_pos"][:, 6:].astype(np.float64)
+    assert np.abs(np.diff(q, axis=0)).max() < 0.02
