@@ -46,7 +46,7 @@ Q_C, Q_CD, Q_CDD, Q_TH, Q_THD, Q_THDD, Q_P, Q_F, Q_ROLL, Q_ROLLD, Q_DYN, Q_PD = 
 #: default speed m/s). walk: 2 x 0.07 s double support per cycle; run/fast_run: 2 x 0.05 / 0.06 s flight.
 GAITS = {
     "stand": (None, None, None, 0.0, 0.0),
-    "walk": (0.5, 0.18, 0.5, 0.05, 0.5),
+    "walk": (0.5, 0.18, 0.5, 0.04, 0.5),
     "run": (0.4, 0.25, 0.5, 0.06, 1.0),
     "fast_run": (0.36, 0.24, 0.5, 0.06, 1.5),
 }

@@ -60,6 +60,9 @@ W_JUMP = 0.02
 #: hip-roll limit used by the reach rows (the joint limit less a margin, rad) and hip-foot distance margin (m)
 HIP_ROLL_MARGIN = 0.1
 REACH_MARGIN = 0.01
+#: unit of the tangent (roll) equality (m): converged means within 1e-4 units, 0.2 mm (the clip IK trades up to
+#: clips.ROLL_TAU = 0.3 mm of foot error for a continuous roll, the clips' FK is checked to 1 mm)
+TANGENT_SCALE_M = 2.0
 BLOCK = 48  # block size of the banded part
 BORDER_SPAN = 0.3  # s: variables acting over longer go to the dense border
 
@@ -96,11 +99,11 @@ def _reach_rows(out: wp.array3d[f64], b: int, k: int, eo: int, o: int, dh: wp.ve
                 leg: wp.vec4d, reach: wp.vec2d):
     """dh: foot centre minus hip, trunk frame (x = hip-roll axis); q0 the leg's hip-roll variable; side +1
     left / -1 right; leg = (l1, roll limit, -, -), reach = (max, min) hip-foot distance. Metres / rad.
-    Equality (row eo): the foot lies on the tangent of the hip-roll circle at angle q0,
+    Equality (row eo, in units of TANGENT_SCALE_M): the foot lies on the tangent of the hip-roll circle at angle q0,
     side (dy cos q0 + dz sin q0) = l1 (the leg chain Rx(q0) (ux, side l1, uz)); inequalities (rows o..o+3)
     <= 0: hip-foot distance within (min, max) (the calf range), roll within +-limit."""
     l1 = leg[0]
-    out[b, k, eo] = side * (dh[1] * wp.cos(q0) + dh[2] * wp.sin(q0)) - l1
+    out[b, k, eo] = (side * (dh[1] * wp.cos(q0) + dh[2] * wp.sin(q0)) - l1) / f64(TANGENT_SCALE_M)
     d2 = wp.dot(dh, dh)
     out[b, k, o + 0] = (d2 - reach[0] * reach[0]) / (f64(2.0) * reach[0])
     out[b, k, o + 1] = (reach[1] * reach[1] - d2) / (f64(2.0) * reach[1])

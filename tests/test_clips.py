@@ -183,3 +183,20 @@ def test_malformed_clips_raise(tmp_path):
         load_clip(_write(tmp_path, fps=np.float64(30.0)))
     with pytest.raises(ValueError, match="bad.npz.*fps"):
         load_clip(_write(tmp_path, fps=np.float64(0.0)))
+
+
+def test_clip_base_smooth(clip):
+    """No jumps of the base: height change per frame, its third difference (jerk) and the trunk tilt away
+    from the nominal biped pose are bounded (the earlier clips jumped ~1.8 cm within one 0.05 s spline
+    interval at each flight phase, jerk ~1900 m/s^3, roll spikes ~1.2 deg)."""
+    from warp_biped.refgen.srbd import a1_biped_model
+
+    _, c = clip
+    dt = 1.0 / c.fps
+    z = c.base_pose[:, 2].astype(np.float64)
+    assert np.abs(np.diff(z)).max() < 0.008
+    assert np.abs(np.diff(z, 3)).max() / dt**3 < 1200.0
+    r0 = robot.quat_to_matrix(a1_biped_model().trunk_quat_nominal)
+    tilt = [math.degrees(math.acos(np.clip((robot.quat_to_matrix(q) @ r0.T)[2, 2], -1, 1)))
+            for q in c.base_pose[:, 3:7].astype(np.float64)]
+    assert max(tilt) < 1.0

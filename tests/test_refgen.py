@@ -53,7 +53,7 @@ def test_solution_satisfies_constraints(solved):
     for b, (p, info) in enumerate(zip(probs, infos)):
         assert info.converged and info.violation < 1e-4, info
         assert np.abs(r[b, :, :6]).max() < DYN_TOL
-        assert np.abs(r[b, :, 6:N_EQ]).max() < 1e-4  # foot on the tangent of the hip-roll circle (metres)
+        assert np.abs(r[b, :, 6:N_EQ]).max() < 1e-4  # foot on the tangent of the hip-roll circle (0.2 mm)
         assert r[b, :, 8:18].max() < INEQ_TOL  # unilateral + friction pyramid (mu 0.8)
         assert r[b, :, 18:30].max() < INEQ_TOL  # kinematic box
         assert r[b, :, 30:38].max() < INEQ_TOL  # leg reach (hip-foot distance, hip-roll limit)
