@@ -63,6 +63,9 @@ REACH_MARGIN = 0.01
 #: unit of the tangent (roll) equality (m): converged means within 1e-4 units, 0.2 mm (the clip IK trades up to
 #: clips.ROLL_TAU = 0.3 mm of foot error for a continuous roll, the clips' FK is checked to 1 mm)
 TANGENT_SCALE_M = 2.0
+#: residual rows that are nonlinear in the quantities (dynamics, tangent, box, hip-foot distance); the others
+#: (friction pyramid, roll limits, costs) are linear, their Jacobian is constant
+NONLINEAR_ROWS = np.r_[0:8, 18:30, 30:32, 34:36]
 BLOCK = 48  # block size of the banded part
 BORDER_SPAN = 0.3  # s: variables acting over longer go to the dense border
 
@@ -393,9 +396,23 @@ class BatchSolver:
         self.free = t((pos >= 0) & live)
         self.mu = t(np.array([p.mu for p in problems]))
         self.params = kernel_params(model)
+        self.nl_rows = t(NONLINEAR_ROWS, torch.int64)
+        lin = np.setdiff1d(np.arange(N_RES), NONLINEAR_ROWS)
+        self.j_lin = self._tape_rows(self._quantities(self.x0)[:, :1], self.mu, t(lin, torch.int64))[1][:, 0]
+        jl = torch.zeros((B, N_RES, NQ_KERNEL), dtype=torch.float64, device=self.tdev)
+        jl[:, t(lin, torch.int64)] = self.j_lin
+        self.j_lin = jl
+        # constant part of the Gauss-Newton matrix (linear cost rows, knot jumps), per problem
+        self.h_const = torch.zeros((B, sp.size), dtype=torch.float64, device=self.tdev)
+        nc = N_EQ + N_INEQ
+        for b in range(B):
+            jsc = torch.matmul(self.j_lin[b, nc:], self.A[b])  # (K, N_COST, S)
+            self.h_const[b].scatter_add_(0, self.hflat[b], torch.matmul(jsc.mT, jsc).reshape(-1))
+            self.h_const[b].scatter_add_(0, self.kflat[b], self.h_knot)
 
     # ---- residuals and Jacobians ------------------------------------------------------------------------
     def _quantities(self, x, act=None):
+        act = None if act is not None and len(act) == self.B else act
         idx, A, a = (self.idx, self.A, self.a) if act is None else (self.idx[act], self.A[act], self.a[act])
         xs = torch.gather(x, 1, idx.reshape(len(x), -1)).reshape(idx.shape)
         return torch.einsum("bkqs,bks->bkq", A, xs) + a
@@ -419,22 +436,35 @@ class BatchSolver:
         return r, (u_wp, r_wp, ug, rg)
 
     def residuals(self, x: torch.Tensor, act=None) -> torch.Tensor:
+        act = None if act is not None and len(act) == self.B else act
         mu = self.mu if act is None else self.mu[act]
         return self._run_kernel(self._quantities(x, act), mu)[0]
 
-    def local_jacobian(self, x: torch.Tensor, act=None):
-        """Residuals (A, K, R) and d residual / d u (A, K, R, 30): one forward and one backward pass of the
-        kernel over (problem, point x row) copies of u, row r of copy r seeded with 1."""
-        mu = self.mu if act is None else self.mu[act]
-        u = self._quantities(x, act)
+    def _tape_rows(self, u: torch.Tensor, mu: torch.Tensor, rows: torch.Tensor):
+        """Residuals (A, K, R) and d residual[rows] / d u (A, K, len(rows), NQ_KERNEL): one forward and one
+        backward pass of the kernel over (problem, point x row) copies of u, copy j seeded at row rows[j]."""
         nA, K = u.shape[:2]
-        u_rep = u[:, :, None, :].expand(nA, K, N_RES, NQ_KERNEL).reshape(nA, K * N_RES, NQ_KERNEL)
+        nr = len(rows)
+        u_rep = u[:, :, None, :].expand(nA, K, nr, NQ_KERNEL).reshape(nA, K * nr, NQ_KERNEL)
         tape = wp.Tape()
         r, (u_wp, r_wp, ug, rg) = self._run_kernel(u_rep, mu, tape)
-        rg.view(nA, K, N_RES, N_RES).copy_(torch.eye(N_RES, dtype=torch.float64, device=self.tdev))
+        rg.view(nA, K, nr, N_RES)[:, :, torch.arange(nr), rows] = 1.0
         tape.backward(grads={r_wp: r_wp.grad})
         wp.synchronize_device(self.device)
-        return r.view(nA, K, N_RES, N_RES)[:, :, 0].clone(), ug.view(nA, K, N_RES, NQ_KERNEL)
+        return r.view(nA, K, nr, N_RES)[:, :, 0].clone(), ug.view(nA, K, nr, NQ_KERNEL)
+
+    def local_jacobian(self, x: torch.Tensor, act=None):
+        """Residuals (A, K, R) and d residual / d u (A, K, R, NQ_KERNEL). Only the rows that are nonlinear in u
+        (NONLINEAR_ROWS) go through the tape; the others have constant Jacobians (per problem: mu), taken once
+        in __init__."""
+        act = None if act is not None and len(act) == self.B else act
+        mu = self.mu if act is None else self.mu[act]
+        j_lin = self.j_lin if act is None else self.j_lin[act]
+        u = self._quantities(x, act)
+        r, jnl = self._tape_rows(u, mu, self.nl_rows)
+        jac = j_lin[:, None].expand(-1, u.shape[1], -1, -1).clone()
+        jac[:, :, self.nl_rows] = jnl
+        return r, jac
 
     def knot_residuals(self, x: torch.Tensor) -> torch.Tensor:
         """(A, Kn, 6) weighted base-acceleration jumps at the knots."""
@@ -471,14 +501,19 @@ class BatchSolver:
         nA, sp = len(act), self.spd
         merit, rt, active = self._merit(r, x, lam, nu, rho)
         sr = rho.sqrt()[:, None, None]
-        w = torch.cat([sr.expand(nA, self.K, N_EQ), sr * active,
-                       torch.ones((nA, self.K, N_COST), dtype=torch.float64, device=self.tdev)], dim=-1)
-        js = torch.einsum("bkrq,bkqs->bkrs", jloc * w[..., None], self.A[act])
-        h_loc = torch.einsum("bkrs,bkrt->bkst", js, js).reshape(nA, -1)
-        g_loc = torch.einsum("bkrs,bkr->bks", js, rt).reshape(nA, -1)
-        Hf = torch.zeros((nA, sp.size), dtype=torch.float64, device=self.tdev)
-        Hf.scatter_add_(1, self.hflat[act], h_loc)
-        Hf.scatter_add_(1, self.kflat[act], self.h_knot.expand(nA, -1))
+        nc = N_EQ + N_INEQ  # constraint rows; the cost rows after them are linear with unit weight
+        w = torch.cat([sr.expand(nA, self.K, N_EQ), sr * active], dim=-1)
+        every = nA == self.B  # all problems active: no gathered copies of the (large) per-problem tables
+        pick = (lambda v: v) if every else (lambda v: v[act])  # noqa: E731
+        A = pick(self.A)
+        js = torch.matmul(jloc[:, :, :nc] * w[..., None], A)
+        h_loc = torch.matmul(js.mT, js).reshape(nA, -1)
+        # gradient: constraint rows through js, cost rows through their constant Jacobian
+        gq = torch.einsum("bkr,brq->bkq", rt[..., nc:], pick(self.j_lin)[:, nc:])
+        g_loc = (torch.einsum("bkrs,bkr->bks", js, rt[..., :nc])
+                 + torch.einsum("bkq,bkqs->bks", gq, A)).reshape(nA, -1)
+        Hf = self.h_const.clone() if every else self.h_const[act]  # constant part: cost rows, knot jumps
+        Hf.scatter_add_(1, pick(self.hflat), h_loc)
         g = torch.zeros((nA, sp.nband + sp.na + 1), dtype=torch.float64, device=self.tdev)
         g.scatter_add_(1, self.cidx_flat[act], g_loc)
         gk = torch.einsum("krs,bkr->bks", self.D, self.knot_residuals(x)).reshape(nA, -1)
