@@ -32,17 +32,20 @@ def run_benchmark(device: str = "cpu", sizes=(1, 16, 128), json_path: str | None
         t0 = time.perf_counter()
         _, infos = solve_gaits(probs, device=device, raise_on_failure=False)
         dt = time.perf_counter() - t0
+        its = sum(i.iterations for i in infos)
         batched[b] = {"seconds": dt, "gaits_per_s": b / dt, "converged": sum(i.converged for i in infos),
-                      "max_iterations": max(i.iterations for i in infos)}
+                      "max_iterations": max(i.iterations for i in infos),
+                      "ms_per_problem_iteration": 1000 * dt / max(its, 1)}
     result = {"device": device, "per_gait": per_gait, "batched": batched, "reference": TOWR_NOTE}
     print(f"refgen benchmark on {device}")
     print(f"{'gait':10s} {'seconds':>8s} {'iters':>6s} {'violation':>10s}")
     for g, r in per_gait.items():
         print(f"{g:10s} {r['seconds']:8.3f} {r['iterations']:6d} {r['violation']:10.2e}")
-    print(f"{'B':>5s} {'seconds':>8s} {'gaits/s':>8s} {'converged':>10s} {'iters':>6s}")
+    print(f"{'B':>5s} {'seconds':>8s} {'gaits/s':>8s} {'converged':>10s} {'iters':>6s} {'ms/prob-it':>10s}")
     for b, r in batched.items():
         conv = f"{r['converged']:>6d}/{b:<3d}"
-        print(f"{b:5d} {r['seconds']:8.2f} {r['gaits_per_s']:8.2f} {conv} {r['max_iterations']:6d}")
+        print(f"{b:5d} {r['seconds']:8.2f} {r['gaits_per_s']:8.2f} {conv} {r['max_iterations']:6d} "
+              f"{r['ms_per_problem_iteration']:10.1f}")
     print(f"compare: {TOWR_NOTE}")
     if json_path:
         with open(json_path, "w") as f:

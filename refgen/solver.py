@@ -6,7 +6,9 @@ Structure: every quantity at a collocation point (COM and Euler angles with thei
 forces) is affine in the decision vector, u_k = A_k x_S + a_k over a small support S (formulation.py). The
 nonlinear part, u_k -> residuals, is one Warp kernel with one thread per (problem, collocation point, residual
 row): each thread gets its own copy of u_k, so seeding the adjoint of "its" row with 1 makes one backward pass
-of the tape return the whole local Jacobian d r_k / d u_k (rows never share inputs, adjoints do not mix). The
+of the tape return the whole local Jacobian d r_k / d u_k (rows never share inputs, adjoints do not mix); only
+the rows that are nonlinear in u_k are replicated (NONLINEAR_ROWS), the linear ones have a constant Jacobian,
+and the Gauss-Newton part of the (linear, unit-weight) cost rows and knot jumps is precomputed. The
 chain rule with A_k and a scatter-add give the Gauss-Newton matrix of each problem directly in a sparse layout:
 variables that act over a short time (base nodes, force nodes of short stances) are ordered by time, so their
 block is banded (block size BLOCK, a few blocks wide); footholds and long force polynomials form a dense
@@ -16,7 +18,7 @@ frozen: every iteration only gathers, evaluates and factors the active ones.
 Residual rows per collocation point (every DT_COL; scaled to be O(1)):
   [0:3]  (m c_dd - sum F - m g) / (m g)                       equality, only on the DT_DYN grid
   [3:6]  (I w_dot + w x I w - sum (p_i - c) x F_i) / (m g L)    equality, L = TORQUE_SCALE_M, DT_DYN grid
-  [6:8]  per foot: foot on the tangent of the hip-roll circle at the leg's roll variable (metres), equality
+  [6:8]  per foot: foot on the tangent of the hip-roll circle at the leg's roll variable (/ TANGENT_SCALE_M)
   [8:18] per foot: -f_z, +-f_x - mu f_z, +-f_y - mu f_z (forces in m g)   <= 0 (unilateral, friction pyramid)
   [18:30] per foot: +-(R^T (p_i - c) - p_nominal_i) - box_half           <= 0 (kinematic box)
   [30:38] per foot: max / min hip-foot distance (metres), hip roll within +-(limit - margin)   <= 0
