@@ -375,7 +375,6 @@ class BipedEnv(VecEnv):
         )
         self.heights.base_height(self.base_pos_wp)
         # ground height below the base, for the AMP state
-        wp.copy(self.ground_h_wp, self.heights.base_height_out)
         self._launch(
             _ground_from_base, self.num_envs, [self.base_pos_wp, self.heights.base_height_out], [self.ground_h_wp]
         )
