@@ -8,7 +8,8 @@ Restitution: SolverMuJoCo ignores it. Here it sets the damping of the robot's co
 spring-damper (in acceleration units), and one with damping ratio z returns e = exp(-pi z / sqrt(1 - z^2)) of the
 impact speed, so z = -ln(e) / sqrt(pi^2 + ln(e)^2): e = 0 -> z = 1 (critically damped, no bounce), e -> 1 ->
 z -> 0 (undamped, full bounce). It is written as MuJoCo's direct solref (-stiffness, -damping) with the stiffness
-of MuJoCo's default contact (timeconst 0.02 s, dmax 0.95) and damping 2 z sqrt(stiffness). (The standard form
+of a timeconst-0.01 s contact (twice the sim dt; MuJoCo's default 0.02 s let a nearly undamped foot sink 28 mm into
+the ground on landing) and damping 2 z sqrt(stiffness). (The standard form
 (timeconst, dampratio) would not do: there the damping ratio divides the *stiffness*, and small ratios blow up.)
 """
 
@@ -16,7 +17,7 @@ import warp as wp
 
 NUM_JOINTS = 12
 NUM_BODIES = 17
-CONTACT_STIFFNESS = 1.0 / (0.02 * 0.02 * 0.95 * 0.95)  # MuJoCo's default contact: timeconst 0.02 s, dmax 0.95
+CONTACT_STIFFNESS = 1.0 / (0.01 * 0.01 * 0.95 * 0.95)  # timeconst 0.01 s (= 2 sim dt, the stiffest MuJoCo keeps stable), dmax 0.95
 
 # RNG purposes (distinct streams)
 _RNG_PROPS = 1

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
-from test_env import pose, rot_x, stage
+from test_env import BIPED_R, pose, rot_x, stage
 
 from warp_biped import robot
 from warp_biped.config import EnvCfg, NoiseCfg, RandomizationCfg
@@ -209,3 +209,25 @@ def test_restitution_changes_bounce(renv):
     apex = pos[15:, :, 2].max(0)  # bounce height after the impact
     assert apex[G1].min() > apex[G0].max() + 0.1
     assert np.isfinite(pos).all() and np.abs(vel).max() < 20.0
+
+
+def test_high_friction_does_not_soften_the_ground(renv):
+    """Standing on its rear feet at the top of the friction range, the feet rest on the ground as they do at a
+    moderate friction (sphere radius 0.02 m, a few mm of contact softness). With MuJoCo's pyramidal cone the normal softens with friction^2:
+    at 2.75 the feet sank 30 mm and the calves touched the ground (hence SimCfg.cone = "elliptic")."""
+    env = renv
+    reset_group(env, G0, fr_lo=0.5, fr_hi=0.5, re_lo=0.0, re_hi=0.0)
+    reset_group(env, G1, fr_lo=2.75, fr_hi=2.75, re_lo=0.0, re_hi=0.0)
+    q = np.tile(robot.default_joint_pos("biped"), (N, 1))
+    stage(env, [pose(robot.BIPED_BASE_HEIGHT, BIPED_R)] * N, q)
+    env.sim.set_targets(np.asarray(q, np.float32))
+    env.sim.ext_wrench.zero_()
+    env.sim.kp.fill_(80.0)
+    foot_z = []
+    for _ in range(40):
+        env.sim.step()
+        foot_z.append(env.sim.body_q[:, [12, 16], 2].numpy().copy())
+    foot_z = np.array(foot_z)
+    assert foot_z.min() > 0.014, f"feet sank: lowest foot centre {foot_z.min():.4f} m"
+    settled = foot_z[-10:].mean((0, 2))
+    assert abs(settled[G1].mean() - settled[G0].mean()) < 0.002, settled

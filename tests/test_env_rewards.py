@@ -26,8 +26,9 @@ T = {name: k for k, name in enumerate(REWARD_TERMS)}
 @pytest.fixture(scope="module")
 def env():
     # masses/COMs reach the model every step: with a longer interval a world's COM moves when its pending
-    # inertials are handed over, which changes the trunk-origin velocity after the rewards were computed
-    rnd = RandomizationCfg(inertia_update_interval=1)
+    # inertials are handed over, which changes the trunk-origin velocity after the rewards were computed.
+    # Restitution 0: a staged touchdown overlaps the ground by 3 mm, and a nearly undamped contact throws it off.
+    rnd = RandomizationCfg(inertia_update_interval=1, restitution=(0.0, 0.0))
     return BipedEnv(EnvCfg(num_envs=N, seed=7, noise=NoiseCfg(enabled=False), randomization=rnd))
 
 

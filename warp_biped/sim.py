@@ -46,6 +46,9 @@ class SimCfg:
     njmax: int = 96  #: constraint rows per world (pyramidal contacts take 4 rows each, limits 1)
     nconmax: int = 32  #: contacts per world
     solver_iterations: int = 20
+    #: Friction cone. Pyramidal cones soften the normal direction as friction grows (MuJoCo regularizes each pyramid
+    #: edge by ~mu^2): at the paper's top friction 2.75 the A1's feet sank 30 mm and its calves hit the ground.
+    cone: str = "elliptic"
     ls_iterations: int = 20
     use_graph: bool = True  #: capture the substep loop as a graph (CUDA and CPU)
     ground_friction: float = 1.0  #: default friction of the robot's geoms (they carry priority, see a1.xml)
@@ -54,6 +57,9 @@ class SimCfg:
     #: the terrain as a `newton.Heightfield` through MuJoCo's own hfield contacts instead of a mesh (no vertical
     #: walls: steps are one-cell ramps). Exclusive with terrain_mesh. See tools/bench_kernels.py terrain_options.
     terrain_heightfield: tuple | None = field(default=None, repr=False)
+    #: Narrow-phase triangle-pair budget per world on a terrain mesh. Newton's automatic estimate budgets ~2,200 per
+    #: A1 world (714 MB at 4,096 worlds); robots falling on the rough grid used at most ~30 per world here.
+    triangle_pairs_per_world: int = 256
 
     def validate(self) -> None:
         if not isinstance(self.num_worlds, (int, np.integer)) or self.num_worlds <= 0:
@@ -64,10 +70,12 @@ class SimCfg:
                 raise ValueError(f"SimCfg.{name} must be a positive number, got {v!r}")
         if self.kd < 0:
             raise ValueError(f"SimCfg.kd must be >= 0, got {self.kd!r}")
-        for name in ("decimation", "njmax", "nconmax", "solver_iterations", "ls_iterations"):
+        for name in ("decimation", "njmax", "nconmax", "solver_iterations", "ls_iterations", "triangle_pairs_per_world"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v <= 0:
                 raise ValueError(f"SimCfg.{name} must be a positive integer, got {v!r}")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"SimCfg.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
         if self.pose not in ("biped", "quadruped"):
             raise ValueError(f"SimCfg.pose must be 'biped' or 'quadruped', got {self.pose!r}")
         if self.terrain_mesh is not None and self.terrain_heightfield is not None:
@@ -173,6 +181,7 @@ class Simulator:
                 nconmax=cfg.nconmax,
                 iterations=cfg.solver_iterations,
                 ls_iterations=cfg.ls_iterations,
+                cone=cfg.cone,
                 use_mujoco_contacts=cfg.terrain_mesh is None,
             )
             # falls and piles of contacts hit the line-search limit; that is not an error worth a line per step
@@ -184,7 +193,11 @@ class Simulator:
             newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
             self._pipeline = None
             if cfg.terrain_mesh is not None:
-                self._pipeline = newton.CollisionPipeline(model, rigid_contact_max=n * cfg.nconmax)
+                self._pipeline = newton.CollisionPipeline(
+                    model,
+                    rigid_contact_max=n * cfg.nconmax,
+                    max_triangle_pairs=max(n * cfg.triangle_pairs_per_world, 1 << 16),
+                )
                 self.contacts = self._pipeline.contacts()
             else:
                 self._pipeline = None

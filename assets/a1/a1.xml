@@ -2,10 +2,13 @@
      Frames as in the URDF: trunk x forward, y left, z up. Legs FR, FL, RR, RL; joints hip (x), thigh (y), calf (y).
      The feet are separate bodies welded to the calves (no joint), so the model has 19 joint coordinates and
      18 DoFs. Motors carry the effort limits; warp_biped computes PD torques itself and clips them to these ranges.
-     Armature 0.01 kg m^2 stands for the reflected rotor inertia (not in the URDF). -->
+     Armature 0.01 kg m^2 stands for the reflected rotor inertia (not in the URDF).
+     Calf boxes end 0.02 m short of the foot centre (the reference's 0.2 m box reaches into the foot ball), so a
+     foot pressed a few mm into the ground does not register as a calf contact (a termination).
+     Elliptic friction cones: pyramidal ones soften the normal direction as friction grows (feet sank 30 mm at 2.75). -->
 <mujoco model="a1">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.005" integrator="implicitfast"/>
+  <option timestep="0.005" integrator="implicitfast" cone="elliptic"/>
   <!-- Robot geoms have priority 1, so a contact takes the robot's friction: per-world ground friction is
        randomized on the robot's geoms, since the ground is shared by all worlds. -->
 
@@ -49,7 +52,7 @@
           <body name="FR_calf" pos="0 0 -0.2">
             <inertial pos="0.006435 0 -0.107388" mass="0.166" fullinertia="0.002997972 0.003014022 3.2426e-05 0 -0.000141163 0"/>
             <joint name="FR_calf_joint" class="calf"/>
-            <geom name="FR_calf" class="collision" type="box" size="0.1 0.008 0.008" pos="0 0 -0.1" quat="0.70710678 0 0.70710678 0"/>
+            <geom name="FR_calf" class="collision" type="box" size="0.09 0.008 0.008" pos="0 0 -0.09" quat="0.70710678 0 0.70710678 0"/>
             <body name="FR_foot" pos="0 0 -0.2">
               <inertial pos="0 0 0" mass="0.06" diaginertia="9.6e-06 9.6e-06 9.6e-06"/>
               <geom name="FR_foot" class="foot" type="sphere" size="0.02"/>
@@ -69,7 +72,7 @@
           <body name="FL_calf" pos="0 0 -0.2">
             <inertial pos="0.006435 0 -0.107388" mass="0.166" fullinertia="0.002997972 0.003014022 3.2426e-05 0 -0.000141163 0"/>
             <joint name="FL_calf_joint" class="calf"/>
-            <geom name="FL_calf" class="collision" type="box" size="0.1 0.008 0.008" pos="0 0 -0.1" quat="0.70710678 0 0.70710678 0"/>
+            <geom name="FL_calf" class="collision" type="box" size="0.09 0.008 0.008" pos="0 0 -0.09" quat="0.70710678 0 0.70710678 0"/>
             <body name="FL_foot" pos="0 0 -0.2">
               <inertial pos="0 0 0" mass="0.06" diaginertia="9.6e-06 9.6e-06 9.6e-06"/>
               <geom name="FL_foot" class="foot" type="sphere" size="0.02"/>
@@ -89,7 +92,7 @@
           <body name="RR_calf" pos="0 0 -0.2">
             <inertial pos="0.006435 0 -0.107388" mass="0.166" fullinertia="0.002997972 0.003014022 3.2426e-05 0 -0.000141163 0"/>
             <joint name="RR_calf_joint" class="calf"/>
-            <geom name="RR_calf" class="collision" type="box" size="0.1 0.008 0.008" pos="0 0 -0.1" quat="0.70710678 0 0.70710678 0"/>
+            <geom name="RR_calf" class="collision" type="box" size="0.09 0.008 0.008" pos="0 0 -0.09" quat="0.70710678 0 0.70710678 0"/>
             <body name="RR_foot" pos="0 0 -0.2">
               <inertial pos="0 0 0" mass="0.06" diaginertia="9.6e-06 9.6e-06 9.6e-06"/>
               <geom name="RR_foot" class="foot" type="sphere" size="0.02"/>
@@ -109,7 +112,7 @@
           <body name="RL_calf" pos="0 0 -0.2">
             <inertial pos="0.006435 0 -0.107388" mass="0.166" fullinertia="0.002997972 0.003014022 3.2426e-05 0 -0.000141163 0"/>
             <joint name="RL_calf_joint" class="calf"/>
-            <geom name="RL_calf" class="collision" type="box" size="0.1 0.008 0.008" pos="0 0 -0.1" quat="0.70710678 0 0.70710678 0"/>
+            <geom name="RL_calf" class="collision" type="box" size="0.09 0.008 0.008" pos="0 0 -0.09" quat="0.70710678 0 0.70710678 0"/>
             <body name="RL_foot" pos="0 0 -0.2">
               <inertial pos="0 0 0" mass="0.06" diaginertia="9.6e-06 9.6e-06 9.6e-06"/>
               <geom name="RL_foot" class="foot" type="sphere" size="0.02"/>
