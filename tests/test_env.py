@@ -8,6 +8,7 @@ are imported by the other test_env_* modules.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -372,7 +373,10 @@ def test_normal_start_does_not_terminate(env):
 
 
 def test_contact_terminations_on_staged_poses(env):
-    """Only forbidden contacts may fire here (tilt and height checks switched off)."""
+    """Only forbidden contacts may fire here (tilt and height checks switched off). Restitution 0: a staged
+    overlap on a bouncy contact (e near 1) throws the trunk off the ground before the sensed substep."""
+    saved_rand = dataclasses.replace(env.cfg.randomization)
+    env.cfg.randomization.restitution = (0.0, 0.0)
     env.reset()
     t = env.cfg.termination
     saved = dataclasses.replace(t)
@@ -397,6 +401,8 @@ def test_contact_terminations_on_staged_poses(env):
         close(env.reward_terms[:, k], np.array([1, 1, 0, 0]) * env.cfg.rewards.termination * env.step_dt, atol=1e-7)
     finally:
         env.cfg.termination = saved
+        env.cfg.randomization = saved_rand
+        env.reset()
 
 
 def test_tilt_and_height_terminations(env):
@@ -575,3 +581,22 @@ def test_rsl_rl_on_policy_runner_two_iterations(env):
     after = list(runner.alg.actor.parameters())
     assert any(not torch.equal(x, y) for x, y in zip(before, after, strict=True)), "PPO updated the actor"
     assert all(torch.isfinite(p).all() for p in after)
+
+
+def test_config_edits_after_construction_reach_the_kernels(env):
+    """Ranges and scales live in device arrays read by captured graphs: editing `env.cfg` must change what the
+    kernels sample (they were once filled only at construction, so edits were silently ignored)."""
+    saved = copy.deepcopy(env.cfg)
+    try:
+        env.cfg.commands.lin_vel_x = (1.25, 1.25)
+        env.cfg.commands.lin_vel_y = (0.0, 0.0)
+        env.cfg.randomization.restitution = (0.3, 0.3)
+        env.reset()
+        close(env.commands[:, 0], np.full(N, 1.25), atol=1e-6)
+        close(env.restitution, np.full(N, 0.3), atol=1e-6)
+        env.cfg.commands.lin_vel_x = (3.0, 1.0)  # a bad edit is refused by name at the next reset or step
+        with pytest.raises(ValueError, match="lin_vel_x"):
+            env.reset()
+    finally:
+        env.cfg = saved
+        env.reset()

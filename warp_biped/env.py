@@ -166,28 +166,10 @@ class BipedEnv(VecEnv):
             self.pend_com_wp = wp.clone(m.body_com)
             self.pend_inertia_wp = wp.clone(m.body_inertia)
             self.pend_inv_inertia_wp = wp.clone(m.body_inv_inertia)
-            r = cfg.randomization
-            self.rand_ranges_wp = wp.array(
-                [*r.link_mass, *r.payload, r.payload_offset, *r.friction, *r.restitution, *r.kp_factor, *r.kd_factor],
-                dtype=float,
-            )
-            c = cfg.commands
-            self.cmd_ranges_wp = wp.array([*c.lin_vel_x, *c.lin_vel_y, *c.ang_vel_yaw, c.zero_below], dtype=float)
-            s, nz = cfg.obs_scales, cfg.noise
-            self.obs_scales_wp = wp.array([s.lin_vel, s.ang_vel, s.joint_pos, s.joint_vel, s.clip], dtype=float)
-            self.noise_wp = wp.array([nz.lin_vel, nz.ang_vel, nz.gravity, nz.joint_pos, nz.joint_vel], dtype=float)
-            rw = cfg.rewards
-            self.reward_scales_wp = wp.array([getattr(rw, t) * self.step_dt for t in rewards.REWARD_TERMS], dtype=float)
-            self.reward_params_wp = wp.array(
-                [
-                    rw.base_height_target,
-                    rw.air_time_target,
-                    cfg.termination.contact_force,
-                    self.step_dt,
-                    1.0 if rw.only_positive_rewards else 0.0,
-                ],
-                dtype=float,
-            )
+            self._cfg_arrays = self._cfg_array_values(cfg)
+            for name, vals in self._cfg_arrays.items():
+                setattr(self, name, wp.array(vals, dtype=float))
+            self._synced_cfg = copy.deepcopy(cfg)
             self._load_reference_states()
         mj_attrs = getattr(self.sim.model, "mujoco", None)
         self._solref = getattr(mj_attrs, "solref", None)
@@ -270,10 +252,29 @@ class BipedEnv(VecEnv):
     def get_observations(self) -> TensorDict:
         return self.obs_buf
 
+    def _cfg_array_values(self, cfg: EnvCfg) -> dict[str, list[float]]:
+        """Config values the kernels read from device arrays (so captured graphs follow later edits of `cfg`)."""
+        r, c, sc, nz, rw = cfg.randomization, cfg.commands, cfg.obs_scales, cfg.noise, cfg.rewards
+        return {
+            "rand_ranges_wp": [*r.link_mass, *r.payload, r.payload_offset, *r.friction, *r.restitution,
+                               *r.kp_factor, *r.kd_factor],
+            "cmd_ranges_wp": [*c.lin_vel_x, *c.lin_vel_y, *c.ang_vel_yaw, c.zero_below],
+            "obs_scales_wp": [sc.lin_vel, sc.ang_vel, sc.joint_pos, sc.joint_vel, sc.clip],
+            "noise_wp": [nz.lin_vel, nz.ang_vel, nz.gravity, nz.joint_pos, nz.joint_vel],
+            "reward_scales_wp": [getattr(rw, t) * self.step_dt for t in rewards.REWARD_TERMS],
+            "reward_params_wp": [rw.base_height_target, rw.air_time_target, cfg.termination.contact_force,
+                                 self.step_dt, 1.0 if rw.only_positive_rewards else 0.0],
+        }
+
     def _sync_runtime_flags(self) -> None:
         """Config switches that may change between steps (e.g. noise off for evaluation) live in device arrays
-        read by the kernels, so the captured graphs follow them."""
+        read by the kernels, so the captured graphs follow them. Edited ranges and scales are re-uploaded in place."""
         self.noise_flag_wp.fill_(int(self.cfg.noise.enabled))
+        if self.cfg != self._synced_cfg:
+            self.cfg.validate()
+            for name, vals in self._cfg_array_values(self.cfg).items():
+                getattr(self, name).assign(np.asarray(vals, dtype=np.float32))
+            self._synced_cfg = copy.deepcopy(self.cfg)
 
     def reset(self) -> TensorDict:
         """Resets every world (the env also resets done worlds itself inside `step`)."""
