@@ -1,32 +1,57 @@
 #!/usr/bin/env bash
-# One GPU-machine session: benchmarks (physics, full env step on plane/terrain, terrain contact options) and a
-# short teacher training run. Results land in $OUT (the device tool returns at most 8 files, 2 folders deep).
-# usage (on the GPU machine, after the devpack setup): bash tools/gpu_session.sh [TRAIN_SECONDS] [BENCH=1]
+# One GPU-machine session, in stages, each writing into $OUT as it goes (a call cut short still returns them).
+# usage (on the GPU machine, after the devpack setup): bash tools/gpu_session.sh STAGE...
+#   bench          physics + full env step (plane, rough) at 4,096 and 16,384 worlds, terrain contact options
+#   refgen         batched trajectory-optimisation throughput (gaits/s)
+#   eval:CKPT      Table II + push test + plots, then a headless video, on CUDA
+#   train:SECONDS  teacher training (resumes ckpt/teacher_gpu.pt when present), newest checkpoint copied to $OUT
 set -u
-train_s=${1:-200}
-bench=${2:-1}
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/device.txt"
-if [ "$bench" = 1 ]; then
-  timeout 420 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
-    --seconds 2 --repeat 2 --out "$out/bench_gpu.json" 2>&1 | grep -v "^Module" | tee "$out/bench.log"
-  timeout 150 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 --bench terrain_options \
-    --seconds 2 --repeat 2 --out "$out/bench_terrain_gpu.json" 2>&1 | grep -v "^Module" | tee -a "$out/bench.log"
-fi
-if [ "$train_s" -gt 0 ]; then
-  extra=""
-  [ -f ckpt/teacher_gpu.pt ] && extra="--resume --checkpoint ckpt/teacher_gpu.pt"
-  timeout "$train_s" python3 -m warp_biped.train --device cuda --terrain flat --num_envs 4096 --max_iterations 3000 \
-    --save_interval 10 --log_root /tmp/gpu_logs $extra 2>&1 \
-    | grep -E "Learning iteration|Steps per second|Mean reward|Mean episode length|style_reward|amp_acc|tracking_lin|error|Error|Traceback|File " \
-    > "$out/train.log"
-  tail -n 30 "$out/train.log"
-  run=$(ls -d /tmp/gpu_logs/a1_biped/* 2>/dev/null | tail -1)
-  [ -n "$extra" ] && run=ckpt  # a resumed run writes beside the checkpoint it resumed
-  if [ -n "$run" ]; then
-    ck=$(ls "$run"/model_*.pt | sort -t_ -k2 -n | tail -1); cp "$ck" "$out/teacher_gpu.pt"
-    tar czf "$out/train_run.tgz" -C "$run" --exclude='*.pt' .
-  fi
-fi
+quiet() { grep -v "^Module\|^Warp CUDA"; }
+# watchdog: a run that eats the host's memory is killed before it takes the machine down with it
+( while sleep 2; do a=$(awk '/MemAvailable/ {print int($2/1048576)}' /proc/meminfo)
+    [ "$a" -lt 12 ] && { echo "watchdog: ${a} GB free, killing python" | tee -a "$out/watchdog.log"; pkill -9 python3; }
+  done ) &
+wd=$!
+trap 'kill $wd 2>/dev/null' EXIT
+for stage in "$@"; do
+  echo "== $stage $(date +%T)"
+  case "$stage" in
+  bench)
+    timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
+      --env_terrains plane --seconds 2 --repeat 2 --out "$out/bench_gpu.json" 2>&1 | quiet | tee "$out/bench.log"
+    timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 --bench env_step \
+      --env_terrains rough --seconds 2 --repeat 2 --out "$out/bench_gpu_rough.json" 2>&1 | quiet | tee -a "$out/bench.log"
+    timeout 150 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 --bench terrain_options \
+      --seconds 2 --repeat 2 --out "$out/bench_terrain_gpu.json" 2>&1 | quiet | tee -a "$out/bench.log" ;;
+  refgen)
+    timeout 200 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 1024 \
+      --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log" ;;
+  eval:*)
+    ck=${stage#eval:}
+    timeout 240 python3 -m warp_biped.eval --checkpoint "$ck" --device cuda --seconds 10 --out /tmp/eval_out \
+      2>&1 | quiet | tail -n 40 | tee "$out/eval.log"
+    timeout 90 python3 -m warp_biped.play --checkpoint "$ck" --device cuda --terrain stairs --out /tmp/eval_out/play.gif \
+      2>&1 | quiet | tail -n 5 | tee -a "$out/eval.log"
+    tar czf "$out/eval_out.tgz" -C /tmp/eval_out . ;;
+  train:*)
+    train_s=${stage#train:}
+    extra=""
+    [ -f ckpt/teacher_gpu.pt ] && extra="--resume --checkpoint ckpt/teacher_gpu.pt"
+    timeout "$train_s" python3 -m warp_biped.train --device cuda --terrain flat --num_envs 4096 --max_iterations 3000 \
+      --save_interval 10 --log_root /tmp/gpu_logs $extra 2>&1 \
+      | grep -E "Learning iteration|Steps per second|Mean reward|Mean episode length|style_reward|amp_acc|tracking_lin|error|Error|Traceback|File " \
+      > "$out/train.log"
+    tail -n 30 "$out/train.log"
+    run=$(ls -d /tmp/gpu_logs/a1_biped/* 2>/dev/null | tail -1)
+    [ -n "$extra" ] && run=ckpt  # a resumed run writes beside the checkpoint it resumed
+    if [ -n "$run" ]; then
+      ck=$(ls "$run"/model_*.pt | sort -t_ -k2 -n | tail -1); python3 tools/slim_checkpoint.py "$ck" "$out/teacher_gpu.pt"
+      tar czf "$out/train_run.tgz" -C "$run" --exclude='*.pt' .
+    fi ;;
+  *) echo "unknown stage $stage" ;;
+  esac
+done
 ls -la "$out"

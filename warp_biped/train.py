@@ -430,9 +430,11 @@ def build(args: argparse.Namespace):
         runner.current_learning_iteration = ck["iter"] + 1  # model_<it>.pt holds the state after iteration it
         if info.enabled:
             distributed.restore_rank_state(runner, ck, info)  # this rank's env, RNG and replay buffer
-        else:
+        elif "env_state" in ck:
             env.load_state_dict(ck["env_state"])
             _set_rng_state(ck["torch_rng"])
+        else:  # a slimmed checkpoint (tools/slim_checkpoint.py): weights and optimizers only
+            print(f"[warp_biped] {resume_path}: no env state in the checkpoint; episodes start afresh", flush=True)
     elif tc.stage == "student":
         try:
             runner.load(args.teacher, map_location=env.device)

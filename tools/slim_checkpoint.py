@@ -1,0 +1,40 @@
+"""Drops the env state, RNG state and AMP replay buffer from a training checkpoint (weights, optimizers,
+normalizers and iteration kept), so it can travel: at 4,096 envs the observation history alone is ~100 MB.
+Resuming from it continues the iteration count and optimizers with fresh episodes and an empty replay buffer.
+
+python tools/slim_checkpoint.py SRC DST
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+DROPPED = ("env_state", "torch_rng", "amp_replay_buffer")
+
+
+def slim(src: str | Path, dst: str | Path) -> dict:
+    import torch
+
+    from warp_biped.train import read_checkpoint
+
+    ck = read_checkpoint(src)
+    out = {k: v for k, v in ck.items() if k not in DROPPED}
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=dst.parent, suffix=".tmp")  # atomic: never a half-written DST
+    os.close(fd)
+    torch.save(out, tmp)
+    os.replace(tmp, dst)
+    return out
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("src")
+    ap.add_argument("dst")
+    a = ap.parse_args()
+    out = slim(a.src, a.dst)
+    print(f"{a.dst}: iteration {out['iter']}, {Path(a.dst).stat().st_size / 1e6:.1f} MB")
