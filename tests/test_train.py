@@ -75,3 +75,26 @@ def test_bad_cli_values_are_clear_errors(tmp_path, capsys):
     with pytest.raises(ValueError, match="not a warp_biped training checkpoint"):
         train.read_checkpoint(junk)
     assert train.main(["--log_root", str(tmp_path), "--resume", "--load_run", "nothing"]) == 2
+
+
+def test_resume_from_a_slimmed_checkpoint(tmp_path):
+    """tools/slim_checkpoint.py drops the env state and replay buffer (what makes a GPU checkpoint large); resuming
+    from it continues the iteration count from the saved weights and optimizer state."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from slim_checkpoint import DROPPED, slim
+
+    part = train.train(_args(tmp_path / "a", max_iterations=2, save_interval=1, run_name="part"))
+    run = next((tmp_path / "a" / "a1_biped").iterdir())
+    out = slim(run / "model_1.pt", tmp_path / "slim" / "teacher.pt")
+    assert not any(k in out for k in DROPPED) and "optimizer_state_dict" in out
+    assert (tmp_path / "slim" / "teacher.pt").stat().st_size < (run / "model_1.pt").stat().st_size
+    saved = _actor_weights(part)
+    resumed = train.train(
+        _args(tmp_path / "a", max_iterations=3, resume=True, checkpoint=str(tmp_path / "slim" / "teacher.pt"))
+    )
+    assert resumed.current_learning_iteration == 2
+    moved = [not torch.equal(v, saved[k]) for k, v in _actor_weights(resumed).items()]
+    assert any(moved), "the resumed run trained further"
