@@ -19,6 +19,15 @@ trap 'kill $wd 2>/dev/null' EXIT
 for stage in "$@"; do
   echo "== $stage $(date +%T)"
   case "$stage" in
+  quick)  # the numbers that matter most, inside ~6 minutes
+    timeout 150 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
+      --env_terrains plane --seconds 2 --repeat 1 --out "$out/bench_gpu.json" 2>&1 | quiet | tee "$out/bench.log"
+    timeout 120 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 --bench env_step \
+      --env_terrains rough --seconds 2 --repeat 1 --out "$out/bench_gpu_rough.json" 2>&1 | quiet | tee -a "$out/bench.log"
+    timeout 100 python3 -m warp_biped.eval --checkpoint ckpt/cpu_teacher_policy.pt --device cuda --seconds 5 \
+      --terrains uniform,stairs --speeds 1.0 --parts table,push --out /tmp/eval_out 2>&1 | quiet | tail -n 30 | tee "$out/eval.log"
+    timeout 60 python3 -m warp_biped.play --checkpoint ckpt/cpu_teacher_policy.pt --device cuda --seconds 3 \
+      --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 5 | tee -a "$out/eval.log" ;;
   bench)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
       --env_terrains plane --seconds 2 --repeat 2 --out "$out/bench_gpu.json" 2>&1 | quiet | tee "$out/bench.log"
