@@ -5,7 +5,17 @@ with PPO + AMP (rsl-rl-lib).
     env = BipedEnv(EnvCfg(num_envs=64, device="cpu"))
 """
 
+import os as _os
+
 __version__ = "0.1.0"
+
+# kernels/, terrains/, refgen/ and assets/ sit beside this folder in a source checkout and are mapped into the package
+# only when it is installed. Run from a checkout (cwd first on sys.path, e.g. `python -m warp_biped.eval` in the repo
+# root with a non-editable install), this folder shadows the installed package: let it find them next door.
+_here = _os.path.dirname(_os.path.abspath(__file__))
+_root = _os.path.dirname(_here)
+if not _os.path.isdir(_os.path.join(_here, "kernels")) and _os.path.isfile(_os.path.join(_root, "kernels", "__init__.py")):
+    __path__.append(_root)
 __all__ = ["BipedEnv", "EnvCfg", "Simulator", "SimCfg"]
 
 
