@@ -294,6 +294,78 @@ def bench_env_step(n: int, opts: argparse.Namespace) -> dict:
             "terrains": terrains, "mujoco_c": mj, "device": opts.device}
 
 
+def _own_kernel_names() -> set[str]:
+    """Names of the Warp kernels warp_biped defines itself (env kernels, terrain sampling)."""
+    import importlib
+
+    import warp as wp
+
+    names = set()
+    for mod in ("actuation", "observations", "rewards", "terminations", "randomization", "resets", "heights",
+                "amp_frames"):
+        m = importlib.import_module(f"warp_biped.kernels.{mod}")
+        names |= {v.key for v in vars(m).values() if isinstance(v, wp.Kernel)}
+    return names
+
+
+@register("env_profile")
+def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
+    """Where an env step's GPU time goes (CUDA; not in the default set): wall time per step with the captured
+    graphs and eagerly, then the eager step under Warp's activity timer, kernel time summed per kernel and split
+    into the env's own kernels (warp_biped.kernels) and everything else (Newton / mujoco_warp physics), plus copies
+    and memsets. The gap between wall time and the kernel sum is launch and host overhead."""
+    import torch
+    import warp as wp
+
+    from warp_biped.config import EnvCfg
+    from warp_biped.env import BipedEnv
+
+    own = _own_kernel_names()
+    terrains = {}
+    for terrain in opts.env_terrains:
+        env = BipedEnv(EnvCfg(num_envs=n, device=opts.device, terrain=terrain))
+        actions = torch.zeros(n, env.num_actions, device=env.device)
+        step = lambda env=env, actions=actions: env.step(actions)  # noqa: E731
+        for _ in range(opts.warmup):
+            step()
+        calls, el = _timed(step, wp.synchronize, opts.seconds, batch=10)
+        graph_ms = 1e3 * el / calls
+        env.cfg.use_graph = False  # the next steps run kernel by kernel, so each one is timed
+        for _ in range(opts.warmup):
+            step()
+        calls, el = _timed(step, wp.synchronize, opts.seconds, batch=10)
+        eager_ms = 1e3 * el / calls
+        k = 20
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET, synchronize=True)
+        for _ in range(k):
+            step()
+        results = wp.timing_end(synchronize=True)
+        per_name: dict[str, float] = {}
+        groups = {"env kernels": 0.0, "physics kernels": 0.0, "copies/memsets": 0.0}
+        for r in results:
+            ms = r.elapsed / k
+            per_name[r.name] = per_name.get(r.name, 0.0) + ms
+            if r.filter != wp.TIMING_KERNEL:
+                groups["copies/memsets"] += ms
+            elif any(r.name == o or r.name.startswith(o + "_") for o in own):
+                groups["env kernels"] += ms
+            else:
+                groups["physics kernels"] += ms
+        top = sorted(per_name.items(), key=lambda kv: -kv[1])[:15]
+        print(f"  env_profile N={n} {terrain}: graph {graph_ms:.3f} ms/step, eager {eager_ms:.3f} ms/step; "
+              + ", ".join(f"{g} {v:.3f} ms" for g, v in groups.items())
+              + ("" if results else " (no activity timing on this device)"), flush=True)
+        for name, ms in top:
+            print(f"      {ms:8.3f} ms  {name}")
+        terrains[terrain] = {"graph_ms_per_step": graph_ms, "eager_ms_per_step": eager_ms, "groups_ms": groups,
+                             "top_kernels_ms": dict(top), "env_steps_per_s": n / graph_ms * 1e3,
+                             "physics_steps_per_s": n / graph_ms * 1e3 * DECIMATION,
+                             "base_height_end": float(env.base_height.mean())}
+        del env
+    main = terrains.get("plane") or next(iter(terrains.values()))
+    return {**main, "terrains": terrains, "device": opts.device}
+
+
 def run(opts: argparse.Namespace) -> dict:
     results: dict[str, dict[int, dict]] = {name: {} for name in opts.bench}
     for n in opts.num_worlds:
@@ -332,7 +404,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu", help="Warp device for the Simulator: cpu, cuda, cuda:<i>")
     p.add_argument("--num_worlds", type=int, nargs="+", default=None, help="world counts (default 64 256 1024)")
-    p.add_argument("--bench", nargs="+", default=None, choices=sorted(BENCHMARKS), help="default: all")
+    p.add_argument("--bench", nargs="+", default=None, choices=sorted(BENCHMARKS), help="default: all but env_profile")
     p.add_argument("--seconds", type=float, default=None, help="timed wall-clock per measurement (default 3)")
     p.add_argument("--warmup", type=int, default=3, help="untimed env steps before timing")
     p.add_argument("--repeat", type=int, default=3, help="timed windows per measurement (best is reported)")
@@ -354,7 +426,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         opts.num_worlds = [16, 64] if opts.quick else [64, 256, 1024]
     if opts.seconds is None:
         opts.seconds = 3.0
-    opts.bench = opts.bench or list(BENCHMARKS)
+    opts.bench = opts.bench or [b for b in BENCHMARKS if b != "env_profile"]  # the profile is a diagnosis
     if any(n <= 0 for n in opts.num_worlds):
         p.error("--num_worlds must be positive")
     if opts.repeat <= 0 or opts.seconds <= 0:

@@ -2,6 +2,8 @@
 # One GPU-machine session, in stages, each writing into $OUT as it goes (a call cut short still returns them).
 # usage (on the GPU machine, after the devpack setup): bash tools/gpu_session.sh STAGE...
 #   bench          physics + full env step (plane, rough) at 4,096 and 16,384 worlds, terrain contact options
+#   quick          plane env step at 4,096/16,384, rough at 4,096, a short eval + play on CUDA
+#   profile        env step broken down into env kernels, physics kernels and launch/host overhead
 #   refgen         batched trajectory-optimisation throughput (gaits/s)
 #   eval:CKPT      Table II + push test + plots, then a headless video, on CUDA
 #   train:SECONDS  teacher training (resumes ckpt/teacher_gpu.pt when present), newest checkpoint copied to $OUT
@@ -28,6 +30,9 @@ for stage in "$@"; do
       --terrains uniform,stairs --speeds 1.0 --parts table,push --out /tmp/eval_out 2>&1 | quiet | tail -n 30 | tee "$out/eval.log"
     timeout 60 python3 -m warp_biped.play --checkpoint ckpt/cpu_teacher_policy.pt --device cuda --seconds 3 \
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 5 | tee -a "$out/eval.log" ;;
+  profile)  # where the env step's time goes at 16,384 envs (kernels per group, launch/host gap)
+    timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
+      --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/profile.log" ;;
   bench)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
       --env_terrains plane --seconds 2 --repeat 2 --out "$out/bench_gpu.json" 2>&1 | quiet | tee "$out/bench.log"
