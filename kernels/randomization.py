@@ -17,7 +17,8 @@ import warp as wp
 
 NUM_JOINTS = 12
 NUM_BODIES = 17
-CONTACT_STIFFNESS = 1.0 / (0.01 * 0.01 * 0.95 * 0.95)  # timeconst 0.01 s (= 2 sim dt, the stiffest MuJoCo keeps stable), dmax 0.95
+# timeconst 0.01 s (twice the sim dt, the stiffest MuJoCo keeps stable), dmax 0.95
+CONTACT_STIFFNESS = 1.0 / (0.01 * 0.01 * 0.95 * 0.95)
 
 # RNG purposes (distinct streams)
 _RNG_PROPS = 1

@@ -14,7 +14,8 @@ __version__ = "0.1.0"
 # root with a non-editable install), this folder shadows the installed package: let it find them next door.
 _here = _os.path.dirname(_os.path.abspath(__file__))
 _root = _os.path.dirname(_here)
-if not _os.path.isdir(_os.path.join(_here, "kernels")) and _os.path.isfile(_os.path.join(_root, "kernels", "__init__.py")):
+_source_checkout = _os.path.isfile(_os.path.join(_root, "kernels", "__init__.py"))
+if not _os.path.isdir(_os.path.join(_here, "kernels")) and _source_checkout:
     __path__.append(_root)
 __all__ = ["BipedEnv", "EnvCfg", "Simulator", "SimCfg"]
 
