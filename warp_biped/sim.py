@@ -70,7 +70,8 @@ class SimCfg:
                 raise ValueError(f"SimCfg.{name} must be a positive number, got {v!r}")
         if self.kd < 0:
             raise ValueError(f"SimCfg.kd must be >= 0, got {self.kd!r}")
-        for name in ("decimation", "njmax", "nconmax", "solver_iterations", "ls_iterations", "triangle_pairs_per_world"):
+        ints = ("decimation", "njmax", "nconmax", "solver_iterations", "ls_iterations", "triangle_pairs_per_world")
+        for name in ints:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v <= 0:
                 raise ValueError(f"SimCfg.{name} must be a positive integer, got {v!r}")
