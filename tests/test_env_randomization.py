@@ -214,7 +214,7 @@ def test_restitution_changes_bounce(renv):
 def test_high_friction_does_not_soften_the_ground(renv):
     """Standing on its rear feet at the top of the friction range, the feet rest on the ground as they do at a
     moderate friction (sphere radius 0.02 m, a few mm of contact softness). With MuJoCo's pyramidal cone the normal
-    softens with friction^2: at 2.75 the feet sank 30 mm and the calves touched the ground (so SimCfg.cone is elliptic)."""
+    softens with friction^2: at 2.75 the feet sank 30 mm and the calves touched the ground (hence elliptic cones)."""
     env = renv
     reset_group(env, G0, fr_lo=0.5, fr_hi=0.5, re_lo=0.0, re_hi=0.0)
     reset_group(env, G1, fr_lo=2.75, fr_hi=2.75, re_lo=0.0, re_hi=0.0)
