@@ -98,3 +98,30 @@ def test_resume_from_a_slimmed_checkpoint(tmp_path):
     assert resumed.current_learning_iteration == 2
     moved = [not torch.equal(v, saved[k]) for k, v in _actor_weights(resumed).items()]
     assert any(moved), "the resumed run trained further"
+
+
+def test_set_overrides_config_fields_with_clear_errors(tmp_path, capsys):
+    from warp_biped.config import EnvCfg
+
+    env_cfg, tc = EnvCfg(), train.TrainCfg()
+    train.apply_overrides(
+        env_cfg,
+        tc,
+        ["env.init.reference_state_init=0.5", "env.commands.lin_vel_x=[0, 1]", "train.ppo.learning_rate=3e-4",
+         "env.kp=80"],
+    )
+    assert env_cfg.init.reference_state_init == 0.5
+    assert env_cfg.commands.lin_vel_x == (0.0, 1.0) and all(isinstance(x, float) for x in env_cfg.commands.lin_vel_x)
+    assert tc.ppo.learning_rate == 3e-4 and env_cfg.kp == 80.0 and isinstance(env_cfg.kp, float)
+    with pytest.raises(ValueError, match="env.init has no field 'rsi'"):
+        train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.init.rsi=0.5"])
+    with pytest.raises(ValueError, match="is a float, got str"):
+        train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.kp=high"])
+    with pytest.raises(ValueError, match="group of fields"):
+        train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.rewards=1"])
+    with pytest.raises(SystemExit):
+        train.parse_args(["--set", "kp=80"])
+    assert "env.<field>=VALUE" in capsys.readouterr().err
+    # a value of the right type but out of range is refused by the config's own validation, by name
+    code = train.main(["--log_root", str(tmp_path), "--num_envs", "4", "--set", "env.init.reference_state_init=2.0"])
+    assert code == 2 and "reference_state_init" in capsys.readouterr().err

@@ -289,6 +289,15 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--kp", type=float, default=None, help="PD stiffness (paper 20; the authors' code 80)")
     p.add_argument("--kd", type=float, default=None)
     p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config field of a new run, e.g. env.init.reference_state_init=0.5, env.rewards.torques=-1e-4,"
+        " train.ppo.learning_rate=3e-4 (YAML values; repeatable)",
+    )
+    p.add_argument(
         "--distributed",
         action="store_true",
         help="one of K processes started by torchrun --nproc_per_node=K; --num_envs is the total (docs/multi_gpu.md)",
@@ -304,7 +313,59 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--stage student needs --teacher PATH (a teacher checkpoint), or --resume")
     if (a.load_run or a.checkpoint) and not a.resume and a.stage == "teacher":
         p.error("--load_run/--checkpoint are for --resume")
+    if a.overrides and a.resume:
+        p.error("--set changes a new run's config; a resumed run keeps the config saved in its checkpoint")
+    for o in a.overrides:
+        key = o.split("=", 1)[0]
+        if "=" not in o or not key.startswith(("env.", "train.")):
+            p.error(f"--set expects env.<field>=VALUE or train.<field>=VALUE, got {o!r}")
     return a
+
+
+def _as_type_of(old, val):
+    """YAML's reading of a --set value, nudged to the field's type where it is unambiguous."""
+    num = (int, float)
+    if isinstance(old, float) and isinstance(val, str):  # YAML 1.1 reads 3e-4 (no dot) as a string
+        try:
+            return float(val)
+        except ValueError:
+            return val
+    if isinstance(old, float) and isinstance(val, int) and not isinstance(val, bool):
+        return float(val)
+    if isinstance(old, tuple) and isinstance(val, list):
+        if old and all(isinstance(x, float) for x in old):
+            return tuple(float(x) if isinstance(x, num) and not isinstance(x, bool) else x for x in val)
+        return tuple(val)
+    return val
+
+
+def apply_overrides(env_cfg: EnvCfg, tc, overrides: list[str]) -> None:
+    """`--set env.a.b=VALUE` / `train.a.b=VALUE`: VALUE is read as YAML and must fit the field's type (lists become
+    tuples where the field is a tuple, ints become floats where it is a float); unknown fields are errors."""
+    for o in overrides:
+        key, raw = o.split("=", 1)
+        root, *path = key.split(".")
+        obj = env_cfg if root == "env" else tc
+        for i, name in enumerate(path):
+            if not dataclasses.is_dataclass(obj) or name not in {f.name for f in dataclasses.fields(obj)}:
+                where = ".".join([root, *path[:i]])
+                fields = sorted(f.name for f in dataclasses.fields(obj)) if dataclasses.is_dataclass(obj) else []
+                raise ValueError(f"--set {o!r}: {where} has no field {name!r} (fields: {', '.join(fields)})")
+            if i < len(path) - 1:
+                obj = getattr(obj, name)
+        if not path:
+            raise ValueError(f"--set {o!r}: name a field, e.g. {root}.seed=1")
+        old = getattr(obj, path[-1])
+        if dataclasses.is_dataclass(old):
+            raise ValueError(f"--set {o!r}: {key} is a group of fields; set one of them")
+        try:
+            val = yaml.safe_load(raw)
+        except yaml.YAMLError as e:
+            raise ValueError(f"--set {o!r}: {raw!r} is not a YAML value ({e})") from e
+        val = _as_type_of(old, val)
+        if old is not None and type(val) is not type(old):
+            raise ValueError(f"--set {o!r}: {key} is a {type(old).__name__}, got {type(val).__name__} {val!r}")
+        setattr(obj, path[-1], val)
 
 
 def resolve_resume(log_root: Path, experiment: str, load_run: str | None, checkpoint: str | None) -> Path:
@@ -402,6 +463,7 @@ def build(args: argparse.Namespace):
             tc.save_interval = args.save_interval
         if args.num_steps_per_env:
             tc.num_steps_per_env = args.num_steps_per_env
+        apply_overrides(env_cfg, tc, getattr(args, "overrides", []))
         stamp = datetime.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
         name = f"{stamp}_{tc.stage}" + (f"_{tc.run_name}" if tc.run_name else "")
         log_dir = log_root / tc.experiment / name
