@@ -600,3 +600,40 @@ def test_config_edits_after_construction_reach_the_kernels(env):
     finally:
         env.cfg = saved
         env.reset()
+
+
+def test_reference_state_init_starts_from_clip_frames():
+    """init.reference_state_init = 1: every reset world takes the pose, joint angles and velocities of a frame of
+    the shipped clips (heading +x without random yaw, x/y moved to the env origin), and walks off it without an
+    immediate termination (the clips' feet are on the ground, not in it)."""
+    from warp_biped.paths import default_motion_files
+    from warp_biped.refgen.clips import load_clip
+
+    cfg = EnvCfg(num_envs=8, seed=5, noise=NoiseCfg(enabled=False))
+    cfg.randomization.enabled = False
+    cfg.init.reference_state_init = 1.0
+    cfg.init.random_yaw = False
+    e = BipedEnv(cfg)
+    e.reset()
+    clips = [load_clip(f) for f in default_motion_files()]
+    assert clips and all(c.joint_names == robot.JOINT_NAMES for c in clips)
+    q_all = np.concatenate([c.joint_pos for c in clips])
+    root_all = np.concatenate([c.base_pose for c in clips])
+    vel_all = np.concatenate([c.base_twist for c in clips])
+    q = e.sim.joint_q.numpy()[:, 7:]
+    root = e.sim.root_pose.numpy()
+    vel = e.sim.root_vel.numpy()
+    frames = set()
+    for w in range(8):
+        f = int(np.argmin(np.abs(q_all - q[w]).max(1)))
+        frames.add(f)
+        np.testing.assert_allclose(q[w], q_all[f], atol=1e-5)
+        np.testing.assert_allclose(root[w, 2], root_all[f, 2], atol=1e-5)
+        np.testing.assert_allclose(np.abs(root[w, 3:] @ root_all[f, 3:]), 1.0, atol=1e-5)  # same orientation
+        np.testing.assert_allclose(vel[w], vel_all[f], atol=1e-4)
+    assert len(frames) > 4, "frames are sampled, not one fixed frame"
+    done_any = torch.zeros(8, dtype=torch.bool)
+    for _ in range(3):
+        _, _, done, _ = e.step(torch.zeros(8, 12))
+        done_any |= done
+    assert not done_any.any(), "a clip start is a valid state"

@@ -186,9 +186,10 @@ class BipedEnv(VecEnv):
         cfg, dev = self.cfg, self.wp_device
         frames = {"root": np.zeros((0, 7)), "vel": np.zeros((0, 6)), "q": np.zeros((0, 12)), "qd": np.zeros((0, 12))}
         if cfg.init.reference_state_init > 0.0:
-            from warp_biped.refgen.clips import default_clip_files, load_clip
+            from warp_biped.paths import default_motion_files
+            from warp_biped.refgen.clips import load_clip
 
-            files = cfg.motion_files or tuple(str(p) for p in default_clip_files())
+            files = cfg.motion_files or tuple(default_motion_files())
             if not files:
                 raise FileNotFoundError("EnvCfg.init.reference_state_init > 0 but no motion clips were found")
             clips = [load_clip(f) for f in files]

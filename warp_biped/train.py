@@ -25,7 +25,7 @@ import yaml
 
 from warp_biped.config import EnvCfg, _from_plain
 from warp_biped.config import _to_plain as _plain
-from warp_biped.paths import MOTIONS_DIR
+from warp_biped.paths import MOTIONS_DIR, default_motion_files
 
 CHECKPOINT_FORMAT = 1
 
@@ -91,10 +91,6 @@ class TrainCfg:
 
 
 TEACHER_GROUPS = ["policy", "privileged", "height_scan"]
-
-
-def default_motion_files() -> list[str]:
-    return sorted(str(p) for p in MOTIONS_DIR.glob("*.npz") if not p.name.startswith("stand"))
 
 
 def teacher_actor_cfg(tc: TrainCfg) -> dict:
