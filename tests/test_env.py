@@ -606,8 +606,9 @@ def test_reference_state_init_starts_from_clip_frames():
     """init.reference_state_init = 1: every reset world takes the pose, joint angles and velocities of a frame of
     the shipped clips (heading +x without random yaw, x/y moved to the env origin), and walks off it without an
     immediate termination (the clips' feet are on the ground, not in it)."""
-    from warp_biped.paths import default_motion_files
     from warp_biped.refgen.clips import load_clip
+
+    from warp_biped.paths import default_motion_files
 
     cfg = EnvCfg(num_envs=8, seed=5, noise=NoiseCfg(enabled=False))
     cfg.randomization.enabled = False
