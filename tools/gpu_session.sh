@@ -28,7 +28,7 @@ for stage in "$@"; do
       --env_terrains rough --seconds 2 --repeat 1 --out "$out/bench_gpu_rough.json" 2>&1 | quiet | tee -a "$out/bench.log"
     timeout 100 python3 -m warp_biped.eval --checkpoint ckpt/cpu_teacher_policy.pt --device cuda --seconds 5 \
       --terrains uniform,stairs --speeds 1.0 --parts table,push --out /tmp/eval_out 2>&1 | quiet | tail -n 30 | tee "$out/eval.log"
-    timeout 60 python3 -m warp_biped.play --checkpoint ckpt/cpu_teacher_policy.pt --device cuda --seconds 3 \
+    MUJOCO_GL=egl timeout 60 python3 -m warp_biped.play --checkpoint ckpt/cpu_teacher_policy.pt --device cuda --seconds 3 \
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 5 | tee -a "$out/eval.log" ;;
   profile)  # where the env step's time goes at 16,384 envs (kernels per group, launch/host gap)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
@@ -47,7 +47,7 @@ for stage in "$@"; do
     ck=${stage#eval:}
     timeout 240 python3 -m warp_biped.eval --checkpoint "$ck" --device cuda --seconds 10 --out /tmp/eval_out \
       2>&1 | quiet | tail -n 40 | tee "$out/eval.log"
-    timeout 90 python3 -m warp_biped.play --checkpoint "$ck" --device cuda --terrain stairs --out /tmp/eval_out/play.gif \
+    MUJOCO_GL=egl timeout 90 python3 -m warp_biped.play --checkpoint "$ck" --device cuda --terrain stairs --out /tmp/eval_out/play.gif \
       2>&1 | quiet | tail -n 5 | tee -a "$out/eval.log"
     tar czf "$out/eval_out.tgz" -C /tmp/eval_out . ;;
   train:*)
