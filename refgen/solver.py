@@ -49,7 +49,7 @@ import warp as wp
 
 from warp_biped import robot
 
-from .formulation import NQ_KERNEL, GaitProblem, knot_jump_maps, variable_times
+from .formulation import NQ_KERNEL, Q_DYN, GaitProblem, knot_jump_maps, variable_times
 
 torch.set_num_threads(1)
 
@@ -68,6 +68,23 @@ TANGENT_SCALE_M = 2.0
 #: residual rows that are nonlinear in the quantities (dynamics, tangent, box, hip-foot distance); the others
 #: (friction pyramid, roll limits, costs) are linear, their Jacobian is constant
 NONLINEAR_ROWS = np.r_[0:8, 18:30, 30:32, 34:36]
+#: of those, the rows that go through the tape every iteration; the others follow from them without it: the
+#: force balance [0:3] is linear in u times the constant dynamics weight u[Q_DYN] (its Jacobian is taken once at
+#: a dynamics point and scaled), the lower box faces are the negated upper ones, and the minimum hip-foot
+#: distance row is the maximum one scaled by -(max / min)
+TAPE_ROWS = np.r_[3:8, 18:21, 24:27, 30, 34]
+def _reach_bounds():
+    from . import ik
+
+    return ik.REACH_MAX - REACH_MARGIN, ik.REACH_MIN + REACH_MARGIN
+
+
+#: d row31 / du = -REACH_RATIO d row30 / du (and rows 35 / 34): (max^2 - d^2) / (2 max) vs (min^2 - d^2) / (2 min)
+REACH_RATIO = _reach_bounds()[0] / _reach_bounds()[1]
+#: the multipliers are updated when an accepted step at damping <= SETTLED_DAMPING decreased the merit by < 1 %,
+#: or after UPDATE_EVERY iterations
+SETTLED_DAMPING = 1.0
+UPDATE_EVERY = 10
 BLOCK = 48  # block size of the banded part
 BORDER_SPAN = 0.3  # s: variables acting over longer go to the dense border
 
@@ -204,7 +221,7 @@ def kernel_params(model):
         f64(model.com_height), wp.mat33d(*rt.flatten().tolist()), wp.vec3d(*off),
         wp.vec3d(*ik.hip_position("RR")), wp.vec3d(*ik.hip_position("RL")),
         wp.vec4d(ik.L1, lim, 0.0, 0.0),
-        wp.vec2d(ik.REACH_MAX - REACH_MARGIN, ik.REACH_MIN + REACH_MARGIN),
+        wp.vec2d(*_reach_bounds()),
     )  # fmt: skip
 
 
@@ -398,8 +415,8 @@ class BatchSolver:
         self.free = t((pos >= 0) & live)
         self.mu = t(np.array([p.mu for p in problems]))
         self.params = kernel_params(model)
-        self.nl_rows = t(NONLINEAR_ROWS, torch.int64)
-        lin = np.setdiff1d(np.arange(N_RES), NONLINEAR_ROWS)
+        self.tape_rows = t(TAPE_ROWS, torch.int64)
+        lin = np.union1d(np.setdiff1d(np.arange(N_RES), NONLINEAR_ROWS), np.arange(3))  # point 0: a dynamics point
         self.j_lin = self._tape_rows(self._quantities(self.x0)[:, :1], self.mu, t(lin, torch.int64))[1][:, 0]
         jl = torch.zeros((B, N_RES, NQ_KERNEL), dtype=torch.float64, device=self.tdev)
         jl[:, t(lin, torch.int64)] = self.j_lin
@@ -463,9 +480,20 @@ class BatchSolver:
         mu = self.mu if act is None else self.mu[act]
         j_lin = self.j_lin if act is None else self.j_lin[act]
         u = self._quantities(x, act)
-        r, jnl = self._tape_rows(u, mu, self.nl_rows)
+        r, jt = self._tape_rows(u, mu, self.tape_rows)
         jac = j_lin[:, None].expand(-1, u.shape[1], -1, -1).clone()
-        jac[:, :, self.nl_rows] = jnl
+        jac[:, :, 0:3] *= u[:, :, Q_DYN, None, None]
+        ez = torch.tensor([0.0, 0.0, 1.0], dtype=u.dtype, device=u.device)
+        jac[:, :, 0:3, Q_DYN] = u[..., 6:9] / self.problems[0].model.gravity - u[..., 24:27] - u[..., 27:30] + ez  # d / d weight
+        jac[:, :, 3:8] = jt[:, :, 0:5]
+        jac[:, :, 18:21] = jt[:, :, 5:8]
+        jac[:, :, 21:24] = -jt[:, :, 5:8]
+        jac[:, :, 24:27] = jt[:, :, 8:11]
+        jac[:, :, 27:30] = -jt[:, :, 8:11]
+        jac[:, :, 30] = jt[:, :, 11]
+        jac[:, :, 31] = -REACH_RATIO * jt[:, :, 11]
+        jac[:, :, 34] = jt[:, :, 12]
+        jac[:, :, 35] = -REACH_RATIO * jt[:, :, 12]
         return r, jac
 
     def knot_residuals(self, x: torch.Tensor) -> torch.Tensor:
@@ -556,33 +584,42 @@ class BatchSolver:
             r_try = self.residuals(x_try, act)
             merit_try, _, _ = self._merit(r_try, x_try, la, na_, rh)
             accept = (merit_try < merit) & ok
+            dp_step = dp
             xa = torch.where(accept[:, None], x_try, xa)
             dp = torch.where(accept, (dp / 3).clamp(min=1e-9), (dp * 4).clamp(max=1e12))
             iters[act] += 1
             su = since_update[act] + 1
-            ra, ja = self.local_jacobian(xa, act)
+            acc = torch.nonzero(accept)[:, 0]
+            if len(acc):  # a rejected step leaves x, its residuals and Jacobian as they were
+                r_new, j_new = self.local_jacobian(xa[acc], act[acc])
+                ra[acc] = r_new
+                jloc_all[act[acc]] = j_new
             viol = self.violation(ra)
             rel = (merit - torch.where(accept, merit_try, merit)) / merit.clamp(min=1e-30)
             # multipliers: when the inner LM has settled (small progress) or after a few steps
-            upd = accept & ((rel < 1e-2) | (su >= 10))
+            # (a small decrease counts only for a step taken near Gauss-Newton, at low damping: a tiny step that
+            # a large damping forced is no sign of a settled inner problem, and updating there grows rho for nothing)
+            settled = accept & (rel < 1e-2) & (dp_step <= SETTLED_DAMPING)
+            upd = settled | (accept & (su >= UPDATE_EVERY))
             if bool(upd.any()):
                 gi = ra[..., N_EQ : N_EQ + N_INEQ]
                 m3 = upd[:, None, None]
                 la = torch.where(m3, la + rh[:, None, None] * ra[..., :N_EQ], la)
                 na_ = torch.where(m3, (na_ + rh[:, None, None] * gi).clamp(min=0), na_)
                 vp = viol_prev[act]
-                grow = upd & (viol > 0.25 * vp)
+                grow = settled & (viol > 0.25 * vp)  # rho grows only where the inner problem has settled
                 rh = torch.where(grow, (rh * 5).clamp(max=1e8), rh)
                 viol_prev[act] = torch.where(upd, viol, vp)
                 su = torch.where(upd, torch.zeros_like(su), su)
                 dp = torch.where(upd, dp.clamp(max=1e-2), dp)
-            x[act], r_all[act], jloc_all[act] = xa, ra, ja
+            x[act], r_all[act] = xa, ra
             lam[act], nu[act], rho[act], damp[act], since_update[act] = la, na_, rh, dp, su
             done[act] = viol < tol
             if verbose:
                 print(it, len(act), viol.cpu().numpy(), rh.cpu().numpy(), dp.cpu().numpy(), accept.cpu().numpy())
         seconds = time.perf_counter() - t_start
         self.x = x
+        self.rho, self.damp = rho, damp
         xs = x.cpu().numpy()
         viol = self.violation(r_all).cpu().numpy()
         costs = self.cost(r_all, x).cpu().numpy()

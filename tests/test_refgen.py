@@ -145,3 +145,18 @@ def test_run_joint_angles_continuous_at_1khz(solved):
     c = clip_from_solution(probs[1], xs[1], fps=1000.0)
     q = c["joint_pos"][:, 6:].astype(np.float64)
     assert np.abs(np.diff(q, axis=0)).max() < 0.02
+
+
+def test_batch_of_perturbed_gaits_converges():
+    """Perturbed speeds from the benchmark's draw (python -m warp_biped.refgen --bench, problems 0, 6, 11 of 16).
+    Before the multiplier/penalty schedule fix the fast_run (1.351 m/s) ended with the penalty at its cap 1e8:
+    updates after steps that only a large damping had made small grew rho x5 each time."""
+    from warp_biped.refgen.formulation import GAITS
+
+    gaits = ["walk", "run", "fast_run"]
+    rng = np.random.default_rng(0)
+    speeds = [GAITS[gaits[i % 3]][4] * rng.uniform(0.9, 1.1) for i in range(16)]
+    probs = [build_problem(gaits[i % 3], speeds[i]) for i in (0, 6, 11)]
+    _, infos = solve_gaits(probs, raise_on_failure=False)
+    assert all(i.converged for i in infos), infos
+    assert max(i.iterations for i in infos) < 300
