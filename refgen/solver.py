@@ -73,16 +73,20 @@ NONLINEAR_ROWS = np.r_[0:8, 18:30, 30:32, 34:36]
 #: a dynamics point and scaled), the lower box faces are the negated upper ones, and the minimum hip-foot
 #: distance row is the maximum one scaled by -(max / min)
 TAPE_ROWS = np.r_[3:8, 18:21, 24:27, 30, 34]
+
+
 def _reach_bounds():
     from . import ik
 
     return ik.REACH_MAX - REACH_MARGIN, ik.REACH_MIN + REACH_MARGIN
 
 
-#: d row31 / du = -REACH_RATIO d row30 / du (and rows 35 / 34): (max^2 - d^2) / (2 max) vs (min^2 - d^2) / (2 min)
+#: d row31 / du = -REACH_RATIO d row30 / du (and rows 35 / 34): (d^2 - max^2) / (2 max) vs (min^2 - d^2) / (2 min)
 REACH_RATIO = _reach_bounds()[0] / _reach_bounds()[1]
 #: the multipliers are updated when an accepted step at damping <= SETTLED_DAMPING decreased the merit by < 1 %,
-#: or after UPDATE_EVERY iterations
+#: or after UPDATE_EVERY iterations; the penalty rho grows (x5, when the violation fell by less than 4x since the
+#: last update) only on the former. (Before: every update could grow rho, and updates followed steps that a large
+#: damping had made tiny, so a stalled problem ran rho up to its cap 1e8 within ~80 iterations and stayed stuck.)
 SETTLED_DAMPING = 1.0
 UPDATE_EVERY = 10
 BLOCK = 48  # block size of the banded part
@@ -484,7 +488,8 @@ class BatchSolver:
         jac = j_lin[:, None].expand(-1, u.shape[1], -1, -1).clone()
         jac[:, :, 0:3] *= u[:, :, Q_DYN, None, None]
         ez = torch.tensor([0.0, 0.0, 1.0], dtype=u.dtype, device=u.device)
-        jac[:, :, 0:3, Q_DYN] = u[..., 6:9] / self.problems[0].model.gravity - u[..., 24:27] - u[..., 27:30] + ez  # d / d weight
+        g = self.problems[0].model.gravity
+        jac[:, :, 0:3, Q_DYN] = u[..., 6:9] / g - u[..., 24:27] - u[..., 27:30] + ez  # d / d (dynamics weight)
         jac[:, :, 3:8] = jt[:, :, 0:5]
         jac[:, :, 18:21] = jt[:, :, 5:8]
         jac[:, :, 21:24] = -jt[:, :, 5:8]
@@ -598,7 +603,7 @@ class BatchSolver:
             rel = (merit - torch.where(accept, merit_try, merit)) / merit.clamp(min=1e-30)
             # multipliers: when the inner LM has settled (small progress) or after a few steps
             # (a small decrease counts only for a step taken near Gauss-Newton, at low damping: a tiny step that
-            # a large damping forced is no sign of a settled inner problem, and updating there grows rho for nothing)
+            # a large damping forced is no sign of a settled inner problem; a forced update does not grow rho)
             settled = accept & (rel < 1e-2) & (dp_step <= SETTLED_DAMPING)
             upd = settled | (accept & (su >= UPDATE_EVERY))
             if bool(upd.any()):
