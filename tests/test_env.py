@@ -540,6 +540,8 @@ def _write(tmp_path, d, name="c.yaml"):
         (lambda d: d["noise"].update(enabled="yes"), "enabled"),
         (lambda d: d["randomization"].update(payload=[0.0, 1.0, 2.0]), "payload"),
         (lambda d: d.update(decimation=2.5), "decimation"),
+        (lambda d: d.update(cone="round"), "cone"),
+        (lambda d: d.update(solver_iterations=0), "solver_iterations"),
     ],
 )
 def test_bad_config_values_raise_naming_the_field(tmp_path, mutate, field):

@@ -134,6 +134,9 @@ class EnvCfg:
     use_graph: bool = True  #: capture the env step as graphs (CUDA and CPU); False runs every launch eagerly
     njmax: int = 128  #: constraint rows per world: a fallen robot's contacts need more than 96
     nconmax: int = 32
+    solver_iterations: int = 20  #: mujoco_warp solver iterations per physics step (SimCfg)
+    ls_iterations: int = 20  #: line-search iterations per solver iteration
+    cone: str = "elliptic"  #: friction cone (SimCfg.cone says why not pyramidal)
     commands: CommandsCfg = field(default_factory=CommandsCfg)
     rewards: RewardsCfg = field(default_factory=RewardsCfg)
     randomization: RandomizationCfg = field(default_factory=RandomizationCfg)
@@ -160,6 +163,12 @@ class EnvCfg:
                 raise ValueError(f"EnvCfg.{name} must be a positive number, got {v!r}")
         if not isinstance(self.decimation, int) or self.decimation <= 0:
             raise ValueError(f"EnvCfg.decimation must be a positive integer, got {self.decimation!r}")
+        for name in ("njmax", "nconmax", "solver_iterations", "ls_iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                raise ValueError(f"EnvCfg.{name} must be a positive integer, got {v!r}")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"EnvCfg.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
         if not 0.0 <= self.terrain_difficulty <= 1.0:
             raise ValueError(f"EnvCfg.terrain_difficulty must be in [0, 1], got {self.terrain_difficulty!r}")
         for cfg_name, sub in (("commands", self.commands), ("randomization", self.randomization)):

@@ -64,6 +64,9 @@ class BipedEnv(VecEnv):
             pose="biped",
             njmax=cfg.njmax,
             nconmax=cfg.nconmax,
+            solver_iterations=cfg.solver_iterations,
+            ls_iterations=cfg.ls_iterations,
+            cone=cfg.cone,
             terrain_mesh=None if self.terrain is None else self.terrain.mesh_arrays(),
         )
         self.sim = Simulator(sim_cfg)
