@@ -169,8 +169,7 @@ class BipedEnv(VecEnv):
             self.pend_com_wp = wp.clone(m.body_com)
             self.pend_inertia_wp = wp.clone(m.body_inertia)
             self.pend_inv_inertia_wp = wp.clone(m.body_inv_inertia)
-            self._cfg_arrays = self._cfg_array_values(cfg)
-            for name, vals in self._cfg_arrays.items():
+            for name, vals in self._cfg_array_values(cfg).items():
                 setattr(self, name, wp.array(vals, dtype=float))
             self._synced_cfg = copy.deepcopy(cfg)
             self._load_reference_states()
