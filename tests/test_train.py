@@ -115,7 +115,7 @@ def test_set_overrides_config_fields_with_clear_errors(tmp_path, capsys):
     assert tc.ppo.learning_rate == 3e-4 and env_cfg.kp == 80.0 and isinstance(env_cfg.kp, float)
     with pytest.raises(ValueError, match="env.init has no field 'rsi'"):
         train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.init.rsi=0.5"])
-    with pytest.raises(ValueError, match="is a float, got str"):
+    with pytest.raises(ValueError, match="env.kp: expected a number"):
         train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.kp=high"])
     with pytest.raises(ValueError, match="group of fields"):
         train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.rewards=1"])

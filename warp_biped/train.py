@@ -18,12 +18,13 @@ import dataclasses
 import datetime
 import os
 import sys
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
-from warp_biped.config import EnvCfg, _from_plain
+from warp_biped.config import EnvCfg, _coerce, _from_plain
 from warp_biped.config import _to_plain as _plain
 from warp_biped.paths import MOTIONS_DIR, default_motion_files
 
@@ -318,26 +319,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     return a
 
 
-def _as_type_of(old, val):
-    """YAML's reading of a --set value, nudged to the field's type where it is unambiguous."""
-    num = (int, float)
-    if isinstance(old, float) and isinstance(val, str):  # YAML 1.1 reads 3e-4 (no dot) as a string
-        try:
-            return float(val)
-        except ValueError:
-            return val
-    if isinstance(old, float) and isinstance(val, int) and not isinstance(val, bool):
-        return float(val)
-    if isinstance(old, tuple) and isinstance(val, list):
-        if old and all(isinstance(x, float) for x in old):
-            return tuple(float(x) if isinstance(x, num) and not isinstance(x, bool) else x for x in val)
-        return tuple(val)
-    return val
-
-
 def apply_overrides(env_cfg: EnvCfg, tc, overrides: list[str]) -> None:
-    """`--set env.a.b=VALUE` / `train.a.b=VALUE`: VALUE is read as YAML and must fit the field's type (lists become
-    tuples where the field is a tuple, ints become floats where it is a float); unknown fields are errors."""
+    """`--set env.a.b=VALUE` / `train.a.b=VALUE`: VALUE is read as YAML and checked against the field's type as the
+    config files are (lists become tuples, ints become floats); unknown fields are errors."""
     for o in overrides:
         key, raw = o.split("=", 1)
         root, *path = key.split(".")
@@ -358,10 +342,13 @@ def apply_overrides(env_cfg: EnvCfg, tc, overrides: list[str]) -> None:
             val = yaml.safe_load(raw)
         except yaml.YAMLError as e:
             raise ValueError(f"--set {o!r}: {raw!r} is not a YAML value ({e})") from e
-        val = _as_type_of(old, val)
-        if old is not None and type(val) is not type(old):
-            raise ValueError(f"--set {o!r}: {key} is a {type(old).__name__}, got {type(val).__name__} {val!r}")
-        setattr(obj, path[-1], val)
+        if isinstance(val, str):  # YAML 1.1 reads 3e-4 (no dot) as a string
+            try:
+                val = float(val)
+            except ValueError:
+                pass
+        tp = typing.get_type_hints(type(obj))[path[-1]]
+        setattr(obj, path[-1], _coerce(tp, val, f"--set {o!r}: {key}"))  # the YAML loader's type checks
 
 
 def resolve_resume(log_root: Path, experiment: str, load_run: str | None, checkpoint: str | None) -> Path:
