@@ -67,20 +67,31 @@ class TerrainCurriculum:
         )
         self.env_origins = self.tile_origins[self.levels, self.types].clone()
 
+    def _new_levels(self, levels, distance_walked, commanded_distance):
+        up = distance_walked > 0.5 * self.tile_size
+        down = (commanded_distance > 0) & (distance_walked < 0.5 * commanded_distance) & ~up
+        lv = (levels + up.long() - down.long()).clamp_min(0)
+        rand = torch.randint(0, self.num_rows, lv.shape, device=self.device, generator=self.generator)
+        return torch.where(lv >= self.num_rows, rand, lv)
+
     def update(self, env_ids: torch.Tensor, distance_walked: torch.Tensor, commanded_distance: torch.Tensor) -> None:
         """Move ``env_ids`` up or down a level and refresh their origins.
 
         distance_walked: (len(env_ids),) m from the tile origin (xy); commanded_distance: (len(env_ids),) m."""
         if not self.enabled or env_ids.numel() == 0:
             return
-        up = distance_walked > 0.5 * self.tile_size
-        down = (commanded_distance > 0) & (distance_walked < 0.5 * commanded_distance) & ~up
-        lv = self.levels[env_ids] + up.long() - down.long()
-        lv = lv.clamp_min(0)
-        rand = torch.randint(0, self.num_rows, lv.shape, device=self.device, generator=self.generator)
-        lv = torch.where(lv >= self.num_rows, rand, lv)
+        lv = self._new_levels(self.levels[env_ids], distance_walked, commanded_distance)
         self.levels[env_ids] = lv
         self.env_origins[env_ids] = self.tile_origins[lv, self.types[env_ids]]
+
+    def update_where(self, mask: torch.Tensor, distance_walked: torch.Tensor, commanded_distance: torch.Tensor) -> None:
+        """`update` for the environments where ``mask`` (N,) is set, with (N,) distances: whole-array operations
+        and no ``nonzero``, so the env step needs no host synchronisation on terrain either."""
+        if not self.enabled:
+            return
+        lv = torch.where(mask, self._new_levels(self.levels, distance_walked, commanded_distance), self.levels)
+        self.levels.copy_(lv)
+        self.env_origins.copy_(torch.where(mask[:, None], self.tile_origins[lv, self.types], self.env_origins))
 
     def mean_level(self) -> torch.Tensor:
         """Mean level over all environments (0-dim tensor; ``.item()`` it outside the step for logging)."""

@@ -60,16 +60,11 @@ class TerrainScene:
         """Before the done worlds reset: move them a level up or down by how far they walked."""
         if not self.curriculum.enabled:
             return
-        done = env.reset_buf
-        ids = done.nonzero(as_tuple=False).flatten()  # a host sync, only in curriculum runs
-        if ids.numel() == 0:
-            return
-        xy = env.sim.root_pose[ids, :2]
-        walked = torch.linalg.norm(xy - self._origins[ids, :2], dim=-1)
-        t = env.episode_length_buf[ids].float() * env.step_dt
-        cmd = torch.linalg.norm(env.commands[ids, :2], dim=-1) * t
-        self.curriculum.update(ids, walked, cmd)
-        self._origins[ids] = self.curriculum.env_origins[ids]
+        walked = torch.linalg.norm(env.sim.root_pose[:, :2] - self._origins[:, :2], dim=-1)
+        t = env.episode_length_buf.float() * env.step_dt
+        cmd = torch.linalg.norm(env.commands[:, :2], dim=-1) * t
+        self.curriculum.update_where(env.reset_buf, walked, cmd)  # whole arrays, no host sync
+        self._origins.copy_(self.curriculum.env_origins)  # changed only where done
 
     def mean_level(self) -> torch.Tensor:
         return self.curriculum.mean_level()

@@ -350,3 +350,19 @@ def test_curriculum_disabled_is_frozen():
     cur.enabled = False
     cur.update(torch.arange(8), torch.full((8,), 100.0), torch.ones(8))
     assert (cur.levels == 0).all()
+
+
+def test_curriculum_update_where_equals_update_on_the_masked_envs():
+    """The env's sync-free path (a mask over all envs) moves the same envs to the same levels and origins as the
+    id-based one, and leaves the others alone."""
+    a, b = make_curriculum(num_envs=8), make_curriculum(num_envs=8)
+    for c in (a, b):
+        c.levels[:] = torch.tensor([2, 2, 2, 2, 0, 1, 3, 3])
+    walked = torch.tensor([4.5, 1.0, 3.0, 3.9, 0.0, 5.0, 9.0, 0.1])
+    cmd = torch.tensor([10.0, 10.0, 5.0, 6.0, 20.0, 0.0, 1.0, 0.0])
+    mask = torch.tensor([True, True, True, False, True, True, False, True])
+    ids = mask.nonzero().flatten()
+    a.update(ids, walked[ids], cmd[ids])
+    b.update_where(mask, walked, cmd)
+    assert b.levels.tolist() == a.levels.tolist() == [3, 1, 2, 2, 0, 2, 3, 3]
+    torch.testing.assert_close(b.env_origins, a.env_origins)
