@@ -216,3 +216,21 @@ def push_history(
         for k in range(n - 1):
             history[w, k, j] = history[w, k + 1, j]
     history[w, n - 1, j] = obs[w, j]
+
+
+@wp.kernel
+def scan_noise_and_scale(
+    seed: int,
+    step: wp.array[int],
+    level: float,  # U(-level, level) [m], before scaling
+    enabled: wp.array[int],  # [0]: 1 = noise on
+    scale: float,  # ObsScalesCfg.height_scan
+    scan: wp.array2d[float],  # (N, 187), in place
+):
+    """The height scan's observation noise and scale, after `kernels.heights.height_scan` wrote it."""
+    w, k = wp.tid()
+    v = scan[w, k]
+    if enabled[0] != 0 and level > 0.0:
+        rng = wp.rand_init(seed, (step[0] * scan.shape[0] + w) * 256 + k + 7)
+        v = v + level * (2.0 * wp.randf(rng) - 1.0)
+    scan[w, k] = v * scale

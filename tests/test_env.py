@@ -244,6 +244,15 @@ def test_height_scan_on_plane(env):
     expected = np.clip(z - env.cfg.height_scan_offset, -1.0, 1.0)[:, None] * np.ones((1, 187))
     assert env.obs_buf["height_scan"].shape == (N, 187)
     close(env.obs_buf["height_scan"], expected, atol=1e-5)
+    saved = env.cfg.obs_scales.height_scan
+    try:  # ObsScalesCfg.height_scan scales the clipped scan (it was once a field the kernels never read)
+        env.cfg.obs_scales.height_scan = 2.5
+        env.step(torch.zeros(N, 12))
+        z = env.sim.root_pose[:, 2].numpy()
+        scaled = 2.5 * np.clip(z - env.cfg.height_scan_offset, -1.0, 1.0)[:, None] * np.ones((1, 187))
+        close(env.obs_buf["height_scan"], scaled, atol=1e-5)
+    finally:
+        env.cfg.obs_scales.height_scan = saved
 
 
 def test_privileged_obs_matches_numpy_with_push(env):

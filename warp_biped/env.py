@@ -651,11 +651,11 @@ class BipedEnv(VecEnv):
             ],
             [self.obs_priv_wp],
         )
-        if cfg.noise.height_scan > 0:
+        if cfg.noise.height_scan > 0 or cfg.obs_scales.height_scan != 1.0:
             self._launch(
-                _noisy_scan,
+                observations.scan_noise_and_scale,
                 (n, self.heights.num_points),
-                [self._seed, self.step_wp, cfg.noise.height_scan, self.noise_flag_wp],
+                [self._seed, self.step_wp, cfg.noise.height_scan, self.noise_flag_wp, cfg.obs_scales.height_scan],
                 [self.heights.scan_out],
             )
         self._amp(self.obs_amp_wp)
@@ -753,15 +753,6 @@ class BipedEnv(VecEnv):
 def _ground_from_base(base_pos: wp.array[wp.vec3], height_above: wp.array[float], ground: wp.array[float]):
     w = wp.tid()
     ground[w] = base_pos[w][2] - height_above[w]
-
-
-@wp.kernel
-def _noisy_scan(seed: int, step: wp.array[int], level: float, enabled: wp.array[int], scan: wp.array2d[float]):
-    w, k = wp.tid()
-    if enabled[0] == 0:
-        return
-    rng = wp.rand_init(seed, (step[0] * scan.shape[0] + w) * 256 + k + 7)
-    scan[w, k] = scan[w, k] + level * (2.0 * wp.randf(rng) - 1.0)
 
 
 def make_env(num_envs: int = 64, device: str = "cpu", **kwargs) -> BipedEnv:
