@@ -311,25 +311,11 @@ class _SparseSpd:
                 Lii = torch.where(bad[:, None, None], eye, Lii)
             L[i][0] = Lii
         # border: Y = Lb^-1 Hba, Schur complement S = Haa - Y^T Y
-        Y = []
-        for i in range(nb):
-            M = Hba[:, i]
-            for d in range(1, w + 1):
-                if i - d >= 0:
-                    M = M - L[i][d] @ Y[i - d]
-            Y.append(_lower_solve(L[i][0], M))
-        Yc = torch.cat(Y, dim=1)  # (A, nband, na)
+        Yc = torch.cat(_forward_blocks(L, Hba, nb, w), dim=1)  # (A, nband, na)
         Ls, info = torch.linalg.cholesky_ex(Haa - Yc.mT @ Yc)
         ok &= info == 0
         gb = g[:, : self.nband].view(A, nb, bs, 1)
-        z = []
-        for i in range(nb):
-            M = gb[:, i]
-            for d in range(1, w + 1):
-                if i - d >= 0:
-                    M = M - L[i][d] @ z[i - d]
-            z.append(_lower_solve(L[i][0], M))
-        zc = torch.cat(z, dim=1)
+        zc = torch.cat(_forward_blocks(L, gb, nb, w), dim=1)
         xa = torch.cholesky_solve(g[:, self.nband :, None] - Yc.mT @ zc, Ls)
         rhs = (zc - Yc @ xa).view(A, nb, bs, 1)
         xb = [None] * nb
@@ -342,6 +328,19 @@ class _SparseSpd:
         sol = torch.cat([torch.cat(xb, dim=1)[..., 0], xa[..., 0]], dim=1)
         ok &= torch.isfinite(sol).all(dim=1)
         return torch.nan_to_num(sol), ok
+
+
+def _forward_blocks(L, rhs, nb: int, w: int) -> list:
+    """Forward substitution with a block-banded lower factor: L[i][0] diagonal blocks, L[i][d] the blocks d below
+    it; rhs[:, i] the i-th block of the right-hand side. Returns the solution blocks."""
+    out = []
+    for i in range(nb):
+        M = rhs[:, i]
+        for d in range(1, w + 1):
+            if i - d >= 0:
+                M = M - L[i][d] @ out[i - d]
+        out.append(_lower_solve(L[i][0], M))
+    return out
 
 
 class BatchSolver:

@@ -60,17 +60,12 @@ def _best_of(rates: list[float]) -> dict:
     return {"best": max(rates), "median": float(np.median(rates)), "windows": rates}
 
 
-@register("sim")
-def bench_sim(n: int, opts: argparse.Namespace) -> dict:
-    """Simulator.step() (decimation x (PD kernel + SolverMuJoCo step), one captured graph) on a plane."""
+def _warm_and_time(sim, n: int, opts: argparse.Namespace, t0: float) -> tuple[float, list[float]]:
+    """Warm-up steps (the first captures the graph and compiles on a cold cache), then `opts.repeat` timed windows
+    of Simulator.step(): (build + warm-up seconds since t0, env-steps/s per window)."""
     import warp as wp
 
-    from warp_biped.sim import SimCfg, Simulator
-
-    t0 = time.perf_counter()
-    sim = Simulator(SimCfg(num_worlds=n, device=opts.device, pose=opts.pose, decimation=DECIMATION,
-                           use_graph=not opts.no_graph))
-    for _ in range(opts.warmup):  # the first step captures the graph (and compiles on a cold cache)
+    for _ in range(opts.warmup):
         sim.step()
     wp.synchronize()
     build = time.perf_counter() - t0
@@ -78,6 +73,19 @@ def bench_sim(n: int, opts: argparse.Namespace) -> dict:
     for _ in range(opts.repeat):
         calls, el = _timed(sim.step, wp.synchronize, opts.seconds / opts.repeat, batch=10)
         rates.append(calls * n / el)
+    return build, rates
+
+
+@register("sim")
+def bench_sim(n: int, opts: argparse.Namespace) -> dict:
+    """Simulator.step() (decimation x (PD kernel + SolverMuJoCo step), one captured graph) on a plane."""
+
+    from warp_biped.sim import SimCfg, Simulator
+
+    t0 = time.perf_counter()
+    sim = Simulator(SimCfg(num_worlds=n, device=opts.device, pose=opts.pose, decimation=DECIMATION,
+                           use_graph=not opts.no_graph))
+    build, rates = _warm_and_time(sim, n, opts, t0)
     z = float(sim.root_pose[:, 2].mean())  # sanity: the robots are still standing
     env = _best_of(rates)
     return {
@@ -198,7 +206,6 @@ def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
     contacts (SimCfg.terrain_heightfield). Terrain worlds start at random places of the grid (not the flat spawn
     squares). Reports physics steps/s per mode, the ratio to the plane, `low`: worlds whose trunk ended less than
     0.1 m above the ground under it (fallen, e.g. into a stepping-stone pit) and `sunk`: trunk below the surface."""
-    import warp as wp
 
     from warp_biped.sim import SimCfg, Simulator
 
@@ -216,14 +223,7 @@ def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
                                use_graph=not opts.no_graph, **kw))
         if mode != "plane":
             _spread_on_terrain(sim, grid, opts.pose)
-        for _ in range(opts.warmup):
-            sim.step()
-        wp.synchronize()
-        build = time.perf_counter() - t0
-        rates = []
-        for _ in range(opts.repeat):
-            calls, el = _timed(sim.step, wp.synchronize, opts.seconds / opts.repeat, batch=10)
-            rates.append(calls * n / el)
+        build, rates = _warm_and_time(sim, n, opts, t0)
         pos = sim.root_pose[:, :3].cpu().numpy()
         above = pos[:, 2] - (grid.height_at(pos[:, 0], pos[:, 1]) if mode != "plane" else 0.0)
         env = _best_of(rates)
