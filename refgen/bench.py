@@ -36,6 +36,7 @@ def run_benchmark(device: str = "cpu", sizes=(1, 16, 128), json_path: str | None
         batched[b] = {"seconds": dt, "gaits_per_s": b / dt, "converged": sum(i.converged for i in infos),
                       "max_iterations": max(i.iterations for i in infos),
                       "ms_per_problem_iteration": 1000 * dt / max(its, 1)}
+        print(f"  B={b}: {dt:.2f} s, {b / dt:.2f} gaits/s, {batched[b]['converged']}/{b} converged", flush=True)
     result = {"device": device, "per_gait": per_gait, "batched": batched, "reference": TOWR_NOTE}
     print(f"refgen benchmark on {device}")
     print(f"{'gait':10s} {'seconds':>8s} {'iters':>6s} {'violation':>10s}")

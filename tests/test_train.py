@@ -98,6 +98,14 @@ def test_resume_from_a_slimmed_checkpoint(tmp_path):
     assert resumed.current_learning_iteration == 2
     moved = [not torch.equal(v, saved[k]) for k, v in _actor_weights(resumed).items()]
     assert any(moved), "the resumed run trained further"
+    # --policy: only what eval/play need; it acts like the full checkpoint
+    from warp_biped.policies import dummy_obs, load_policy
+
+    small = slim(run / "model_1.pt", tmp_path / "slim" / "policy.pt", policy_only=True)
+    assert set(small) <= {"warp_biped", "iter", "actor_state_dict"} and "optimizer_state_dict" not in small
+    obs = dummy_obs(4)
+    obs["policy"] = torch.randn(4, 48)
+    torch.testing.assert_close(load_policy(tmp_path / "slim" / "policy.pt")(obs), load_policy(run / "model_1.pt")(obs))
 
 
 def test_set_overrides_config_fields_with_clear_errors(tmp_path, capsys):
@@ -125,3 +133,21 @@ def test_set_overrides_config_fields_with_clear_errors(tmp_path, capsys):
     # a value of the right type but out of range is refused by the config's own validation, by name
     code = train.main(["--log_root", str(tmp_path), "--num_envs", "4", "--set", "env.init.reference_state_init=2.0"])
     assert code == 2 and "reference_state_init" in capsys.readouterr().err
+
+
+def test_init_from_starts_a_new_rough_run_from_flat_weights(tmp_path, capsys):
+    """The paper's order (flat teacher, then the terrain curriculum): --init_from copies the weights into a new run
+    at iteration 0 with its own env config; a student checkpoint is refused."""
+    flat = train.train(_args(tmp_path / "a", max_iterations=1, save_interval=1, run_name="flat"))
+    ck = next((tmp_path / "a" / "a1_biped").iterdir()) / "model_0.pt"
+    args = _args(tmp_path / "b", max_iterations=1, init_from=str(ck), terrain="rough")
+    env, runner, tc, log_dir = train.build(args)
+    assert env.cfg.terrain == "rough" and runner.current_learning_iteration == 0
+    for k, v in _actor_weights(runner).items():
+        torch.testing.assert_close(v, _actor_weights(flat)[k], rtol=0, atol=0, msg=f"actor {k} not copied")
+    for k, v in runner.alg.discriminator.state_dict().items():
+        torch.testing.assert_close(v, flat.alg.discriminator.state_dict()[k], rtol=0, atol=0)
+    del env, runner
+    with pytest.raises(SystemExit):
+        train.parse_args(["--init_from", str(ck), "--resume"])
+    assert "--init_from" in capsys.readouterr().err

@@ -260,13 +260,12 @@ def bench_env_step(n: int, opts: argparse.Namespace) -> dict:
     import torch
     import warp as wp
 
-    from warp_biped.config import EnvCfg
     from warp_biped.env import BipedEnv
 
     terrains = {}
     for terrain in opts.env_terrains:
         t0 = time.perf_counter()
-        env = BipedEnv(EnvCfg(num_envs=n, device=opts.device, terrain=terrain))
+        env = BipedEnv(_env_cfg(n, terrain, opts))
         actions = torch.zeros(n, env.num_actions, device=env.device)
         step = lambda env=env, actions=actions: env.step(actions)  # noqa: E731
         for _ in range(opts.warmup):
@@ -309,6 +308,16 @@ def _own_kernel_names() -> set[str]:
 
 
 @register("env_profile")
+def _env_cfg(n: int, terrain: str, opts: argparse.Namespace):
+    """The env_step / env_profile config: defaults, plus any --env_set overrides (same rules as train --set)."""
+    from warp_biped.config import EnvCfg
+    from warp_biped.train import TrainCfg, apply_overrides
+
+    cfg = EnvCfg(num_envs=n, device=opts.device, terrain=terrain)
+    apply_overrides(cfg, TrainCfg(), [f"env.{kv}" for kv in opts.env_set])
+    return cfg
+
+
 def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
     """Where an env step's GPU time goes (CUDA; not in the default set): wall time per step with the captured
     graphs and eagerly, then the eager step under Warp's activity timer, kernel time summed per kernel and split
@@ -317,13 +326,12 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
     import torch
     import warp as wp
 
-    from warp_biped.config import EnvCfg
     from warp_biped.env import BipedEnv
 
     own = _own_kernel_names()
     terrains = {}
     for terrain in opts.env_terrains:
-        env = BipedEnv(EnvCfg(num_envs=n, device=opts.device, terrain=terrain))
+        env = BipedEnv(_env_cfg(n, terrain, opts))
         actions = torch.zeros(n, env.num_actions, device=env.device)
         step = lambda env=env, actions=actions: env.step(actions)  # noqa: E731
         for _ in range(opts.warmup):
@@ -420,6 +428,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--terrain_tile", type=float, default=4.0, help="terrain_options: tile size [m]")
     p.add_argument("--terrain_njmax", type=int, default=128, help="terrain_options: SimCfg.njmax on terrain")
     p.add_argument("--env_terrains", nargs="+", default=["plane", "rough"], help="env_step: EnvCfg.terrain values")
+    p.add_argument("--env_set", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="env_step/env_profile: EnvCfg overrides, e.g. solver_iterations=10")
     p.add_argument("--out", default=None, help="write results as JSON here")
     opts = p.parse_args(argv)
     if opts.num_worlds is None:

@@ -4,9 +4,14 @@
 #   bench          physics + full env step (plane, rough) at 4,096 and 16,384 worlds, terrain contact options
 #   quick          plane env step at 4,096/16,384, rough at 4,096, a short eval + play on CUDA
 #   profile        env step broken down into env kernels, physics kernels and launch/host overhead
+#   measure        profile + env step with 10/5 solver iterations at 16,384 + training at 16,384 + refgen, ~6 min
 #   refgen         batched trajectory-optimisation throughput (gaits/s)
 #   eval:CKPT      Table II + push test + plots, then a headless video, on CUDA
 #   train:SECONDS  teacher training (resumes ckpt/teacher_gpu.pt when present), newest checkpoint copied to $OUT
+#   trainbench:N   training env-steps/s (collection + learning) of a flat teacher with N envs, 12 iterations
+#   chain:F,R,S[,N] start tools/gpu_train_chain.sh in the background (flat F s, rough R s, student S s, N envs);
+#                  it outlives this call (setsid) and runs on while later calls wait on it
+#   wait:SECONDS   wait for the chain (at most SECONDS), then copy what it has made so far into $OUT
 set -u
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 export PYTHONUNBUFFERED=1
@@ -33,6 +38,17 @@ for stage in "$@"; do
   profile)  # where the env step's time goes at 16,384 envs (kernels per group, launch/host gap)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
       --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/profile.log" ;;
+  measure)  # what the open issues still lack, before a training chain takes the GPU
+    timeout 170 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
+      --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/measure.log"
+    timeout 90 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_step --env_terrains plane rough \
+      --env_set solver_iterations=10 ls_iterations=5 --seconds 2 --repeat 1 --out "$out/bench_gpu_iter10.json" \
+      2>&1 | quiet | tee -a "$out/measure.log"
+    timeout 100 python3 -m warp_biped.train --device cuda --terrain flat --num_envs 16384 --max_iterations 10 \
+      --save_interval 1000 --log_root /tmp/trainbench_logs 2>&1 | grep -E "Steps per second|Collection time|Learning time|Error" \
+      | tee -a "$out/measure.log" | tail -n 6
+    timeout 100 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 1024 \
+      --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee -a "$out/measure.log" ;;
   bench)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
       --env_terrains plane --seconds 2 --repeat 2 --out "$out/bench_gpu.json" 2>&1 | quiet | tee "$out/bench.log"
@@ -64,6 +80,26 @@ for stage in "$@"; do
     if [ -n "$run" ]; then
       ck=$(ls "$run"/model_*.pt | sort -t_ -k2 -n | tail -1); python3 tools/slim_checkpoint.py "$ck" "$out/teacher_gpu.pt"
       tar czf "$out/train_run.tgz" -C "$run" --exclude='*.pt' .
+    fi ;;
+  trainbench:*)
+    n=${stage#trainbench:}
+    timeout 240 python3 -m warp_biped.train --device cuda --terrain flat --num_envs "$n" --max_iterations 12 \
+      --save_interval 1000 --log_root /tmp/trainbench_logs 2>&1 | grep -E "Steps per second|Collection time|Learning time|Error|Traceback" \
+      | tee "$out/trainbench_$n.log" | tail -n 6 ;;
+  chain:*)
+    IFS=, read -r f r s n <<< "${stage#chain:}"
+    setsid nohup bash tools/gpu_train_chain.sh "$f" "$r" "$s" "${n:-4096}" > /dev/null 2>&1 < /dev/null &
+    sleep 20; tail -n 5 /tmp/chain/chain.log ;;
+  wait:*)
+    end=$(( $(date +%s) + ${stage#wait:} ))
+    while [ ! -f /tmp/chain/done ] && [ "$(date +%s)" -lt "$end" ]; do sleep 10; done
+    kill $wd 2>/dev/null  # training uses the memory it needs; the chain has its own time limits
+    tail -n 40 /tmp/chain/chain.log
+    cp /tmp/chain/out/* "$out/" 2>/dev/null  # at the end: 3 policies, logs, 2 evals, teacher_resume.pt (+ device.txt)
+    if [ ! -f /tmp/chain/done ]; then  # not finished: the log and the newest teacher to resume from
+      cp /tmp/chain/chain.log "$out/"
+      latest=$(ls -t /tmp/chain/teacher_*_resume.pt 2>/dev/null | head -1)
+      [ -n "$latest" ] && cp "$latest" "$out/"
     fi ;;
   *) echo "unknown stage $stage" ;;
   esac

@@ -2,7 +2,8 @@
 normalizers and iteration kept), so it can travel: at 4,096 envs the observation history alone is ~100 MB.
 Resuming from it continues the iteration count and optimizers with fresh episodes and an empty replay buffer.
 
-python tools/slim_checkpoint.py SRC DST
+python tools/slim_checkpoint.py SRC DST            # resumable
+python tools/slim_checkpoint.py --policy SRC DST   # only what eval/play/export need (the files in assets/a1/policies)
 """
 
 from __future__ import annotations
@@ -13,15 +14,21 @@ import tempfile
 from pathlib import Path
 
 DROPPED = ("env_state", "torch_rng", "amp_replay_buffer")
+POLICY_KEPT = ("warp_biped", "iter", "actor_state_dict", "student_state_dict")  # what warp_biped.policies reads
 
 
-def slim(src: str | Path, dst: str | Path) -> dict:
+def slim(src: str | Path, dst: str | Path, policy_only: bool = False) -> dict:
     import torch
 
     from warp_biped.train import read_checkpoint
 
     ck = read_checkpoint(src)
-    out = {k: v for k, v in ck.items() if k not in DROPPED}
+    if policy_only:
+        out = {k: v for k, v in ck.items() if k in POLICY_KEPT}
+        if ck["warp_biped"].get("stage") == "student":
+            out.pop("actor_state_dict", None)  # a student's "actor" is its frozen teacher: not needed to act
+    else:
+        out = {k: v for k, v in ck.items() if k not in DROPPED}
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=dst.parent, suffix=".tmp")  # atomic: never a half-written DST
@@ -33,8 +40,9 @@ def slim(src: str | Path, dst: str | Path) -> dict:
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--policy", action="store_true", help="keep only the acting network and the configs")
     ap.add_argument("src")
     ap.add_argument("dst")
     a = ap.parse_args()
-    out = slim(a.src, a.dst)
+    out = slim(a.src, a.dst, policy_only=a.policy)
     print(f"{a.dst}: iteration {out['iter']}, {Path(a.dst).stat().st_size / 1e6:.1f} MB")

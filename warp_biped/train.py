@@ -279,6 +279,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--load_run", default=None, help="run folder name under logs/<experiment>/ (default: latest)")
     p.add_argument("--checkpoint", default=None, help="model_<it>.pt in that run (default: latest) or a path")
     p.add_argument("--teacher", default=None, help="teacher checkpoint for --stage student")
+    p.add_argument(
+        "--init_from",
+        default=None,
+        metavar="PATH",
+        help="new teacher run that starts from this teacher checkpoint's weights, normalizers, discriminator and"
+        " optimizers, at iteration 0 (e.g. a flat-ground teacher continued on --terrain rough)",
+    )
     p.add_argument("--logger", default="tensorboard", choices=["tensorboard", "wandb"])
     p.add_argument("--save_interval", type=int, default=None)
     p.add_argument("--num_steps_per_env", type=int, default=None)
@@ -310,6 +317,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--stage student needs --teacher PATH (a teacher checkpoint), or --resume")
     if (a.load_run or a.checkpoint) and not a.resume and a.stage == "teacher":
         p.error("--load_run/--checkpoint are for --resume")
+    if a.init_from and (a.resume or a.stage != "teacher"):
+        p.error("--init_from starts a new teacher run; it does not combine with --resume or --stage student")
     if a.overrides and a.resume:
         p.error("--set changes a new run's config; a resumed run keeps the config saved in its checkpoint")
     for o in a.overrides:
@@ -480,6 +489,16 @@ def build(args: argparse.Namespace):
             _set_rng_state(ck["torch_rng"])
         else:  # a slimmed checkpoint (tools/slim_checkpoint.py): weights and optimizers only
             print(f"[warp_biped] {resume_path}: no env state in the checkpoint; episodes start afresh", flush=True)
+    elif getattr(args, "init_from", None):
+        init = read_checkpoint(args.init_from)
+        if init["warp_biped"].get("stage") != "teacher":
+            raise ValueError(f"--init_from {args.init_from!r} is a {init['warp_biped'].get('stage')} checkpoint")
+        try:
+            runner.load(args.init_from, map_location=env.device)
+        except (RuntimeError, KeyError) as e:
+            raise ValueError(f"--init_from {args.init_from!r} does not fit this teacher: {e}") from e
+        runner.current_learning_iteration = 0
+        runner.meta["init_from"] = str(args.init_from)
     elif tc.stage == "student":
         try:
             runner.load(args.teacher, map_location=env.device)
