@@ -73,6 +73,9 @@ def test_push_summary_and_asymmetry():
     p = metrics.push_summary(alive_at_push, fell, peak)
     assert p["num_pushed"] == 3 and p["num_recovered"] == 2 and p["num_fell_before_push"] == 1
     assert p["recovery_rate"] == pytest.approx(200 / 3)
+    assert p["recovered_of_all"] == pytest.approx(100 * 2 / alive_at_push.numel())
+    none = metrics.push_summary(torch.zeros(3, dtype=torch.bool), torch.zeros(3, dtype=torch.bool), torch.zeros(3))
+    assert none["recovery_rate"] is None and none["recovered_of_all"] == 0.0  # no robot standing: no rate, not 0 %
     assert p["peak_dev_mean"] == pytest.approx(2.2 / 3) and p["peak_dev_max"] == pytest.approx(1.2)
     assert p["peak_dev_mean_recovered"] == pytest.approx(0.5)
     a = metrics.force_asymmetry(torch.tensor([110.0, 110.0]), torch.tensor([90.0, 90.0]))

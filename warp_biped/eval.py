@@ -267,7 +267,9 @@ def run(policy, cfg: EvalCfg, out: str | Path | None = None, parts=("table", "pu
         for terrain in cfg.push_terrains:
             p = push_test(policy, terrain, cfg, base)
             res["push"][terrain] = p
-            log(f"[push] {terrain}: recovered {p['num_recovered']}/{p['num_pushed']} ({p['recovery_rate']:.1f} %), "
+            rate = "no robot was standing at the push" if p["recovery_rate"] is None else f"{p['recovery_rate']:.1f} %"
+            log(f"[push] {terrain}: recovered {p['num_recovered']}/{p['num_pushed']} standing ({rate}; "
+                f"{p['recovered_of_all']:.1f} % of all {p['num_robots']}), "
                 f"peak |dv_x| mean {metrics._fmt(p['peak_dev_mean'])} m/s max {metrics._fmt(p['peak_dev_max'])} m/s")
     if "plots" in parts and out is not None:
         from warp_biped import plots

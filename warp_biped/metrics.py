@@ -116,7 +116,8 @@ def push_summary(alive_at_push: torch.Tensor, fell_after: torch.Tensor, peak_dev
         "num_pushed": n,
         "num_fell_before_push": int((~pushed).sum()),
         "num_recovered": int(rec.sum()),
-        "recovery_rate": 100.0 * int(rec.sum()) / n if n else 0.0,
+        "recovery_rate": 100.0 * int(rec.sum()) / n if n else None,  #: of the robots standing at the push
+        "recovered_of_all": 100.0 * int(rec.sum()) / max(int(pushed.numel()), 1),  #: a fall before it counts as failed
         "peak_dev_mean": float(dev.mean()) if n else None,
         "peak_dev_max": float(dev.max()) if n else None,
         "peak_dev_mean_recovered": float(dev_rec.mean()) if dev_rec.numel() else None,
