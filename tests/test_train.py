@@ -148,6 +148,19 @@ def test_init_from_starts_a_new_rough_run_from_flat_weights(tmp_path, capsys):
     for k, v in runner.alg.discriminator.state_dict().items():
         torch.testing.assert_close(v, flat.alg.discriminator.state_dict()[k], rtol=0, atol=0)
     del env, runner
+    # the run's tensorboard scalars as the CSV kept for every training stage (tools/tb_to_csv.py)
+    import csv
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from tb_to_csv import scalars, write_csv
+
+    assert write_csv(scalars(ck.parent), tmp_path / "flat.csv", ["Perf/total_fps", "Loss/style_reward"]) == 1
+    rows = list(csv.reader(open(tmp_path / "flat.csv")))
+    assert rows[0] == ["iteration", "Perf/total_fps", "Loss/style_reward"] and rows[1][0] == "0"
+    with pytest.raises(ValueError, match="none of the requested tags"):
+        write_csv(scalars(ck.parent), tmp_path / "x.csv", ["no/such_tag"])
     with pytest.raises(SystemExit):
         train.parse_args(["--init_from", str(ck), "--resume"])
     assert "--init_from" in capsys.readouterr().err
