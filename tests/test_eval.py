@@ -181,3 +181,23 @@ def test_push_applies_documented_impulse():
     # the push is over: the next step applies no force
     env.step(torch.zeros(2, 12))
     assert torch.all(sim.ext_wrench == 0)
+
+
+def test_shipped_policies_load_by_name_and_act():
+    """eval/play/export accept `teacher` / `student`: the policies in assets/a1/policies work right after install."""
+    from warp_biped.paths import POLICIES_DIR
+    from warp_biped.policies import dummy_obs, load_policy, resolve_checkpoint
+
+    for name in ("teacher", "student"):
+        path = resolve_checkpoint(name)
+        assert path == POLICIES_DIR / f"{name}_policy.pt"
+        policy = load_policy(name)
+        assert policy.stage == name
+        obs = dummy_obs(3)
+        obs["policy"] = torch.randn(3, 48)
+        actions = policy(obs)
+        assert actions.shape == (3, 12) and torch.isfinite(actions).all()
+    with pytest.raises(FileNotFoundError, match="no shipped policy of that name.*student"):
+        resolve_checkpoint("nosuchpolicy")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_policy("runs/missing/model_1.pt")

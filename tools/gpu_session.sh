@@ -4,7 +4,8 @@
 #   bench          physics + full env step (plane, rough) at 4,096 and 16,384 worlds, terrain contact options
 #   quick          plane env step at 4,096/16,384, rough at 4,096, a short eval + play on CUDA
 #   profile        env step broken down into env kernels, physics kernels and launch/host overhead
-#   measure        profile + env step with 10/5 solver iterations at 16,384 + training at 16,384 + refgen, ~6 min
+#   measure        env profile (plane, rough) at 16,384 + training env-steps/s at 4,096 and 16,384, ~5 min
+#   measure2       refgen throughput + eval/play on CUDA with the shipped student, ~3 min
 #   refgen         batched trajectory-optimisation throughput (gaits/s)
 #   eval:CKPT      Table II + push test + plots, then a headless video, on CUDA
 #   train:SECONDS  teacher training (resumes ckpt/teacher_gpu.pt when present), newest checkpoint copied to $OUT
@@ -38,17 +39,21 @@ for stage in "$@"; do
   profile)  # where the env step's time goes at 16,384 envs (kernels per group, launch/host gap)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
       --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/profile.log" ;;
-  measure)  # what the open issues still lack, before a training chain takes the GPU
+  measure)  # what the open issues still lack (~4-6 min): env profile at 16,384, training env-steps/s at 4,096/16,384
     timeout 170 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
       --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/measure.log"
-    timeout 90 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_step --env_terrains plane rough \
-      --env_set solver_iterations=10 ls_iterations=5 --seconds 2 --repeat 1 --out "$out/bench_gpu_iter10.json" \
-      2>&1 | quiet | tee -a "$out/measure.log"
-    timeout 100 python3 -m warp_biped.train --device cuda --terrain flat --num_envs 16384 --max_iterations 10 \
-      --save_interval 1000 --log_root /tmp/trainbench_logs 2>&1 | grep -E "Steps per second|Collection time|Learning time|Error" \
-      | tee -a "$out/measure.log" | tail -n 6
+    for n in 4096 16384; do
+      timeout 90 python3 -m warp_biped.train --device cuda --terrain flat --num_envs $n --max_iterations 10 \
+        --save_interval 1000 --log_root /tmp/trainbench_logs 2>&1 | grep -E "Steps per second|Collection time|Learning time|Error" \
+        | tee "$out/trainbench_$n.log" | tail -n 3
+    done ;;
+  measure2)  # refgen throughput, then eval + play on CUDA with the shipped policies (~3 min)
     timeout 100 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 1024 \
-      --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee -a "$out/measure.log" ;;
+      --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log"
+    timeout 70 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
+      --speeds 1.0 --parts table,push --out /tmp/eval_out 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
+    MUJOCO_GL=egl timeout 50 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
+      --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log" ;;
   bench)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
       --env_terrains plane --seconds 2 --repeat 2 --out "$out/bench_gpu.json" 2>&1 | quiet | tee "$out/bench.log"
@@ -78,7 +83,7 @@ for stage in "$@"; do
     run=$(ls -d /tmp/gpu_logs/a1_biped/* 2>/dev/null | tail -1)
     [ -n "$extra" ] && run=ckpt  # a resumed run writes beside the checkpoint it resumed
     if [ -n "$run" ]; then
-      ck=$(ls "$run"/model_*.pt | sort -t_ -k2 -n | tail -1); python3 tools/slim_checkpoint.py "$ck" "$out/teacher_gpu.pt"
+      ck=$(ls "$run"/model_*.pt | sed 's/.*model_\([0-9]*\)\.pt$/\1 &/' | sort -n | tail -1 | cut -d' ' -f2); python3 tools/slim_checkpoint.py "$ck" "$out/teacher_gpu.pt"
       tar czf "$out/train_run.tgz" -C "$run" --exclude='*.pt' .
     fi ;;
   trainbench:*)

@@ -298,7 +298,7 @@ def _names(s: str) -> tuple[str, ...]:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="python -m warp_biped.eval", description=__doc__.split("\n")[0])
-    ap.add_argument("--checkpoint", required=True, help="teacher or student checkpoint (warp_biped.policies)")
+    ap.add_argument("--checkpoint", required=True, help="a checkpoint, or teacher / student: the shipped policies")
     ap.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--num_envs", type=int, default=None, help="robots per cell (default 256 on CUDA, 16 on CPU)")
     ap.add_argument("--seconds", type=float, default=EvalCfg.seconds)

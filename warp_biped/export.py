@@ -77,7 +77,7 @@ def export(checkpoint: str, out_dir: str, onnx: bool = False, atol: float = 1e-5
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m warp_biped.export", description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--checkpoint", required=True, help="a checkpoint, or teacher / student: the shipped policies")
     p.add_argument("--out", default="exported")
     p.add_argument("--onnx", action="store_true")
     a = p.parse_args(argv)

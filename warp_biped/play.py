@@ -68,7 +68,7 @@ def play(policy, terrain: str = "plane", speed: float = 1.0, out: str | Path = "
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="python -m warp_biped.play", description=__doc__.split("\n")[0])
-    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--checkpoint", required=True, help="a checkpoint, or teacher / student: the shipped policies")
     ap.add_argument("--terrain", default="plane", help="plane, or a terrain type (uniform, stairs, obstacles, ...)")
     ap.add_argument("--speed", type=float, default=1.0, help="commanded forward speed [m/s]")
     ap.add_argument("--out", default="play.gif", help=".gif (or .mp4 with imageio-ffmpeg)")

@@ -2,6 +2,7 @@
 
     policy = load_policy("logs/a1_biped/<run>/model_999.pt", device="cpu")
     actions = policy(env.get_observations())      # deterministic (mean) actions, (N, 12)
+    policy = load_policy("student")                 # a shipped policy: assets/a1/policies/student_policy.pt
 
 The checkpoint carries its training and env configs (see warp_biped.train), so the network is rebuilt exactly;
 a checkpoint of another shape or kind is a ValueError that says what does not fit.
@@ -45,11 +46,27 @@ class Policy:
         return self.model.as_jit()
 
 
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A file path, or the name of a policy shipped in assets/a1/policies ("teacher", "student")."""
+    from warp_biped.paths import POLICIES_DIR
+
+    p = Path(path)
+    if p.is_file() or p.suffix or len(p.parts) > 1:
+        return p  # a path (read_checkpoint names it if it does not exist)
+    shipped = POLICIES_DIR / f"{p.name}_policy.pt"
+    if shipped.is_file():
+        return shipped
+    have = sorted(f.name.removesuffix("_policy.pt") for f in POLICIES_DIR.glob("*_policy.pt"))
+    raise FileNotFoundError(f"checkpoint {str(path)!r}: no such file, and no shipped policy of that name "
+                            f"(shipped in {POLICIES_DIR}: {', '.join(have) or 'none'})")
+
+
 def load_policy(path: str | Path, device: str = "cpu") -> Policy:
     from rsl_rl.utils import resolve_class
 
     from warp_biped.train import TrainCfg, _from_plain, read_checkpoint, runner_cfg
 
+    path = resolve_checkpoint(path)
     ck = read_checkpoint(path, map_location=device)
     meta = ck["warp_biped"]
     stage = meta.get("stage")
