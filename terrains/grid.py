@@ -45,6 +45,9 @@ class TerrainCfg:
         in dict order, each type's columns contiguous.
     difficulty: fixed difficulty in [0, 1] for every tile (evaluation); None for the row ladder.
     slope_threshold: cells steeper than this (rise / run) become vertical walls in the mesh; None: no walls.
+    step_slope_threshold: the same on tiles of STEPPED_TYPES, whose heights are flat pieces with steps between
+        (stairs, obstacles, stepping stones): 0.05 makes every rise above 5 mm per 0.1 m cell a wall, so a 5 cm
+        stair is a step, not the 0.1 m ramp the general threshold leaves below 7.5 cm. None: use slope_threshold.
     seed: seeds every tile's rng (each tile its own stream from (seed, row, col)).
     """
 
@@ -58,6 +61,7 @@ class TerrainCfg:
     proportions: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_PROPORTIONS))
     difficulty: float | None = None
     slope_threshold: float | None = 0.75
+    step_slope_threshold: float | None = 0.05
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -99,11 +103,17 @@ class TerrainCfg:
             bad("proportions", self.proportions, "weights must sum to a positive value")
         if self.difficulty is not None and not (0.0 <= self.difficulty <= 1.0):
             bad("difficulty", self.difficulty, "must be in [0, 1] or None")
-        if self.slope_threshold is not None and not (self.slope_threshold > 0):
-            bad("slope_threshold", self.slope_threshold, "must be > 0 or None")
+        for name in ("slope_threshold", "step_slope_threshold"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and v > 0):
+                bad(name, v, "must be > 0 or None")
 
     def replace(self, **changes) -> TerrainCfg:
         return dataclasses.replace(self, **changes)
+
+
+#: tile types built of flat pieces with steps between them: every step of them is a wall (step_slope_threshold)
+STEPPED_TYPES = ("stairs", "obstacles", "stepping_stones")
 
 
 def assign_columns(proportions: dict[str, float], num_cols: int) -> list[str]:
@@ -169,7 +179,21 @@ class TerrainGrid:
                     self.tile_variants[r, c] = self.col_types[c] + ("_up" if origins[r, c, 2] > 0 else "_down")
         self.heights = heights
         self.tile_origins = origins
+        self.wall_threshold = self._wall_threshold()
         self._mesh = None
+
+    def _wall_threshold(self) -> np.ndarray | None:
+        """Per-vertex slope threshold of the mesh's walls (float32, shape of heights; inf = no wall), or None."""
+        cfg = self.cfg
+        if cfg.slope_threshold is None:
+            return None
+        out = np.full(self.heights.shape, cfg.slope_threshold, dtype=np.float32)
+        if cfg.step_slope_threshold is not None:
+            n, b = self.tile_cells, self.border_cells
+            for c, t in enumerate(self.col_types):
+                if t in STEPPED_TYPES:
+                    out[b : b + cfg.num_rows * n, b + c * n : b + (c + 1) * n] = cfg.step_slope_threshold
+        return out
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -191,10 +215,10 @@ class TerrainGrid:
 
     def mesh_arrays(self, closed: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Collision mesh as plain arrays for the simulator: vertices (V, 3) float32 (m, world frame) and faces
-        (F, 3) int32, walls made with the config's ``slope_threshold`` (see ``terrains/mesh.py``)."""
+        (F, 3) int32, walls made with ``wall_threshold`` (the config's two thresholds, see ``terrains/mesh.py``)."""
         from .mesh import heightfield_to_mesh
 
-        return heightfield_to_mesh(self.heights, self.origin, self.horizontal_scale, self.cfg.slope_threshold, closed)
+        return heightfield_to_mesh(self.heights, self.origin, self.horizontal_scale, self.wall_threshold, closed)
 
     def mesh(self, slope_threshold: float | None = "cfg"):
         """The grid as one ``trimesh.Trimesh`` (cached for the config's threshold); vertices (V, 3) float,
@@ -203,6 +227,6 @@ class TerrainGrid:
 
         if slope_threshold == "cfg":
             if self._mesh is None:
-                self._mesh = grid_to_trimesh(self, self.cfg.slope_threshold)
+                self._mesh = grid_to_trimesh(self, self.wall_threshold)
             return self._mesh
         return grid_to_trimesh(self, slope_threshold)

@@ -19,21 +19,26 @@ import numpy as np
 
 
 def wall_offsets(
-    heights: np.ndarray, horizontal_scale: float, slope_threshold: float | None
+    heights: np.ndarray, horizontal_scale: float, slope_threshold: float | np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-vertex sideways moves in cells (int8 arrays, values -1, 0, 1) along x (axis 0) and y (axis 1)."""
+    """Per-vertex sideways moves in cells (int8 arrays, values -1, 0, 1) along x (axis 0) and y (axis 1).
+
+    ``slope_threshold``: one value, or one per vertex (shape of ``heights``, inf = never a wall); a neighbour pair
+    uses the smaller of its two vertices' thresholds."""
     h = np.asarray(heights, dtype=np.float64)
     mx = np.zeros(h.shape, dtype=np.int8)
     my = np.zeros(h.shape, dtype=np.int8)
     if slope_threshold is None:
         return mx, my
-    lim = slope_threshold * horizontal_scale
+    lim = np.broadcast_to(np.asarray(slope_threshold, dtype=np.float64) * horizontal_scale, h.shape)
+    lx = np.minimum(lim[1:, :], lim[:-1, :])
+    ly = np.minimum(lim[:, 1:], lim[:, :-1])
     dx = h[1:, :] - h[:-1, :]
-    mx[:-1, :] += dx > lim  # next vertex along +x much higher: move under it
-    mx[1:, :] -= -dx > lim  # previous vertex much higher: move back under it
+    mx[:-1, :] += dx > lx  # next vertex along +x much higher: move under it
+    mx[1:, :] -= -dx > lx  # previous vertex much higher: move back under it
     dy = h[:, 1:] - h[:, :-1]
-    my[:, :-1] += dy > lim
-    my[:, 1:] -= -dy > lim
+    my[:, :-1] += dy > ly
+    my[:, 1:] -= -dy > ly
     return mx, my
 
 
@@ -47,7 +52,7 @@ def heightfield_to_mesh(
     heights: np.ndarray,
     origin,
     horizontal_scale: float,
-    slope_threshold: float | None = 0.75,
+    slope_threshold: float | np.ndarray | None = 0.75,
     closed: bool = True,
     bottom_depth: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:

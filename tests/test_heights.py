@@ -56,7 +56,7 @@ def all_types_grid():
 
 
 def _points_away_from_walls(grid, rng, count, margin_cells=2):
-    mx, my = wall_offsets(grid.heights, grid.horizontal_scale, grid.cfg.slope_threshold)
+    mx, my = wall_offsets(grid.heights, grid.horizontal_scale, grid.wall_threshold)
     moved = (mx != 0) | (my != 0)
     nx, ny = grid.heights.shape
     s = grid.horizontal_scale
@@ -81,7 +81,7 @@ def _sampler_heights(grid, x, y):
 
 def test_sample_heights_match_mesh_ray_casts(all_types_grid):
     grid = all_types_grid
-    v, f = heightfield_to_mesh(grid.heights, grid.origin, grid.horizontal_scale, grid.cfg.slope_threshold, closed=False)
+    v, f = heightfield_to_mesh(grid.heights, grid.origin, grid.horizontal_scale, grid.wall_threshold, closed=False)
     rng = np.random.default_rng(0)
     x, y = _points_away_from_walls(grid, rng, 600)
     ray = _ray_heights(v, f, x, y)
@@ -99,10 +99,10 @@ def test_sample_heights_match_mesh_ray_casts(all_types_grid):
 
 def test_walls_exist_and_differ_only_near_them(all_types_grid):
     grid = all_types_grid
-    mx, my = wall_offsets(grid.heights, grid.horizontal_scale, grid.cfg.slope_threshold)
+    mx, my = wall_offsets(grid.heights, grid.horizontal_scale, grid.wall_threshold)
     assert ((mx != 0) | (my != 0)).any()
     # near walls the mesh is vertical while the grid ramps: differences are expected, bounded by the step
-    v, f = heightfield_to_mesh(grid.heights, grid.origin, grid.horizontal_scale, grid.cfg.slope_threshold, closed=False)
+    v, f = heightfield_to_mesh(grid.heights, grid.origin, grid.horizontal_scale, grid.wall_threshold, closed=False)
     rng = np.random.default_rng(1)
     x = rng.uniform(*grid.extent[:2], 300)
     y = rng.uniform(*grid.extent[2:], 300)

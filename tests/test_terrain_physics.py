@@ -50,13 +50,16 @@ def expected_centre_height(grid: TerrainGrid, x, y, radius: float, step: float =
 
 
 def pick_points(grid: TerrainGrid, col: int, k: int, rng: np.random.Generator) -> np.ndarray:
-    """k xy points (cell centres) on tile (0, col): at least 2 cells from any wall (the mesh is vertical there,
-    the grid a one-cell ramp) and on a cell no steeper than 0.5 (the sphere touches only that cell; on the steeper
-    one-cell ramps of
-    low stairs, under the wall threshold, a sphere on soft MuJoCo friction creeps), spread over distinct ground
-    heights where the tile has several."""
-    s, wall = grid.horizontal_scale, grid.cfg.slope_threshold * grid.horizontal_scale
+    """k xy points (cell centres) on tile (0, col): on cells whose mesh is the grid's (no vertex slid under a wall:
+    there the mesh is vertical and the grid a one-cell ramp), no steeper than 0.5 (the sphere touches only that
+    cell; on soft MuJoCo friction a sphere creeps down steeper ramps) and with no wall rising beside them, spread
+    over distinct ground heights where the tile has several."""
+    from warp_biped.terrains.mesh import wall_offsets
+
+    s = grid.horizontal_scale
     h = grid.heights
+    mx, my = wall_offsets(h, s, grid.wall_threshold)
+    moved = (mx != 0) | (my != 0)  # vertices slid under a wall
     n0 = grid.border_cells + col * grid.tile_cells
 
     def max_rise(a):
@@ -65,7 +68,12 @@ def pick_points(grid: TerrainGrid, col: int, k: int, rng: np.random.Generator) -
     cand = []
     for i in range(grid.border_cells + 3, grid.border_cells + grid.tile_cells - 3):
         for j in range(n0 + 3, n0 + grid.tile_cells - 3):
-            if max_rise(h[i - 2 : i + 4, j - 2 : j + 4]) <= wall and max_rise(h[i : i + 2, j : j + 2]) <= 0.5 * s:
+            own = h[i : i + 2, j : j + 2]
+            # the cell's own mesh is the grid's (no vertex slid), it is gentle, and no wall rises next to it
+            # (the sphere would lean on it); 3-cell stair treads leave no cell 2 cells from every wall
+            if (not moved[i : i + 2, j : j + 2].any() and max_rise(own) <= 0.5 * s
+                    and (not moved[i - 1 : i + 3, j - 1 : j + 3].any()
+                         or h[i - 1 : i + 3, j - 1 : j + 3].max() <= own.max() + 0.005)):
                 cand.append((i, j))
     cand = np.array(cand)
     levels = np.round(h[cand[:, 0], cand[:, 1]], 3)

@@ -206,6 +206,7 @@ def test_plane_mode_and_quantisation():
         ("difficulty", -0.2),
         ("mode", "voxels"),
         ("slope_threshold", -1.0),
+        ("step_slope_threshold", 0.0),
         ("vertical_scale", 0.0),
     ],
 )
@@ -366,3 +367,32 @@ def test_curriculum_update_where_equals_update_on_the_masked_envs():
     b.update_where(mask, walked, cmd)
     assert b.levels.tolist() == a.levels.tolist() == [3, 1, 2, 2, 0, 2, 3, 3]
     torch.testing.assert_close(b.env_origins, a.env_origins)
+
+
+@pytest.mark.parametrize("kind", ["stairs", "obstacles"])
+def test_low_steps_are_walls_not_ramps(kind):
+    """At difficulty 0 stairs rise 2 cm and obstacles stand 2 cm: under the general 0.75 threshold (7.5 cm per 0.1 m
+    cell) they would be one-cell ramps; on stepped tiles every such rise is a vertical wall, and a smooth tile (wave)
+    next to them keeps its ramps."""
+    from warp_biped.terrains.mesh import wall_offsets
+
+    grid = TerrainGrid(TerrainCfg(num_rows=1, num_cols=2, tile_size=4.0, border_width=0.5, difficulty=0.0,
+                                  proportions={kind: 1.0, "wave": 1.0}, seed=2))
+    h, s, n, b = grid.heights, grid.horizontal_scale, grid.tile_cells, grid.border_cells
+    mx, my = wall_offsets(h, s, grid.wall_threshold)
+    tile = (slice(b, b + n), slice(b, b + n))
+    rises = np.abs(np.diff(h[tile], axis=0))
+    assert 0.015 < rises.max() < 0.075  # a low step, below the general threshold
+    moved = (mx != 0)[b : b + n, b : b + n]
+    assert moved.any() and moved.sum() >= 0.5 * (rises > 0.005).sum()
+    # the same heights under the general threshold alone: no walls at all on this tile
+    mx0, _ = wall_offsets(h, s, grid.cfg.slope_threshold)
+    assert not (mx0 != 0)[tile].any()
+    # the wave column (second tile) keeps the general threshold
+    assert (grid.wall_threshold[b : b + n, b + n : b + 2 * n] == grid.cfg.slope_threshold).all()
+    # and the mesh really stands vertical there: some top-sheet vertices share xy with a neighbour of another height
+    v, _ = grid.mesh_arrays(closed=False)
+    top = v[: h.size].reshape(h.shape + (3,))[tile]
+    xy = np.round(top[..., :2].reshape(-1, 2), 5)
+    _, counts = np.unique(xy, axis=0, return_counts=True)
+    assert (counts > 1).any()
