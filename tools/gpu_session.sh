@@ -24,6 +24,16 @@ quiet() { grep -v "^Module\|^Warp CUDA"; }
   done ) &
 wd=$!
 trap 'kill $wd 2>/dev/null' EXIT
+newest() { python3 -c 'import sys; from warp_biped.train import newest_checkpoint as n; print(n(sys.argv[1]))' "$1"; }
+profile16k() {  # where the env step's time goes at 16,384 envs (kernels per group, launch/host gap)
+  timeout "$1" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
+    --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/profile.log"
+}
+trainbench() {  # training env-steps/s (collection + learning): flat teacher, $1 envs, $2 iterations
+  timeout "$3" python3 -m warp_biped.train --device cuda --terrain flat --num_envs "$1" --max_iterations "$2" \
+    --save_interval 1000 --log_root /tmp/trainbench_logs 2>&1 | grep -E "Steps per second|Collection time|Learning time|Error|Traceback" \
+    | tee "$out/trainbench_$1.log" | tail -n 6
+}
 for stage in "$@"; do
   echo "== $stage $(date +%T)"
   case "$stage" in
@@ -32,21 +42,15 @@ for stage in "$@"; do
       --env_terrains plane --seconds 2 --repeat 1 --out "$out/bench_gpu.json" 2>&1 | quiet | tee "$out/bench.log"
     timeout 120 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 --bench env_step \
       --env_terrains rough --seconds 2 --repeat 1 --out "$out/bench_gpu_rough.json" 2>&1 | quiet | tee -a "$out/bench.log"
-    timeout 100 python3 -m warp_biped.eval --checkpoint ckpt/cpu_teacher_policy.pt --device cuda --seconds 5 \
+    timeout 100 python3 -m warp_biped.eval --checkpoint teacher --device cuda --seconds 5 \
       --terrains uniform,stairs --speeds 1.0 --parts table,push --out /tmp/eval_out 2>&1 | quiet | tail -n 30 | tee "$out/eval.log"
-    MUJOCO_GL=egl timeout 60 python3 -m warp_biped.play --checkpoint ckpt/cpu_teacher_policy.pt --device cuda --seconds 3 \
+    MUJOCO_GL=egl timeout 60 python3 -m warp_biped.play --checkpoint teacher --device cuda --seconds 3 \
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 5 | tee -a "$out/eval.log" ;;
-  profile)  # where the env step's time goes at 16,384 envs (kernels per group, launch/host gap)
-    timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
-      --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/profile.log" ;;
+  profile) profile16k 200 ;;
   measure)  # what the open issues still lack (~4-6 min): env profile at 16,384, training env-steps/s at 4,096/16,384
-    timeout 170 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
-      --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/measure.log"
-    for n in 4096 16384; do
-      timeout 90 python3 -m warp_biped.train --device cuda --terrain flat --num_envs $n --max_iterations 10 \
-        --save_interval 1000 --log_root /tmp/trainbench_logs 2>&1 | grep -E "Steps per second|Collection time|Learning time|Error" \
-        | tee "$out/trainbench_$n.log" | tail -n 3
-    done ;;
+    profile16k 170
+    trainbench 4096 10 90
+    trainbench 16384 10 90 ;;
   measure2)  # refgen throughput, then eval + play on CUDA with the shipped policies (~3 min)
     timeout 100 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 1024 \
       --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log"
@@ -83,14 +87,10 @@ for stage in "$@"; do
     run=$(ls -d /tmp/gpu_logs/a1_biped/* 2>/dev/null | tail -1)
     [ -n "$extra" ] && run=ckpt  # a resumed run writes beside the checkpoint it resumed
     if [ -n "$run" ]; then
-      ck=$(ls "$run"/model_*.pt | sed 's/.*model_\([0-9]*\)\.pt$/\1 &/' | sort -n | tail -1 | cut -d' ' -f2); python3 tools/slim_checkpoint.py "$ck" "$out/teacher_gpu.pt"
+      ck=$(newest "$run"); python3 tools/slim_checkpoint.py "$ck" "$out/teacher_gpu.pt"
       tar czf "$out/train_run.tgz" -C "$run" --exclude='*.pt' .
     fi ;;
-  trainbench:*)
-    n=${stage#trainbench:}
-    timeout 240 python3 -m warp_biped.train --device cuda --terrain flat --num_envs "$n" --max_iterations 12 \
-      --save_interval 1000 --log_root /tmp/trainbench_logs 2>&1 | grep -E "Steps per second|Collection time|Learning time|Error|Traceback" \
-      | tee "$out/trainbench_$n.log" | tail -n 6 ;;
+  trainbench:*) trainbench "${stage#trainbench:}" 12 240 ;;
   chain:*)
     IFS=, read -r f r s n <<< "${stage#chain:}"
     setsid nohup bash tools/gpu_train_chain.sh "$f" "$r" "$s" "${n:-4096}" > /dev/null 2>&1 < /dev/null &

@@ -378,7 +378,12 @@ def resolve_resume(log_root: Path, experiment: str, load_run: str | None, checkp
         if not ck.is_file():
             raise FileNotFoundError(f"--checkpoint {checkpoint!r}: no file {ck}")
         return ck
-    cks = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    return newest_checkpoint(run)
+
+
+def newest_checkpoint(run: str | Path) -> Path:
+    """The run folder's model_<it>.pt with the highest iteration (by number: model_525 after model_75)."""
+    cks = sorted(Path(run).glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
     if not cks:
         raise FileNotFoundError(f"--resume: no model_<it>.pt in {run}")
     return cks[-1]
