@@ -183,7 +183,7 @@ class TerrainGrid:
         self._mesh = None
 
     def _wall_threshold(self) -> np.ndarray | None:
-        """Per-vertex slope threshold of the mesh's walls (float32, shape of heights; inf = no wall), or None."""
+        """Per-vertex slope threshold of the mesh's walls (float32, shape of heights), or None (no walls)."""
         cfg = self.cfg
         if cfg.slope_threshold is None:
             return None

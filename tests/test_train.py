@@ -161,6 +161,11 @@ def test_init_from_starts_a_new_rough_run_from_flat_weights(tmp_path, capsys):
     assert rows[0] == ["iteration", "Perf/total_fps", "Loss/style_reward"] and rows[1][0] == "0"
     with pytest.raises(ValueError, match="none of the requested tags"):
         write_csv(scalars(ck.parent), tmp_path / "x.csv", ["no/such_tag"])
+    student_like = torch.load(ck, weights_only=False)
+    student_like["warp_biped"]["stage"] = "student"
+    torch.save(student_like, tmp_path / "student_like.pt")
+    with pytest.raises(ValueError, match="--init_from .* is a student checkpoint"):
+        train.build(_args(tmp_path / "c", max_iterations=1, init_from=str(tmp_path / "student_like.pt")))
     with pytest.raises(SystemExit):
         train.parse_args(["--init_from", str(ck), "--resume"])
     assert "--init_from" in capsys.readouterr().err

@@ -255,6 +255,14 @@ def read_checkpoint(path: str | Path, map_location="cpu") -> dict:
     return ck
 
 
+def read_teacher_checkpoint(path: str | Path, flag: str) -> dict:
+    """read_checkpoint, refusing a student's: `flag` names the CLI option in the error."""
+    ck = read_checkpoint(path)
+    if ck["warp_biped"].get("stage") != "teacher":
+        raise ValueError(f"{flag} {str(path)!r} is a {ck['warp_biped'].get('stage')} checkpoint, not a teacher's")
+    return ck
+
+
 # ---------------------------------------------------------------------------- CLI
 def device_defaults(device: str) -> dict:
     """CPU: a small flat-ground teacher that learns visibly in ~10 minutes on 2 cores. CUDA: the full setup."""
@@ -438,10 +446,10 @@ def build(args: argparse.Namespace):
             env_cfg.kp = args.kp
         if args.kd is not None:
             env_cfg.kd = args.kd
+        if getattr(args, "init_from", None):
+            read_teacher_checkpoint(args.init_from, "--init_from")  # before the env is built: fail fast
         if args.stage == "student":
-            tck = read_checkpoint(args.teacher)
-            if tck["warp_biped"].get("stage") != "teacher":
-                raise ValueError(f"--teacher {args.teacher!r} is a {tck['warp_biped'].get('stage')} checkpoint")
+            tck = read_teacher_checkpoint(args.teacher, "--teacher")
             tc = _from_plain(TrainCfg, tck["warp_biped"]["train_cfg"], "TrainCfg")
             tc.stage = "student"
             teacher_env = EnvCfg.from_dict(tck["warp_biped"]["env_cfg"])
@@ -495,9 +503,6 @@ def build(args: argparse.Namespace):
         else:  # a slimmed checkpoint (tools/slim_checkpoint.py): weights and optimizers only
             print(f"[warp_biped] {resume_path}: no env state in the checkpoint; episodes start afresh", flush=True)
     elif getattr(args, "init_from", None):
-        init = read_checkpoint(args.init_from)
-        if init["warp_biped"].get("stage") != "teacher":
-            raise ValueError(f"--init_from {args.init_from!r} is a {init['warp_biped'].get('stage')} checkpoint")
         try:
             runner.load(args.init_from, map_location=env.device)
         except (RuntimeError, KeyError) as e:
