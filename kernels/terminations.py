@@ -4,6 +4,12 @@ import warp as wp
 
 NUM_BODIES = 17
 
+#: Bits of `termination_cause` (several can fire in one step); eval reports falls by cause.
+CAUSE_CONTACT = wp.constant(1)  #: trunk, hip, thigh, calf or front foot touched something
+CAUSE_LOW = wp.constant(2)  #: base below min_base_height above the terrain
+CAUSE_TILT = wp.constant(4)  #: trunk's head axis more than max_tilt from world up
+CAUSE_NAMES = {CAUSE_CONTACT: "contact", CAUSE_LOW: "base_low", CAUSE_TILT: "tilt"}
+
 
 @wp.kernel
 def terminations(
@@ -18,25 +24,28 @@ def terminations(
     terminated: wp.array[int],
     time_out: wp.array[int],
     done: wp.array[wp.bool],
+    cause: wp.array[int],
 ):
     """Only the rear feet may touch the ground: a contact of the trunk, a hip, thigh or calf (any leg) or a front
     foot ends the episode. Tilt = angle between the trunk's head axis and world up (gravity in the biped frame
-    is (0, 0, -1) when upright)."""
+    is (0, 0, -1) when upright). `cause` gets the CAUSE_* bits that fired (0 when none)."""
     w = wp.tid()
-    bad = 0
+    c = 0
     base = w * NUM_BODIES
     for b in range(12):  # trunk, FR hip..foot, FL hip..foot, RR hip..calf (0..11 except the RR foot at 12)
         if wp.length(contact_forces[base + b]) > contact_threshold:
-            bad = 1
+            c = c | CAUSE_CONTACT
     for b in range(13, 16):  # RL hip, thigh, calf
         if wp.length(contact_forces[base + b]) > contact_threshold:
-            bad = 1
+            c = c | CAUSE_CONTACT
     if base_height[w] < min_base_height:
-        bad = 1
+        c = c | CAUSE_LOW
     cos_tilt = wp.clamp(-gravity_b[w][2], -1.0, 1.0)
     if wp.acos(cos_tilt) > max_tilt:
-        bad = 1
+        c = c | CAUSE_TILT
+    bad = wp.where(c != 0, 1, 0)
     to = wp.where(episode_length[w] >= max_episode_length, 1, 0)
+    cause[w] = c
     terminated[w] = bad
     time_out[w] = wp.where(bad == 1, 0, to)
     done[w] = bad == 1 or to == 1

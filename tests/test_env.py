@@ -18,6 +18,7 @@ import torch
 import warp as wp
 from warp_biped.kernels.observations import PRIVILEGED_DIM, PRIVILEGED_LAYOUT
 from warp_biped.kernels.rewards import REWARD_TERMS
+from warp_biped.kernels.terminations import CAUSE_CONTACT, CAUSE_LOW, CAUSE_TILT
 
 from warp_biped import robot
 from warp_biped.config import EnvCfg, NoiseCfg, RandomizationCfg
@@ -404,6 +405,7 @@ def test_contact_terminations_on_staged_poses(env):
         hold = torch.as_tensor((q - biped_q) / env.cfg.action_scale)  # actions whose PD targets are the poses
         _, rew, done, extras = env.step(hold)
         assert env.terminated_buf.tolist() == [1, 1, 0, 0]
+        assert env.termination_cause.tolist() == [CAUSE_CONTACT, CAUSE_CONTACT, 0, 0]
         assert done.tolist() == [True, True, False, False]
         assert not extras["time_outs"].any()
         k = REWARD_TERMS.index("termination")
@@ -423,6 +425,7 @@ def test_tilt_and_height_terminations(env):
     stage(env, poses, biped_q)
     env.step(torch.zeros(N, 12))
     assert env.terminated_buf.tolist() == [0, 0, 1, 1]
+    assert env.termination_cause.tolist() == [0, 0, CAUSE_TILT, CAUSE_TILT]
     env.reset()
     t = env.cfg.termination
     old = t.min_base_height
@@ -431,6 +434,7 @@ def test_tilt_and_height_terminations(env):
         stage(env, [pose(z, BIPED_R) for z in (1.0, 1.45, 1.6, 2.5)], biped_q)
         env.step(torch.zeros(N, 12))
         assert env.terminated_buf.tolist() == [1, 1, 0, 0]
+        assert env.termination_cause.tolist() == [CAUSE_LOW, CAUSE_LOW, 0, 0]
     finally:
         t.min_base_height = old
 

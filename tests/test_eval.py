@@ -37,7 +37,8 @@ def test_recorder_fall_at_3s_and_half_speed():
     for k in range(1, steps + 1):
         # robot 0 walks at half the command, robot 1 exactly until it falls, robot 2 at 3 m/s for 2 commanded
         v = torch.tensor([0.5, 1.0 if k < fall_step else 7.0, 3.0])  # 7.0: a reset robot's state, must not count
-        rec.update(v, cmd, torch.tensor([0, int(k == fall_step), 0]))
+        # robot 1's fall is a tilt plus a contact; a cause on a live (not terminated) robot must be ignored
+        rec.update(v, cmd, torch.tensor([0, int(k == fall_step), 0]), torch.tensor([2, 5 if k == fall_step else 0, 0]))
     half = rec.summary(slice(0, 1), 1.0, DT)
     assert half["acc"] == pytest.approx(50.0)
     assert half["succ"] == 100.0 and half["num_success"] == 1
@@ -47,6 +48,8 @@ def test_recorder_fall_at_3s_and_half_speed():
     assert fell["acc"] == pytest.approx(100.0)  # tracked perfectly while alive; the post-reset 7.0 is excluded
     assert fell["mean_fall_time_s"] == pytest.approx(3.0)
     assert fell["mean_alive_s"] == pytest.approx(3.0 - DT)
+    assert fell["falls_by"] == {"contact": 1, "base_low": 0, "tilt": 1}
+    assert half["falls_by"] == {"contact": 0, "base_low": 0, "tilt": 0}
     both = rec.summary(slice(0, 2), 1.0, DT)
     assert both["succ"] == 50.0 and both["num_robots"] == 2
     assert both["acc"] == pytest.approx(75.0)  # each robot weighs the same: e = (0.5 + 0) / 2

@@ -144,6 +144,7 @@ class BipedEnv(VecEnv):
             self.first_air_wp = z(n, 2)
             self.terminated_wp = z(n, dtype=int)
             self.time_out_wp = z(n, dtype=int)
+            self.termination_cause_wp = z(n, dtype=int)
             self._reset_mask = z(n, dtype=wp.bool)
             # randomized properties (privileged)
             self.friction_wp = z(n)
@@ -223,6 +224,8 @@ class BipedEnv(VecEnv):
         self.reset_buf = t(self._reset_mask)
         self.time_out_buf = t(self.time_out_wp)
         self.terminated_buf = t(self.terminated_wp)
+        #: (N,) bits of kernels.terminations.CAUSE_* that ended each episode this step (0: none)
+        self.termination_cause = t(self.termination_cause_wp)
         self.commands = t(self.commands_wp)  #: (N, 3) v_x, v_y [m/s], yaw rate [rad/s]
         self.actions = t(self.actions_wp)
         self._actions_raw = t(self.actions_raw_wp)
@@ -425,7 +428,7 @@ class BipedEnv(VecEnv):
                 t.min_base_height,
                 t.max_tilt,
             ],
-            [self.terminated_wp, self.time_out_wp, self._reset_mask],
+            [self.terminated_wp, self.time_out_wp, self._reset_mask, self.termination_cause_wp],
         )
         self._launch(
             rewards.reward_terms,

@@ -147,7 +147,7 @@ def evaluate_terrain(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = N
     steps = int(round(cfg.seconds / env.step_dt))
     for _ in range(steps):
         obs, _, _, _ = env.step(policy(obs))
-        rec.update(env.base_lin_vel[:, 0], cmd[:, 0], env.terminated_buf)
+        rec.update(env.base_lin_vel[:, 0], cmd[:, 0], env.terminated_buf, env.termination_cause)
     return {s: rec.summary(slice(b * n, (b + 1) * n), s, env.step_dt) for b, s in enumerate(speeds)}
 
 
@@ -256,6 +256,8 @@ def run(policy, cfg: EvalCfg, out: str | Path | None = None, parts=("table", "pu
             log(f"[eval] {terrain}: " + ", ".join(
                 f"{s:g} m/s acc {c['acc']:.1f} succ {c['succ']:.1f}" for s, c in cells[terrain].items())
                 + f" ({time.time() - t0:.0f} s)")
+            falls = {k: sum(c["falls_by"][k] for c in cells[terrain].values()) for k in metrics.CAUSE_NAMES.values()}
+            log(f"[eval] {terrain}: falls by cause " + ", ".join(f"{k} {v}" for k, v in falls.items()))
         table = metrics.markdown_table(cells)
         log(table)
         res["table"] = {t: {str(s): c for s, c in row.items()} for t, row in cells.items()}

@@ -14,6 +14,8 @@ import math
 
 import torch
 
+from warp_biped.kernels.terminations import CAUSE_NAMES
+
 #: Column order and labels of the paper's Table II; keys are `EnvCfg.terrain` names ("slope"/"stairs" mix up/down).
 TABLE_TERRAINS = ("uniform", "wave", "stepping_stones", "slope", "stairs", "obstacles")
 TERRAIN_LABELS = {
@@ -59,8 +61,9 @@ def accuracy(mean_abs_err: float, v_cmd: float) -> float:
 class TrackingRecorder:
     """Per-robot accumulators over a rollout, fed once per policy step (all on the env's device, no host sync).
 
-    `update(v_x, v_cmd, terminated)` after each `env.step`: `terminated` (N,) marks robots whose episode ended by
-    termination in that step; their v_x is not counted (it belongs to the reset state) and they stay dead."""
+    `update(v_x, v_cmd, terminated, cause)` after each `env.step`: `terminated` (N,) marks robots whose episode
+    ended by termination in that step; their v_x is not counted (it belongs to the reset state) and they stay dead.
+    `cause` (N,), optional, the env's `termination_cause` bits, is kept per robot for `summary`'s "falls_by"."""
 
     def __init__(self, num_envs: int, device="cpu"):
         self.alive = torch.ones(num_envs, dtype=torch.bool, device=device)
@@ -68,12 +71,18 @@ class TrackingRecorder:
         self.alive_steps = torch.zeros(num_envs, dtype=torch.long, device=device)
         #: step index (1-based) of each robot's termination, 0 = survived so far
         self.fall_step = torch.zeros(num_envs, dtype=torch.long, device=device)
+        #: termination-cause bits at each robot's fall (0 = survived, or no cause given)
+        self.fall_cause = torch.zeros(num_envs, dtype=torch.long, device=device)
         self.steps = 0
 
-    def update(self, v_x: torch.Tensor, v_cmd: torch.Tensor, terminated: torch.Tensor) -> None:
+    def update(
+        self, v_x: torch.Tensor, v_cmd: torch.Tensor, terminated: torch.Tensor, cause: torch.Tensor | None = None
+    ) -> None:
         self.steps += 1
         died = self.alive & terminated.bool()
         self.fall_step[died] = self.steps
+        if cause is not None:
+            self.fall_cause = torch.where(died, cause.long(), self.fall_cause)
         self.alive &= ~died
         a = self.alive
         self.err_sum += torch.where(a, (v_x.double() - v_cmd.double()).abs(), torch.zeros_like(self.err_sum))
@@ -88,6 +97,7 @@ class TrackingRecorder:
         per_robot = self.err_sum[ids][lived] / steps[lived].double()
         e = float(per_robot.mean()) if per_robot.numel() else float("nan")
         falls = self.fall_step[ids][~alive].double() * dt
+        causes = self.fall_cause[ids][~alive]
         return {
             "speed": float(v_cmd),
             "num_robots": n,
@@ -98,6 +108,8 @@ class TrackingRecorder:
             "num_with_alive_time": int(lived.sum()),
             "mean_alive_s": float(steps.double().mean()) * dt if n else 0.0,
             "mean_fall_time_s": float(falls.mean()) if falls.numel() else None,
+            #: falls per termination cause; one fall can count under several causes
+            "falls_by": {name: int(((causes & bit) != 0).sum()) for bit, name in CAUSE_NAMES.items()},
             "horizon_s": self.steps * dt,
         }
 
