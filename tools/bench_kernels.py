@@ -307,7 +307,6 @@ def _own_kernel_names() -> set[str]:
     return names
 
 
-@register("env_profile")
 def _env_cfg(n: int, terrain: str, opts: argparse.Namespace):
     """The env_step / env_profile config: defaults, plus any --env_set overrides (same rules as train --set)."""
     from warp_biped.config import EnvCfg
@@ -318,6 +317,7 @@ def _env_cfg(n: int, terrain: str, opts: argparse.Namespace):
     return cfg
 
 
+@register("env_profile")
 def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
     """Where an env step's GPU time goes (CUDA; not in the default set): wall time per step with the captured
     graphs and eagerly, then the eager step under Warp's activity timer, kernel time summed per kernel and split

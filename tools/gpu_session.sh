@@ -48,8 +48,8 @@ for stage in "$@"; do
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 5 | tee -a "$out/eval.log" ;;
   profile) profile16k 200 ;;
   measure)  # what the open issues still lack (~4-6 min): env profile at 16,384, training env-steps/s at 4,096/16,384
-    profile16k 170
-    trainbench 4096 10 90
+    profile16k 240  # first: it pays the fresh machine's kernel compilation
+    trainbench 4096 10 120
     trainbench 16384 10 90 ;;
   measure2)  # refgen throughput, then eval + play on CUDA with the shipped policies (~3 min)
     timeout 100 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 1024 \
