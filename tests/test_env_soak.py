@@ -117,3 +117,4 @@ def test_soak_10k_random_steps_every_terrain_no_nan(env):
     assert float(max_abs) < 100.0, f"root velocity blew up: {float(max_abs)}"
     assert resets.sum() > 0 and (resets > 0).sum() >= N // 2, "random actions make robots fall and reset"
     assert math.isfinite(float(env.terrain.mean_level()))
+    assert float(extras["episode"]["terrain_level"]) == float(env.terrain.mean_level())  # logged per iteration

@@ -680,7 +680,10 @@ class BipedEnv(VecEnv):
             self._episode_log[name] = torch.where(any_done, means[k], self._episode_log[name])
 
     def _episode_extras(self) -> dict:
-        return dict(self._episode_log)
+        out = dict(self._episode_log)
+        if self.terrain is not None:
+            out["terrain_level"] = self.terrain.mean_level()  # curriculum progress (rsl-rl logs it per iteration)
+        return out
 
     # ------------------------------------------------------------------ checkpointing
     _MJW_DATA_FIELDS = ("qpos", "qvel", "qacc_warmstart", "ctrl", "act", "qfrc_applied", "xfrc_applied", "time")
