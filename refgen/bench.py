@@ -37,7 +37,8 @@ def run_benchmark(device: str = "cpu", sizes=(1, 16, 128), json_path: str | None
                       "max_iterations": max(i.iterations for i in infos),
                       "ms_per_problem_iteration": 1000 * dt / max(its, 1)}
         print(f"  B={b}: {dt:.2f} s, {b / dt:.2f} gaits/s, {batched[b]['converged']}/{b} converged", flush=True)
-    result = {"device": device, "per_gait": per_gait, "batched": batched, "reference": TOWR_NOTE}
+        _write(json_path, device, per_gait, batched)  # after every size: a run cut short keeps what it measured
+    result = _write(json_path, device, per_gait, batched)
     print(f"refgen benchmark on {device}")
     print(f"{'gait':10s} {'seconds':>8s} {'iters':>6s} {'violation':>10s}")
     for g, r in per_gait.items():
@@ -48,6 +49,11 @@ def run_benchmark(device: str = "cpu", sizes=(1, 16, 128), json_path: str | None
         print(f"{b:5d} {r['seconds']:8.2f} {r['gaits_per_s']:8.2f} {conv} {r['max_iterations']:6d} "
               f"{r['ms_per_problem_iteration']:10.1f}")
     print(f"compare: {TOWR_NOTE}")
+    return result
+
+
+def _write(json_path: str | None, device: str, per_gait: dict, batched: dict) -> dict:
+    result = {"device": device, "per_gait": per_gait, "batched": batched, "reference": TOWR_NOTE}
     if json_path:
         with open(json_path, "w") as f:
             json.dump(result, f, indent=2)

@@ -51,12 +51,12 @@ for stage in "$@"; do
     profile16k 240  # first: it pays the fresh machine's kernel compilation
     trainbench 4096 10 120
     trainbench 16384 10 90 ;;
-  measure2)  # refgen throughput, then eval + play on CUDA with the shipped policies (~3 min)
-    timeout 100 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 1024 \
+  measure2)  # refgen throughput, then eval + play on CUDA with the shipped policies (3-6 min)
+    timeout 180 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 1024 \
       --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log"
-    timeout 70 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
-      --speeds 1.0 --parts table,push --out /tmp/eval_out 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
-    MUJOCO_GL=egl timeout 50 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
+    timeout 120 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
+      --speeds 1.0 --parts table,push --out "$out/eval_cuda" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
+    MUJOCO_GL=egl timeout 80 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log" ;;
   bench)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
