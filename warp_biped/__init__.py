@@ -19,6 +19,13 @@ if not _os.path.isdir(_os.path.join(_here, "kernels")) and _source_checkout:
     __path__.append(_root)
 __all__ = ["BipedEnv", "EnvCfg", "Simulator", "SimCfg"]
 
+if _os.environ.get("MUJOCO_GL", "").strip():
+    # `import mujoco` (Newton's solver does it) dies on a MUJOCO_GL it cannot set up (egl without libEGL raises
+    # AttributeError): import it with GL off first; warp_biped.render sets up the context, with a fallback
+    from warp_biped.render import _import_mujoco_gl_off
+
+    _import_mujoco_gl_off()
+
 
 def __getattr__(name):
     # lazy: importing warp_biped must not initialise Warp or build anything

@@ -5,7 +5,9 @@
 
 Robots walk at the commanded forward speed, side by side (1 m apart in y), in the evaluation setup of
 `warp_biped.eval` (noise off, property randomization on, no kicks, facing +x). Rendering: `warp_biped.render`
-(MuJoCo offscreen, OSMesa by default). Output .gif (Pillow), or .mp4 where imageio-ffmpeg is installed.
+(MuJoCo offscreen, OSMesa by default; MUJOCO_GL=egl for EGL). Without a GL library (libOSMesa / libEGL), or with
+MUJOCO_GL=matplotlib, it draws stick figures with matplotlib instead (slower; one warning line says so).
+Output .gif (Pillow), or .mp4 where imageio-ffmpeg is installed.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ def play(policy, terrain: str = "plane", speed: float = 1.0, out: str | Path = "
          num_envs: int = 3, device: str = "cpu", fps: float = 25.0, width: int = 480, height: int = 320,
          push: bool = False, seed: int = 0, base=None) -> dict:
     """Rolls out `policy` and writes the video; returns {"path", "frames", "falls"}."""
-    from warp_biped.render import RobotRenderer, write_video
+    from warp_biped.render import RobotRenderer, write_video  # first: it imports MuJoCo with GL off (see there)
 
     cfg = ev.EvalCfg(device=device, seed=seed, start_rows=1)
     base = base if base is not None else getattr(policy, "env_cfg", None)

@@ -7,45 +7,94 @@
 The robots are drawn from `assets/a1/scene.xml` (the same MJCF the simulator loads): one MjData per robot gets
 the simulator's root pose + joint positions, and all are added to one scene; the terrain is the tile grid as a
 MuJoCo height field. GL backend: $MUJOCO_GL if set, else "osmesa" (Debian: `apt-get install libosmesa6`, see
-.ci/install-render.sh); "egl" also works where an EGL driver is.
+.ci/install-render.sh); "egl" also works where an EGL driver is. Where no GL backend can be set up (no libOSMesa /
+libEGL), or with MUJOCO_GL=matplotlib, the frames come from `MatplotlibRenderer` instead (stick figures, CPU only,
+slower), after one warning line; `renderer.backend` says which one draws. $MUJOCO_GL is read when this module is
+imported (see `_import_mujoco_gl_off`): import it before anything imports MuJoCo (Newton's solver does).
 """
 
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from warp_biped.paths import A1_SCENE_XML
 
+_NO_GL = ("matplotlib", "mpl", "disable", "disabled", "off", "false", "0")  # $MUJOCO_GL values that mean: no GL
+_gl_failure: str | None = None  # why GL failed in this process: later renderers go straight to matplotlib
 
-def _use_gl_backend() -> str:
-    """Points MuJoCo's Renderer at a headless GL context. MuJoCo picks its context class when it is first
-    imported (from $MUJOCO_GL); the simulator imports it long before us, usually with $MUJOCO_GL unset (= GLFW,
-    which needs a display), so the class is swapped here before a Renderer is made."""
+
+def _import_mujoco_gl_off() -> None:
+    """Imports MuJoCo with its own GL setup switched off. `import mujoco` loads the GL context named by $MUJOCO_GL
+    and dies there when that cannot work: MUJOCO_GL=egl without libEGL raises AttributeError from PyOpenGL (not the
+    ImportError MuJoCo catches), and a value it does not know (matplotlib) is a RuntimeError. The context is set up
+    later by `_use_gl_backend`, where a failure can fall back to matplotlib. A no-op once MuJoCo is imported."""
+    if "mujoco" in sys.modules:
+        return
+    saved = os.environ.get("MUJOCO_GL")
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        import mujoco  # noqa: F401
+    finally:
+        if saved is None:
+            del os.environ["MUJOCO_GL"]
+        else:
+            os.environ["MUJOCO_GL"] = saved
+
+
+_import_mujoco_gl_off()
+
+
+def _requested_backend() -> str:
     backend = os.environ.get("MUJOCO_GL", "").lower().strip() or "osmesa"
+    return "matplotlib" if backend in _NO_GL else backend
+
+
+def _use_gl_backend(backend: str) -> str:
+    """Points MuJoCo's Renderer at a headless GL context. MuJoCo picks its context class when it is first
+    imported (from $MUJOCO_GL, switched off above), so the class is set here before a Renderer is made. Raises
+    whatever the GL import raises; PyOpenGL fixes its platform at its first import, so after one failure another
+    GL backend in the same process is not worth trying."""
     os.environ.setdefault("MUJOCO_GL", backend)
-    if backend == "osmesa":
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    elif backend == "egl":
-        os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+    if backend in ("osmesa", "egl"):
+        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
     from mujoco.rendering.classic import gl_context
 
-    try:
-        if backend == "osmesa":
-            from mujoco.osmesa import GLContext
-        elif backend == "egl":
-            from mujoco.egl import GLContext
-        else:
-            return backend  # glfw/glx: whatever MuJoCo chose
-    except Exception as e:  # missing libOSMesa.so / libEGL.so: say what to install
-        raise RuntimeError(
-            f"MuJoCo offscreen rendering with MUJOCO_GL={backend} is not available ({e}); on Debian/Ubuntu "
-            "run `apt-get install -y libosmesa6` (see .ci/install-render.sh) or set MUJOCO_GL=egl"
-        ) from e
+    if backend == "osmesa":
+        from mujoco.osmesa import GLContext
+    elif backend == "egl":
+        from mujoco.egl import GLContext
+    elif backend in ("glfw", "glx"):  # needs a display
+        from mujoco.glfw import GLContext
+    else:
+        raise ValueError(f"unknown MUJOCO_GL={backend!r} (osmesa, egl, glfw or matplotlib)")
     gl_context.GLContext = GLContext
     return backend
+
+
+def _gl_failed(backend: str, err: Exception) -> None:
+    global _gl_failure
+    _gl_failure = " ".join(f"{type(err).__name__}: {err}".split())
+    egl = ", or an EGL driver (libegl1) for egl" if backend == "egl" else ""
+    print(f"[render] warning: GL rendering with MUJOCO_GL={backend} failed ({_gl_failure}); drawing stick figures "
+          f"with matplotlib instead (slower). For MuJoCo's GL renderer install OSMesa (`apt-get install -y libosmesa6`,"
+          f" .ci/install-render.sh; MUJOCO_GL unset or osmesa){egl}", file=sys.stderr)
+
+
+def _set_poses(mj, model, datas, joint_q: np.ndarray) -> np.ndarray:
+    """Simulator poses into the MjDatas + forward kinematics; returns the (k, 19) poses used (k <= len(datas))."""
+    q = np.asarray(joint_q, dtype=np.float64).reshape(-1, 19)[: len(datas)]
+    if q.shape[0] == 0:
+        raise ValueError("frame: no robots to draw")
+    for d, qi in zip(datas, q, strict=False):  # q may hold fewer robots
+        d.qpos[:3] = qi[:3]
+        d.qpos[3:7] = qi[[6, 3, 4, 5]]  # MuJoCo quaternions are (w, x, y, z)
+        d.qpos[7:] = qi[7:]
+        mj.mj_kinematics(model, d)
+    return q
 
 
 def _add_terrain(spec, grid) -> None:
@@ -74,7 +123,6 @@ class RobotRenderer:
 
     def __init__(self, num_robots: int, width: int = 480, height: int = 320, terrain_grid=None,
                  distance: float = 3.0, azimuth: float = 90.0, elevation: float = -15.0):
-        self.backend = _use_gl_backend()
         import mujoco
 
         self._mj = mujoco
@@ -84,8 +132,21 @@ class RobotRenderer:
         if terrain_grid is not None:
             _add_terrain(spec, terrain_grid)
         self.model = spec.compile()
+        if self.model.nq != 19:
+            raise ValueError(f"{A1_SCENE_XML}: expected a floating base + 12 joints (nq 19), got nq {self.model.nq}")
         self.datas = [mujoco.MjData(self.model) for _ in range(num_robots)]
-        self.renderer = mujoco.Renderer(self.model, height, width)
+        self.renderer = self._fallback = None
+        backend = _requested_backend()
+        if backend != "matplotlib" and _gl_failure is None:
+            try:  # any failure (no libOSMesa / libEGL, no EGL device, no display) falls back to matplotlib
+                self.backend = _use_gl_backend(backend)
+                self.renderer = mujoco.Renderer(self.model, height, width)
+            except Exception as e:
+                _gl_failed(backend, e)
+        if self.renderer is None:
+            self._fallback = MatplotlibRenderer(num_robots, width, height, terrain_grid, distance, azimuth, elevation)
+            self.backend, self.model, self.datas = "matplotlib", self._fallback.model, self._fallback.datas
+            return
         self.option = mujoco.MjvOption()
         self.perturb = mujoco.MjvPerturb()
         # software GL: shadows and reflections cost most of the frame time and add little to a gait video
@@ -94,21 +155,14 @@ class RobotRenderer:
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self.camera.distance, self.camera.azimuth, self.camera.elevation = distance, azimuth, elevation
-        if self.model.nq != 19:
-            raise ValueError(f"{A1_SCENE_XML}: expected a floating base + 12 joints (nq 19), got nq {self.model.nq}")
 
     def frame(self, joint_q: np.ndarray, lookat: np.ndarray | None = None) -> np.ndarray:
         """joint_q (k, 19) as the simulator keeps it: position, quaternion (x, y, z, w), 12 joint angles.
         The camera looks at `lookat` (default: the robots' mean trunk position)."""
+        if self._fallback is not None:
+            return self._fallback.frame(joint_q, lookat)
         mj = self._mj
-        q = np.asarray(joint_q, dtype=np.float64).reshape(-1, 19)[: len(self.datas)]
-        if q.shape[0] == 0:
-            raise ValueError("frame: no robots to draw")
-        for d, qi in zip(self.datas, q, strict=False):  # q may hold fewer robots
-            d.qpos[:3] = qi[:3]
-            d.qpos[3:7] = qi[[6, 3, 4, 5]]  # MuJoCo quaternions are (w, x, y, z)
-            d.qpos[7:] = qi[7:]
-            mj.mj_kinematics(self.model, d)
+        q = _set_poses(mj, self.model, self.datas, joint_q)
         self.camera.lookat[:] = q[:, :3].mean(0) if lookat is None else lookat
         self.renderer.update_scene(self.datas[0], camera=self.camera, scene_option=self.option)
         for d in self.datas[1 : q.shape[0]]:
@@ -117,7 +171,95 @@ class RobotRenderer:
         return self.renderer.render().copy()
 
     def close(self) -> None:
-        self.renderer.close()
+        (self._fallback or self.renderer).close()
+
+
+class MatplotlibRenderer:
+    """The fallback for machines without a GL library (libOSMesa, libEGL): a play video must be possible anywhere.
+    Same interface as RobotRenderer; no GL at all, only MuJoCo's CPU kinematics (`mj_kinematics`, same MJCF) and
+    matplotlib's Agg canvas. Each robot is a stick figure: a thick segment per link (body to parent), the trunk
+    box as one wide segment along its length, the feet as dots; the ground is a checkered patch (0.5 m squares, so
+    the motion shows) following the terrain heights when a grid is given. The camera is MuJoCo's free camera
+    (distance, azimuth, elevation) as a matplotlib 3D view, framed like the GL one but with a weaker perspective
+    (matplotlib's eye sits far away). A 480x320 frame takes ~0.08 s on the floor, ~0.2 s on a terrain (OSMesa:
+    ~0.05 s)."""
+
+    backend = "matplotlib"
+    sky, floor_colors = (0.72, 0.8, 0.88), ((0.92, 0.92, 0.9), (0.78, 0.78, 0.8))
+
+    def __init__(self, num_robots: int, width: int = 480, height: int = 320, terrain_grid=None,
+                 distance: float = 3.0, azimuth: float = 90.0, elevation: float = -15.0):
+        import mujoco
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        self._mj, m = mujoco, mujoco.MjModel.from_xml_path(str(A1_SCENE_XML))
+        if m.nq != 19:
+            raise ValueError(f"{A1_SCENE_XML}: expected a floating base + 12 joints (nq 19), got nq {m.nq}")
+        self.model, self.datas = m, [mujoco.MjData(m) for _ in range(num_robots)]
+        self.links = [(int(m.body_parentid[b]), b) for b in range(1, m.nbody) if m.body_parentid[b] > 0]
+        self.trunk = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "trunk")
+        self.feet = np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_SPHERE)
+        self.grid, self.size, self.distance = terrain_grid, (width, height), distance
+        half_fov = np.radians(m.vis.global_.fovy) / 2
+        self.view = dict(elev=-elevation, azim=azimuth + 180.0)  # MuJoCo gives the look direction, mpl the eye's
+        el, az = np.radians(self.view["elev"]), np.radians(self.view["azim"])
+        self.to_eye = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        self.points_per_m = height / (2 * distance * np.tan(half_fov)) * 72 / 100  # line widths in points, 100 dpi
+        self.fig = Figure(figsize=((width + 0.01) / 100, (height + 0.01) / 100), dpi=100, facecolor=self.sky)
+        self.canvas = FigureCanvasAgg(self.fig)
+        self.ax = self.fig.add_axes((0, 0, 1, 1), projection="3d", computed_zorder=False)
+        self.focal = 1 / np.tan(half_fov)
+
+    def frame(self, joint_q: np.ndarray, lookat: np.ndarray | None = None) -> np.ndarray:
+        q = _set_poses(self._mj, self.model, self.datas, joint_q)
+        c = q[:, :3].mean(0) if lookat is None else np.asarray(lookat, dtype=np.float64)
+        ax, h = self.ax, 0.24 * self.distance  # half the 3D axes' box; 0.24: the robots' size in the GL frame
+        ax.cla()
+        ax.set_axis_off()
+        ax.set_facecolor(self.sky)
+        ax.set_proj_type("persp", focal_length=self.focal)
+        ax.view_init(**self.view)
+        ax.set_box_aspect((1, 1, 1))
+        ax.set(xlim=(c[0] - h, c[0] + h), ylim=(c[1] - h, c[1] + h), zlim=(c[2] - h, c[2] + h))
+        self._draw_ground(c, (1.5 if self.grid is None else 1.1) * self.distance)
+        parts = []  # (where, points, width [m], rgba); drawn far to near, so that near parts cover far ones
+        for d in self.datas[: q.shape[0]]:
+            g = self.model.geom_size[self.trunk]
+            axis = d.geom_xmat[self.trunk].reshape(3, 3)[:, 0] * g[0]
+            tc = d.geom_xpos[self.trunk]
+            parts.append((tc, np.stack([tc - axis, tc + axis]), g[1] + g[2], self.model.geom_rgba[self.trunk]))
+            for a, b in self.links:
+                seg = d.xpos[[a, b]]
+                parts.append((seg.mean(0), seg, 0.03, self.model.geom_rgba[self.trunk]))
+            for f in self.feet:
+                parts.append((d.geom_xpos[f], d.geom_xpos[[f]], 2 * self.model.geom_size[f, 0],
+                              self.model.geom_rgba[f]))
+        for _, pts, width, rgba in sorted(parts, key=lambda p: float(p[0] @ self.to_eye)):
+            w = max(1.5, width * self.points_per_m)
+            if len(pts) == 1:  # a foot
+                ax.plot(*pts.T, "o", ms=w, color=rgba[:3], zorder=2, clip_on=False)
+            else:
+                ax.plot(*pts.T, lw=w, color=rgba[:3], solid_capstyle="round", zorder=2, clip_on=False)
+        self.canvas.draw()
+        w, hgt = self.size
+        return np.asarray(self.canvas.buffer_rgba())[:hgt, :w, :3].copy()
+
+    def _draw_ground(self, c: np.ndarray, r: float) -> None:
+        """A square of side 2r around c: the floor (z = 0) or the terrain heights, sampled coarsely."""
+        step = 0.5 if self.grid is None else max(float(self.grid.horizontal_scale), 2 * r / 64)
+        xs = np.arange(np.floor((c[0] - r) / step), np.ceil((c[0] + r) / step) + 1) * step
+        ys = np.arange(np.floor((c[1] - r) / step), np.ceil((c[1] + r) / step) + 1) * step
+        x, y = np.meshgrid(xs, ys, indexing="ij")
+        z = np.zeros_like(x) if self.grid is None else self.grid.height_at(x.ravel(), y.ravel()).reshape(x.shape)
+        odd = (np.floor(x / 0.5 + 1e-6) + np.floor(y / 0.5 + 1e-6)) % 2 == 1
+        colors = np.where(odd[..., None], self.floor_colors[1], self.floor_colors[0])
+        # clip_on=False: matplotlib keeps 3D axes square, in the middle of the frame; the ground fills all of it
+        self.ax.plot_surface(x, y, z, facecolors=colors, shade=True, rstride=1, cstride=1, linewidth=0,
+                             antialiased=False, zorder=0, clip_on=False)
+
+    def close(self) -> None:
+        self.fig.clear()
 
 
 def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 25.0) -> Path:
