@@ -5,7 +5,7 @@
 #   quick          plane env step at 4,096/16,384, rough at 4,096, a short eval + play on CUDA
 #   profile        env step broken down into env kernels, physics kernels and launch/host overhead
 #   measure        env profile (plane, rough) at 16,384 + training env-steps/s at 4,096 and 16,384, ~5 min
-#   measure2       refgen throughput + eval/play on CUDA with the shipped student, ~3 min
+#   measure2       eval/play on CUDA with the shipped student, then refgen throughput, 4-9 min
 #   refgen         batched trajectory-optimisation throughput (gaits/s)
 #   eval:CKPT      Table II + push test + plots, then a headless video, on CUDA
 #   train:SECONDS  teacher training (resumes ckpt/teacher_gpu.pt when present), newest checkpoint copied to $OUT
@@ -51,13 +51,13 @@ for stage in "$@"; do
     profile16k 240  # first: it pays the fresh machine's kernel compilation
     trainbench 4096 10 120
     trainbench 16384 10 90 ;;
-  measure2)  # refgen throughput, then eval + play on CUDA with the shipped policies (3-6 min)
-    timeout 180 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 1024 \
-      --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log"
-    timeout 120 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
+  measure2)  # eval + play on CUDA with the shipped policies, then refgen throughput (4-9 min on a fresh machine)
+    timeout 240 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
       --speeds 1.0 --parts table,push --out "$out/eval_cuda" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
-    MUJOCO_GL=egl timeout 80 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
-      --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log" ;;
+    timeout 120 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
+      --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log"
+    timeout 150 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 512 \
+      --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log" ;;
   bench)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
       --env_terrains plane --seconds 2 --repeat 2 --out "$out/bench_gpu.json" 2>&1 | quiet | tee "$out/bench.log"
