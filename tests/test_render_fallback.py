@@ -9,18 +9,10 @@ import textwrap
 import numpy as np
 import pytest
 from PIL import Image
+from test_render import _standing
 
-from warp_biped import render, robot
+from warp_biped import render
 from warp_biped.render import RobotRenderer, write_video
-
-
-def _standing(n, x=0.0):
-    q = np.zeros((n, 19))
-    q[:, :7] = robot.default_root_pose("biped")
-    q[:, 7:] = robot.default_joint_pos("biped")
-    q[:, 0] = x
-    q[:, 1] = np.arange(n) - 0.5 * (n - 1)
-    return q
 
 
 def _robot_mask(img, empty):
