@@ -439,6 +439,16 @@ def test_tilt_and_height_terminations(env):
         t.min_base_height = old
 
 
+def test_termination_cause_is_not_checkpoint_state(env):
+    """Every step rewrites termination_cause before anything reads it: checkpoints leave it out, so checkpoints
+    written before it existed still resume (load_state_dict refuses a state that lacks a state array)."""
+    env.reset()
+    env.step(torch.zeros(N, 12))
+    state = env.state_dict()
+    assert "env.termination_cause_wp" not in state and "env.terminated_wp" in state
+    env.load_state_dict(state)
+
+
 def test_timeout_is_time_out_not_terminated(env):
     env.reset()
     env.step(torch.zeros(N, 12))

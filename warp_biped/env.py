@@ -686,13 +686,18 @@ class BipedEnv(VecEnv):
         return out
 
     # ------------------------------------------------------------------ checkpointing
+    _STEP_OUTPUTS = ("termination_cause_wp",)
     _MJW_DATA_FIELDS = ("qpos", "qvel", "qacc_warmstart", "ctrl", "act", "qfrc_applied", "xfrc_applied", "time")
     _MODEL_FIELDS = ("body_mass", "body_inv_mass", "body_com", "body_inertia", "body_inv_inertia", "shape_material_mu")
 
     def _state_arrays(self) -> dict:
         """Every device array that carries state from one step to the next (env, simulator, solver)."""
         sim = self.sim
-        arrays = {f"env.{k}": v for k, v in vars(self).items() if isinstance(v, wp.array)}
+        # termination_cause is written by every step before anything reads it, and checkpoints written before it
+        # existed must still resume: not state
+        arrays = {
+            f"env.{k}": v for k, v in vars(self).items() if isinstance(v, wp.array) and k not in self._STEP_OUTPUTS
+        }
         for prefix, obj in (("state_0", sim.state_0), ("state_1", sim.state_1), ("control", sim.control)):
             arrays.update({f"{prefix}.{k}": v for k, v in vars(obj).items() if isinstance(v, wp.array)})
         arrays.update({f"sim.{k}": v for k, v in vars(sim).items() if isinstance(v, wp.array)})
