@@ -84,6 +84,11 @@ def _gl_failed(backend: str, err: Exception) -> None:
           f" .ci/install-render.sh; MUJOCO_GL unset or osmesa){egl}", file=sys.stderr)
 
 
+def _check_a1(model) -> None:
+    if model.nq != 19:
+        raise ValueError(f"{A1_SCENE_XML}: expected a floating base + 12 joints (nq 19), got nq {model.nq}")
+
+
 def _set_poses(mj, model, datas, joint_q: np.ndarray) -> np.ndarray:
     """Simulator poses into the MjDatas + forward kinematics; returns the (k, 19) poses used (k <= len(datas))."""
     q = np.asarray(joint_q, dtype=np.float64).reshape(-1, 19)[: len(datas)]
@@ -132,8 +137,7 @@ class RobotRenderer:
         if terrain_grid is not None:
             _add_terrain(spec, terrain_grid)
         self.model = spec.compile()
-        if self.model.nq != 19:
-            raise ValueError(f"{A1_SCENE_XML}: expected a floating base + 12 joints (nq 19), got nq {self.model.nq}")
+        _check_a1(self.model)
         self.datas = [mujoco.MjData(self.model) for _ in range(num_robots)]
         self.renderer = self._fallback = None
         backend = _requested_backend()
@@ -194,8 +198,7 @@ class MatplotlibRenderer:
         from matplotlib.figure import Figure
 
         self._mj, m = mujoco, mujoco.MjModel.from_xml_path(str(A1_SCENE_XML))
-        if m.nq != 19:
-            raise ValueError(f"{A1_SCENE_XML}: expected a floating base + 12 joints (nq 19), got nq {m.nq}")
+        _check_a1(m)
         self.model, self.datas = m, [mujoco.MjData(m) for _ in range(num_robots)]
         self.links = [(int(m.body_parentid[b]), b) for b in range(1, m.nbody) if m.body_parentid[b] > 0]
         self.trunk = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "trunk")
