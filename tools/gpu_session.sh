@@ -6,6 +6,10 @@
 #   profile        env step broken down into env kernels, physics kernels and launch/host overhead
 #   measure        env profile (plane, rough) at 16,384 + training env-steps/s at 4,096 and 16,384, ~5 min
 #   measure2       eval/play on CUDA with the shipped student, then refgen throughput, 4-9 min
+#   measure3       eval/play on CUDA with the shipped student, then the env profile at 16,384 (~5-8 min fresh)
+#   rough:S,N      rough teacher for S seconds with N envs, from ckpt/teacher_rough_cpu.pt (carried) or, when this
+#                  machine already ran one, resumed from it; slim resume + policy + CSV log into $OUT
+#   student:S,N    student distilled for S seconds with N envs from the newest rough teacher of this machine
 #   refgen         batched trajectory-optimisation throughput (gaits/s)
 #   eval:CKPT      Table II + push test + plots, then a headless video, on CUDA
 #   train:SECONDS  teacher training (resumes ckpt/teacher_gpu.pt when present), newest checkpoint copied to $OUT
@@ -58,6 +62,34 @@ for stage in "$@"; do
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log"
     timeout 150 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 512 \
       --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log" ;;
+  measure3)
+    timeout 230 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
+      --speeds 1.0 --parts table,push --out "$out/eval_cuda" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
+    timeout 90 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
+      --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log"
+    profile16k 200 ;;
+  rough:*|student:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this warm machine
+    IFS=, read -r secs envs <<< "${stage#*:}"
+    name=${stage%%:*}; fg=/tmp/fg; mkdir -p "$fg/logs"
+    prev=$(ls -d "$fg"/logs/a1_biped/*_teacher_rough 2>/dev/null | tail -1)
+    if [ "$name" = rough ]; then
+      if [ -n "$prev" ]; then src=(--resume --load_run "$prev"); else src=(--init_from ckpt/teacher_rough_cpu.pt); fi
+      args=(--terrain rough --run_name teacher_rough "${src[@]}")
+    else
+      args=(--terrain rough --stage student --run_name student --teacher "$(newest "$prev")")
+    fi
+    echo "train ${args[*]}"
+    timeout -s INT "$secs" python3 -m warp_biped.train --device cuda --num_envs "$envs" --max_iterations 100000 \
+      --save_interval 20 --log_root "$fg/logs" "${args[@]}" 2>&1 \
+      | grep -E "Learning iteration|Steps per second|Collection time|Learning time|Mean reward|Mean episode length|style_reward|amp_acc|tracking_lin|terrain_level|imitation|reconstruction|Error|Traceback|File " \
+      > "$out/train_$name.log"
+    tail -n 24 "$out/train_$name.log"
+    run=$(ls -d "$fg"/logs/a1_biped/*_teacher_rough | tail -1)
+    [ "$name" = student ] && run=$(ls -d "$fg"/logs/a1_biped/*_student | tail -1)
+    ck=$(newest "$run"); echo "newest: $ck"
+    python3 tools/slim_checkpoint.py --policy "$ck" "$out/${name}_policy.pt"
+    [ "$name" = rough ] && python3 tools/slim_checkpoint.py "$ck" "$out/teacher_rough_resume.pt"
+    tar czf "$out/${name}_run.tgz" -C "$run" --exclude='*.pt' . ;;
   bench)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
       --env_terrains plane --seconds 2 --repeat 2 --out "$out/bench_gpu.json" 2>&1 | quiet | tee "$out/bench.log"
