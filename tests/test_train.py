@@ -169,3 +169,24 @@ def test_init_from_starts_a_new_rough_run_from_flat_weights(tmp_path, capsys):
     with pytest.raises(SystemExit):
         train.parse_args(["--init_from", str(ck), "--resume"])
     assert "--init_from" in capsys.readouterr().err
+
+
+def test_cuda_matmul_precision_applies_on_cuda_only_and_is_validated():
+    import torch
+
+    before = torch.get_float32_matmul_precision()
+    try:
+        tc = train.TrainCfg()
+        assert train.set_matmul_precision(tc, "cuda:0") == "high"  # TF32 for the MLP updates on GPUs
+        assert train.set_matmul_precision(tc, "cpu") == "highest"
+        tc.cuda_matmul_precision = "highest"
+        assert train.set_matmul_precision(tc, "cuda") == "highest"
+        tc.cuda_matmul_precision = "tf32"
+        with pytest.raises(ValueError, match="cuda_matmul_precision.*'tf32'"):
+            tc.validate()
+        # checkpoints written before the field existed still load (the default fills it)
+        old = train._plain(train.TrainCfg())
+        del old["cuda_matmul_precision"]
+        assert train._from_plain(train.TrainCfg, old, "TrainCfg").cuda_matmul_precision == "high"
+    finally:
+        torch.set_float32_matmul_precision(before)

@@ -7,6 +7,7 @@
 #   measure        env profile (plane, rough) at 16,384 + training env-steps/s at 4,096 and 16,384, ~5 min
 #   measure2       eval/play on CUDA with the shipped student, then refgen throughput, 4-9 min
 #   measure3       eval/play on CUDA with the shipped student, then the env profile at 16,384 (~5-8 min fresh)
+#   tf32           training env-steps/s at 16,384 with FP32 matmuls, then with TF32 (same call, ~3 min warm)
 #   rough:S,N      rough teacher for S seconds with N envs, from ckpt/teacher_rough_cpu.pt (carried) or, when this
 #                  machine already ran one, resumed from it; slim resume + policy + CSV log into $OUT
 #   student:S,N    student distilled for S seconds with N envs from the newest rough teacher of this machine
@@ -33,10 +34,12 @@ profile16k() {  # where the env step's time goes at 16,384 envs (kernels per gro
   timeout "$1" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
     --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/profile.log"
 }
-trainbench() {  # training env-steps/s (collection + learning): flat teacher, $1 envs, $2 iterations
+trainbench() {  # training env-steps/s (collection + learning): flat teacher, $1 envs, $2 iterations, [$4 precision]
+  local prec=${4:-high}
   timeout "$3" python3 -m warp_biped.train --device cuda --terrain flat --num_envs "$1" --max_iterations "$2" \
-    --save_interval 1000 --log_root /tmp/trainbench_logs 2>&1 | grep -E "Steps per second|Collection time|Learning time|Error|Traceback" \
-    | tee "$out/trainbench_$1.log" | tail -n 6
+    --save_interval 1000 --log_root /tmp/trainbench_logs --set "train.cuda_matmul_precision=$prec" 2>&1 \
+    | grep -E "Steps per second|Collection time|Learning time|Error|Traceback" \
+    | tee "$out/trainbench_$1_$prec.log" | tail -n 6
 }
 for stage in "$@"; do
   echo "== $stage $(date +%T)"
@@ -68,6 +71,7 @@ for stage in "$@"; do
     timeout 90 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log"
     profile16k 200 ;;
+  tf32) trainbench 16384 10 100 highest; trainbench 16384 10 100 high ;;
   rough:*|student:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this warm machine
     IFS=, read -r secs envs <<< "${stage#*:}"
     name=${stage%%:*}; fg=/tmp/fg; mkdir -p "$fg/logs"

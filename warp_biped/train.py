@@ -79,6 +79,9 @@ class TrainCfg:
     student_learning_rate: float = 1e-3
     reconstruction_coef: float = 1.0
     memory_encoder_dims: tuple[int, ...] = (512, 256)
+    #: torch.set_float32_matmul_precision on CUDA: "high" lets the MLPs' matmuls use TF32 tensor cores (PPO and
+    #: discriminator updates are matmul bound at thousands of envs); "highest" keeps full FP32. CPU runs keep "highest".
+    cuda_matmul_precision: str = "high"
 
     def validate(self) -> None:
         if self.stage not in ("teacher", "student"):
@@ -87,6 +90,9 @@ class TrainCfg:
             v = getattr(self, name)
             if not isinstance(v, int) or v <= 0:
                 raise ValueError(f"TrainCfg.{name} must be a positive integer, got {v!r}")
+        if self.cuda_matmul_precision not in ("highest", "high", "medium"):
+            raise ValueError("TrainCfg.cuda_matmul_precision must be 'highest', 'high' or 'medium', "
+                             f"got {self.cuda_matmul_precision!r}")
         if self.logger not in ("tensorboard", "wandb"):
             raise ValueError(f"TrainCfg.logger must be 'tensorboard' or 'wandb', got {self.logger!r}")
 
@@ -406,6 +412,14 @@ def set_threads() -> None:
     torch.set_num_threads(max(1, min(4, n // 2 if n > 2 else 1)))
 
 
+def set_matmul_precision(tc: TrainCfg, device: str) -> str:
+    """Applies tc.cuda_matmul_precision on CUDA devices (FP32 everywhere else); returns the precision in force."""
+    import torch
+
+    torch.set_float32_matmul_precision(tc.cuda_matmul_precision if str(device).startswith("cuda") else "highest")
+    return torch.get_float32_matmul_precision()
+
+
 def build(args: argparse.Namespace):
     """Env, runner and run folder from the CLI arguments (also used by tests)."""
     import torch
@@ -480,6 +494,7 @@ def build(args: argparse.Namespace):
     if resume_path is None:
         log_dir = Path(distributed.broadcast_object(str(log_dir), info))  # rank 0's time stamp names the run
     torch.manual_seed(tc.seed + info.rank)
+    set_matmul_precision(tc, device)
     env = BipedEnv(rank_cfg)
     cfg = runner_cfg(tc, env_cfg)
     base = OnPolicyRunner if tc.stage == "teacher" else DistillationRunner
