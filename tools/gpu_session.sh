@@ -6,6 +6,7 @@
 #   profile        env step broken down into env kernels, physics kernels and launch/host overhead
 #   measure        env profile (plane, rough) at 16,384 + training env-steps/s at 4,096 and 16,384, ~5 min
 #   measure2       eval/play on CUDA with the shipped student, then refgen throughput, 4-9 min
+#   cudaeval       eval/play on CUDA with the shipped student only
 #   measure3       eval/play on CUDA with the shipped student, then the env profile at 16,384 (~5-8 min fresh)
 #   tf32           training env-steps/s at 16,384 with FP32 matmuls, then with TF32 (same call, ~3 min warm)
 #   rough:S,N      rough teacher for S seconds with N envs, from ckpt/teacher_rough_cpu.pt (carried) or, when this
@@ -65,6 +66,11 @@ for stage in "$@"; do
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log"
     timeout 150 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 512 \
       --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log" ;;
+  cudaeval)  # eval + play on CUDA with the shipped student only (a fresh machine compiles first: ~3-6 min)
+    timeout 280 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
+      --speeds 1.0 --parts table,push --out "$out/eval_cuda" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
+    timeout 90 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
+      --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log" ;;
   measure3)
     timeout 230 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
       --speeds 1.0 --parts table,push --out "$out/eval_cuda" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
