@@ -66,10 +66,10 @@ for stage in "$@"; do
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log"
     timeout 150 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 512 \
       --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log" ;;
-  cudaeval)  # eval + play on CUDA with the shipped student only (a fresh machine compiles first: ~3-6 min)
-    timeout 280 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
-      --speeds 1.0 --parts table,push --out "$out/eval_cuda" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
-    timeout 90 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
+  cudaeval)  # eval + play on CUDA with the shipped student only, small, for a short lease (compilation first)
+    timeout 190 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 3 --terrains uniform \
+      --num_envs 64 --speeds 1.0 --parts table,push --out "$out/eval_cuda" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
+    timeout 50 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 2 \
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log" ;;
   measure3)
     timeout 230 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
