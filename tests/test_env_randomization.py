@@ -194,9 +194,19 @@ def test_friction_changes_sliding(renv):
     assert dy[G0].min() > 0.15
 
 
-def test_restitution_changes_bounce(renv):
-    """Dropped on its back from 0.4 m: the rebound speed grows with the restitution."""
-    env = renv
+@pytest.fixture(scope="module")
+def mesh_env():
+    """The same robots on a flat terrain mesh: its contacts come from Newton's CollisionPipeline, not MuJoCo's."""
+    cfg = EnvCfg(num_envs=N, seed=11, noise=NoiseCfg(enabled=False), terrain="flat", terrain_rows=1,
+                 randomization=RandomizationCfg(inertia_update_interval=1))
+    yield BipedEnv(cfg)
+
+
+@pytest.mark.parametrize("ground", ["plane", "mesh"])
+def test_restitution_changes_bounce(request, ground):
+    """Dropped on its back from 0.4 m: the rebound speed grows with the restitution, on the MuJoCo plane and on
+    the terrain mesh alike (the restitution -> contact damping mapping must reach both contact paths)."""
+    env = request.getfixturevalue("renv" if ground == "plane" else "mesh_env")
     reset_group(env, G0, re_lo=0.0, re_hi=0.0)
     reset_group(env, G1, re_lo=1.0, re_hi=1.0)
     assert np.allclose(env.restitution.numpy(), [0] * 4 + [1] * 4)
