@@ -35,6 +35,12 @@ profile16k() {  # where the env step's time goes at 16,384 envs (kernels per gro
   timeout "$1" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
     --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/profile.log"
 }
+cuda_eval_play() {  # eval limit, play limit, seconds, terrains, [eval args]: shipped student, eval then a GIF
+  timeout "$1" python3 -m warp_biped.eval --checkpoint student --device cuda --seconds "$3" --terrains "$4" \
+    --speeds 1.0 --parts table,push --out "$out/eval_cuda" "${@:5}" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
+  timeout "$2" python3 -m warp_biped.play --checkpoint student --device cuda --seconds "$3" \
+    --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log"
+}
 trainbench() {  # training env-steps/s (collection + learning): flat teacher, $1 envs, $2 iterations, [$4 precision]
   local prec=${4:-high}
   timeout "$3" python3 -m warp_biped.train --device cuda --terrain flat --num_envs "$1" --max_iterations "$2" \
@@ -60,23 +66,11 @@ for stage in "$@"; do
     trainbench 4096 10 120
     trainbench 16384 10 90 ;;
   measure2)  # eval + play on CUDA with the shipped policies, then refgen throughput (4-9 min on a fresh machine)
-    timeout 240 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
-      --speeds 1.0 --parts table,push --out "$out/eval_cuda" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
-    timeout 120 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
-      --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log"
+    cuda_eval_play 240 120 5 uniform,stairs
     timeout 150 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 512 \
       --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log" ;;
-  cudaeval)  # eval + play on CUDA with the shipped student only, small, for a short lease (compilation first)
-    timeout 190 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 3 --terrains uniform \
-      --num_envs 64 --speeds 1.0 --parts table,push --out "$out/eval_cuda" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
-    timeout 50 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 2 \
-      --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log" ;;
-  measure3)
-    timeout 230 python3 -m warp_biped.eval --checkpoint student --device cuda --seconds 5 --terrains uniform,stairs \
-      --speeds 1.0 --parts table,push --out "$out/eval_cuda" 2>&1 | quiet | tail -n 12 | tee "$out/eval.log"
-    timeout 90 python3 -m warp_biped.play --checkpoint student --device cuda --seconds 3 \
-      --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log"
-    profile16k 200 ;;
+  cudaeval) cuda_eval_play 190 50 3 uniform --num_envs 64 ;;  # small, for a short lease (compilation first)
+  measure3) cuda_eval_play 230 90 5 uniform,stairs; profile16k 200 ;;
   tf32) trainbench 16384 10 100 highest; trainbench 16384 10 100 high ;;
   rough:*|student:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this warm machine
     IFS=, read -r secs envs <<< "${stage#*:}"
