@@ -14,8 +14,11 @@ Protocol (fixed, written into results.json):
     kicks of training OFF (the push test is the scheduled disturbance); initial-state noise as in training;
   * the episode limit is set past the horizon, so only terminations end a robot's run.
   Metric definitions: `warp_biped.metrics`.
-Push test: 100 N along world +x for 0.1 s at t = 2 s, at 1.0 m/s, on flat ground and uniform terrain; a robot
-recovers if it is not terminated within the following 5 s. Plots: see `warp_biped.plots`.
+Push test: 100 N along world +x for 0.1 s at t = 2 s, at 1.0 m/s, on flat ground (the MuJoCo plane,
+terrain "plane") and uniform terrain (the mesh); a robot recovers if it is not terminated within the following 5 s.
+Terrain "flat" is a flat tile of the terrain mesh instead: its contacts come from Newton's collision pipeline, with
+several per foot, and policies trained on the mesh do better there than on the plane (README, "Shipped policies").
+Plots: see `warp_biped.plots`.
 """
 
 from __future__ import annotations
