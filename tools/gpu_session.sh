@@ -10,7 +10,7 @@
 #   measure3       eval/play on CUDA with the shipped student, then the env profile at 16,384 (~5-8 min fresh)
 #   tf32           training env-steps/s at 16,384 with FP32 matmuls, then with TF32 (same call, ~3 min warm)
 #   rough:S,N      rough teacher for S seconds with N envs, from ckpt/teacher_rough_cpu.pt (carried) or, when this
-#                  machine already ran one, resumed from it; slim resume + policy + CSV log into $OUT
+#                  machine already ran one, resumed from it; slim resume + policy + the run folder (tensorboard events) into $OUT
 #   student:S,N    student distilled for S seconds with N envs from the newest rough teacher of this machine
 #   refgen         batched trajectory-optimisation throughput (gaits/s)
 #   eval:CKPT      Table II + push test + plots, then a headless video, on CUDA
