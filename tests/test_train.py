@@ -190,3 +190,22 @@ def test_cuda_matmul_precision_applies_on_cuda_only_and_is_validated():
         assert train._from_plain(train.TrainCfg, old, "TrainCfg").cuda_matmul_precision == "high"
     finally:
         torch.set_float32_matmul_precision(before)
+
+
+def test_interrupted_checkpoint_save_leaves_the_old_file_and_no_temporary(tmp_path, monkeypatch):
+    """A SIGINT during torch.save (how a GPU call's time limit stops training) keeps the previous checkpoint and
+    leaves no half-written .tmp file beside it (one was left in a GPU run's folder)."""
+    path = tmp_path / "model_20.pt"
+    train._atomic_torch_save({"it": 1}, str(path))
+    real_save = torch.save
+
+    def interrupted(obj, f, *a, **k):
+        real_save({"half": True}, f)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torch, "save", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train._atomic_torch_save({"it": 2}, str(path))
+    monkeypatch.setattr(torch, "save", real_save)
+    assert torch.load(path) == {"it": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model_20.pt"]

@@ -170,8 +170,13 @@ def _atomic_torch_save(obj, path: str) -> None:
     import torch
 
     tmp = f"{path}.tmp.{os.getpid()}"
-    torch.save(obj, tmp)
-    os.replace(tmp, path)  # atomic on POSIX: a reader sees the old file or the new one, never half of one
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)  # atomic on POSIX: a reader sees the old file or the new one, never half of one
+    except BaseException:  # an interrupt mid-save (a GPU call's time limit sends SIGINT) left half a .tmp behind
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def _make_runner_class(base):
