@@ -76,13 +76,14 @@ def errors(a, b):
 
 
 @pytest.fixture(scope="module")
-def warp_rollouts(_shared_sim):
-    from conftest import restore_defaults
+def warp_rollouts():
+    """A 2-world Simulator whose plane contacts come from MuJoCo's own collision, as in MuJoCo C: this compares the
+    dynamics, the PD and the model conversion. (The default, Newton's contacts, damps friction rows critically
+    whatever the contact's solref, SimCfg.plane_contacts, and sits 3.5 mm apart from MuJoCo C over the 2 s stance.)"""
+    from warp_biped.sim import SimCfg, Simulator
 
-    restore_defaults(_shared_sim)
-    out = {mode: simulator_rollout(_shared_sim, mode, TOLERANCES[mode][0]) for mode in TOLERANCES}
-    restore_defaults(_shared_sim)
-    return out
+    sim = Simulator(SimCfg(num_worlds=2, device="cpu", pose="quadruped", plane_contacts="mujoco"))
+    return {mode: simulator_rollout(sim, mode, TOLERANCES[mode][0]) for mode in TOLERANCES}
 
 
 @pytest.mark.parametrize("mode", ["quadruped", "biped"])

@@ -155,8 +155,9 @@ def test_per_world_kp_changes_only_that_world(sim):
     assert torch.equal(tau[others], tau[others[:1]].expand(len(others), 12))
     assert (tau[w] - tau[0]).abs().max() > 0.5
     assert tau[5].abs().max() == 0  # no gains, no torque
-    # stiffer: the same target offset pulls harder (toward +0.2, so positive on unsaturated joints)
-    assert (tau[w].abs() >= tau[0].abs() - 1e-4).all()
+    # stiffer: the same target offset pulls harder overall (per joint it need not: these are the last substep's
+    # torques, and the stiffer world has moved further toward its targets by then)
+    assert tau[w].abs().sum() > 1.3 * tau[0].abs().sum()
     assert (tau[w].abs() <= torch.as_tensor(robot.EFFORT_LIMIT) + 1e-5).all()
 
 

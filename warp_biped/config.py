@@ -137,6 +137,10 @@ class EnvCfg:
     solver_iterations: int = 20  #: mujoco_warp solver iterations per physics step (SimCfg)
     ls_iterations: int = 20  #: line-search iterations per solver iteration
     cone: str = "elliptic"  #: friction cone (SimCfg.cone says why not pyramidal)
+    #: merge a robot shape's duplicate terrain-mesh contacts (one per triangle) into one (SimCfg.merge_mesh_contacts)
+    merge_mesh_contacts: bool = True
+    #: "newton" or "mujoco": who collides the robot with the plane (SimCfg.plane_contacts says why "newton")
+    plane_contacts: str = "newton"
     commands: CommandsCfg = field(default_factory=CommandsCfg)
     rewards: RewardsCfg = field(default_factory=RewardsCfg)
     randomization: RandomizationCfg = field(default_factory=RandomizationCfg)

@@ -67,6 +67,8 @@ class BipedEnv(VecEnv):
             solver_iterations=cfg.solver_iterations,
             ls_iterations=cfg.ls_iterations,
             cone=cfg.cone,
+            merge_mesh_contacts=cfg.merge_mesh_contacts,
+            plane_contacts=cfg.plane_contacts,
             terrain_mesh=None if self.terrain is None else self.terrain.mesh_arrays(),
         )
         self.sim = Simulator(sim_cfg)

@@ -20,7 +20,7 @@ import numpy as np
 import warp as wp
 
 from warp_biped import robot
-from warp_biped.kernels import actuation
+from warp_biped.kernels import actuation, contacts
 from warp_biped.paths import A1_XML
 
 ROBOT_BODIES = ("trunk",) + tuple(
@@ -60,6 +60,17 @@ class SimCfg:
     #: Narrow-phase triangle-pair budget per world on a terrain mesh. Newton's automatic estimate budgets ~2,200 per
     #: A1 world (714 MB at 4,096 worlds); robots falling on the rough grid used at most ~30 per world here.
     triangle_pairs_per_world: int = 256
+    #: On a terrain mesh, merge each robot shape's near-duplicate contacts (one per nearby triangle) into its deepest
+    #: one, so a foot on a flat tile meets the same ground as on a plane. Contacts whose normals differ from the
+    #: deepest by more than `mesh_contact_cluster_deg` (a stair's tread and riser) stay. See kernels/contacts.py.
+    merge_mesh_contacts: bool = True
+    mesh_contact_cluster_deg: float = 45.0
+    #: Who finds the robot's contacts with the plane: "newton" (Newton's CollisionPipeline, as on a terrain mesh) or
+    #: "mujoco" (MuJoCo's own collision). MuJoCo's own contacts damp their friction rows with the contact's solref,
+    #: so the randomized restitution (a normal-direction damping) also undamps friction: at e -> 1 a foot's
+    #: tangential grip became an undamped spring, and policies fell 3x more often on the plane than on the mesh.
+    #: Newton's contacts damp friction critically whatever the restitution, on every ground alike.
+    plane_contacts: str = "newton"
 
     def validate(self) -> None:
         if not isinstance(self.num_worlds, (int, np.integer)) or self.num_worlds <= 0:
@@ -75,6 +86,11 @@ class SimCfg:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v <= 0:
                 raise ValueError(f"SimCfg.{name} must be a positive integer, got {v!r}")
+        d = self.mesh_contact_cluster_deg
+        if not (isinstance(d, (int, float)) and 0.0 < d <= 90.0):
+            raise ValueError(f"SimCfg.mesh_contact_cluster_deg must be in (0, 90] degrees, got {d!r}")
+        if self.plane_contacts not in ("newton", "mujoco"):
+            raise ValueError(f"SimCfg.plane_contacts must be 'newton' or 'mujoco', got {self.plane_contacts!r}")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"SimCfg.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
         if self.pose not in ("biped", "quadruped"):
@@ -176,6 +192,8 @@ class Simulator:
                 mesh = newton.Mesh(np.asarray(verts, np.float32), np.asarray(faces, np.int32).reshape(-1))
                 scene.add_shape_mesh(body=-1, mesh=mesh, cfg=ground_cfg, label="terrain")
             self.model = model = scene.finalize(device=self.device)
+            plane = cfg.terrain_mesh is None and cfg.terrain_heightfield is None
+            newton_contacts = cfg.terrain_mesh is not None or (plane and cfg.plane_contacts == "newton")
             self.solver = newton.solvers.SolverMuJoCo(
                 model,
                 njmax=cfg.njmax,
@@ -183,7 +201,7 @@ class Simulator:
                 iterations=cfg.solver_iterations,
                 ls_iterations=cfg.ls_iterations,
                 cone=cfg.cone,
-                use_mujoco_contacts=cfg.terrain_mesh is None,
+                use_mujoco_contacts=not newton_contacts,
             )
             # falls and piles of contacts hit the line-search limit; that is not an error worth a line per step
             import mujoco_warp as mjw
@@ -192,14 +210,16 @@ class Simulator:
             self.state_0, self.state_1 = model.state(), model.state()
             self.control = model.control()
             newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
-            self._pipeline = None
-            if cfg.terrain_mesh is not None:
+            self._pipeline = self._merge = None
+            if newton_contacts:
                 self._pipeline = newton.CollisionPipeline(
                     model,
                     rigid_contact_max=n * cfg.nconmax,
                     max_triangle_pairs=max(n * cfg.triangle_pairs_per_world, 1 << 16),
                 )
                 self.contacts = self._pipeline.contacts()
+                if cfg.merge_mesh_contacts and cfg.terrain_mesh is not None:
+                    self._merge = contacts.MeshContactMerge(model, self.contacts, cfg.mesh_contact_cluster_deg)
             else:
                 self._pipeline = None
                 self.contacts = newton.Contacts(
@@ -291,6 +311,8 @@ class Simulator:
             last = k == self.cfg.decimation - 1
             if self._pipeline is not None:
                 self._pipeline.collide(s_in, self.contacts)
+                if self._merge is not None:
+                    self._merge(s_in)
             self.solver.step(
                 s_in,
                 s_out,

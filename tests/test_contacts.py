@@ -1,0 +1,208 @@
+"""Terrain-mesh contact merging (kernels/contacts.py): a foot on a flat mesh meets the same ground as on a plane.
+
+Foot-sized spheres (r 2 cm, translation-only) are dropped sliding (0.3 m/s, as a foot lands) on a flat triangle
+mesh (0.1 m cells split along a diagonal) at a cell's interior, on a diagonal edge and on a vertex, and on a plane,
+through the Newton CollisionPipeline + SolverMuJoCo path the Simulator uses. Unmerged, the spheres that cross edges
+and vertices get one penetrating contact per nearby triangle at times; merged, every touching sphere has exactly
+one, and all land, slide and stop as on the plane.
+A sphere in a stair's inner corner keeps both its tread and its riser contact and does not enter the riser.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+from warp_biped.kernels.contacts import MeshContactMerge
+from warp_biped.kernels.randomization import CONTACT_STIFFNESS
+
+from warp_biped.sim import SimCfg, Simulator
+
+R = 0.02  # a1.xml foot radius [m]
+DT = 0.005
+CELL = 0.1
+# interior of a cell, on a diagonal (the shared edge of its two triangles), on a grid vertex (six triangles)
+SPOTS = {"interior": (0.327, 0.271), "edge": (0.35, 0.35), "vertex": (0.4, 0.3)}
+
+
+def flat_mesh(n: int = 10, cell: float = CELL):
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    v = np.stack([i.ravel() * cell, j.ravel() * cell, np.zeros(i.size)], -1).astype(np.float32)
+    a = (i[:-1, :-1] * (n + 1) + j[:-1, :-1]).ravel()
+    b, c, d = a + (n + 1), a + (n + 1) + 1, a + 1
+    f = np.concatenate([np.stack([a, b, c], -1), np.stack([a, c, d], -1)]).astype(np.int32)  # diagonal a-c
+    return v, f
+
+
+def corner_mesh():
+    """A floor at z = 0 for x < 0.5, a 0.1 m riser at x = 0.5, a tread at z = 0.1 beyond it (y in [0, 1])."""
+    v = np.array([[0, 0, 0], [0.5, 0, 0], [0.5, 1, 0], [0, 1, 0], [0.5, 0, 0.1], [0.5, 1, 0.1], [1, 0, 0.1],
+                  [1, 1, 0.1]], np.float32)
+    f = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2], [4, 6, 7], [4, 7, 5]], np.int32)
+    return v, f
+
+
+def drop(ground, starts, merge: bool, seconds: float = 1.0, vel=None):
+    """Spheres at `starts` (k, 3) over `ground` ("plane" or (verts, faces)); returns z (steps, k), x (steps, k) and
+    penetrating contacts per sphere at every step (steps, k)."""
+    import newton
+
+    b = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(b)
+    b.rigid_gap = 0.005
+    cfg = newton.ModelBuilder.ShapeConfig(mu=1.0, gap=0.005, density=2.0e5)  # 6.7 kg: about an A1 foot's load
+    axis = newton.ModelBuilder.JointDofConfig
+    for x, y, z in starts:
+        start = wp.transform((float(x), float(y), float(z)), wp.quat_identity())
+        body = b.add_link(xform=start)
+        b.add_shape_sphere(body, radius=R, cfg=cfg)
+        j = b.add_joint_d6(-1, body, parent_xform=start,
+                           linear_axes=[axis(axis=(1, 0, 0)), axis(axis=(0, 1, 0)), axis(axis=(0, 0, 1))])
+        b.add_articulation([j])
+    if ground == "plane":
+        b.add_ground_plane(cfg=cfg)
+    else:
+        v, f = ground
+        b.add_shape_mesh(body=-1, mesh=newton.Mesh(v, f.reshape(-1)), cfg=cfg)
+    model = b.finalize(device="cpu")
+    k = len(starts)
+    solver = newton.solvers.SolverMuJoCo(model, njmax=32 * k, nconmax=8 * k, use_mujoco_contacts=False)
+    s0, s1, ctrl = model.state(), model.state(), model.control()
+    if vel is not None:
+        qd = model.joint_qd.numpy().reshape(k, 3)
+        qd[:] = vel
+        s0.joint_qd.assign(qd.ravel())
+    newton.eval_fk(model, model.joint_q, model.joint_qd, s0)
+    pipe = newton.CollisionPipeline(model, rigid_contact_max=16 * k)
+    contacts = pipe.contacts()
+    merger = MeshContactMerge(model, contacts) if merge else None
+    sphere_shape = np.array([model.shape_body.numpy()[s] >= 0 for s in range(model.shape_count)])
+    zs, xs, counts = [], [], []
+    for _ in range(int(round(seconds / DT))):
+        pipe.collide(s0, contacts)
+        if merger is not None:
+            merger(s0)
+        counts.append(_penetrating_per_body(model, contacts, s0, sphere_shape, k))
+        solver.step(s0, s1, ctrl, contacts, DT)
+        s0, s1 = s1, s0
+        q = s0.body_q.numpy()
+        zs.append(q[:, 2].copy())
+        xs.append(q[:, 0].copy())
+    return np.array(zs), np.array(xs), np.array(counts)
+
+
+def _penetrating_per_body(model, contacts, state, sphere_shape, k):
+    """Live contacts (shape >= 0) with negative separation, per sphere body (numpy, for the test's eyes only)."""
+    n = int(contacts.rigid_contact_count.numpy()[0])
+    s0 = contacts.rigid_contact_shape0.numpy()[:n]
+    s1 = contacts.rigid_contact_shape1.numpy()[:n]
+    live = s0 >= 0
+    s0, s1 = s0[live], s1[live]
+    p0 = contacts.rigid_contact_point0.numpy()[:n][live]
+    p1 = contacts.rigid_contact_point1.numpy()[:n][live]
+    nrm = contacts.rigid_contact_normal.numpy()[:n][live]
+    m = (contacts.rigid_contact_margin0.numpy()[:n] + contacts.rigid_contact_margin1.numpy()[:n])[live]
+    sb = model.shape_body.numpy()
+    q = state.body_q.numpy()
+
+    def world(shape, p):
+        body = sb[shape]
+        if body < 0:
+            return p
+        pos, quat = q[body, :3], q[body, 3:]  # translation-only bodies: quaternion stays identity
+        assert np.allclose(quat, [0, 0, 0, 1], atol=1e-6)
+        return p + pos
+
+    out = np.zeros(k, int)
+    for a, b, pa, pb, nn, mm in zip(s0, s1, p0, p1, nrm, m, strict=True):
+        sep = np.dot(nn, world(b, pb) - world(a, pa)) - mm
+        sphere = a if sphere_shape[a] else b
+        if sep < 0:
+            out[sb[sphere]] += 1
+    return out
+
+
+@pytest.fixture(scope="module")
+def flat_drops():
+    starts = np.array([[x, y, R + 0.01] for x, y in SPOTS.values()])  # dropped from 1 cm
+    mesh, vel = flat_mesh(), (0.3, 0.1, 0.0)
+    return {
+        "plane": drop("plane", starts, merge=False, vel=vel),
+        "mesh": drop(mesh, starts, merge=False, vel=vel),
+        "merged": drop(mesh, starts, merge=True, vel=vel),
+    }
+
+
+def test_unmerged_mesh_has_duplicate_contacts(flat_drops):
+    """The scene does exercise the problem: crossing edges and vertices, a sphere presses into several triangles."""
+    _, _, c = flat_drops["mesh"]
+    assert (c[:, 1] >= 2).sum() >= 3, f"edge sphere: {np.unique(c[:, 1])} contacts"
+    assert (c[:, 2] >= 2).sum() >= 3, f"vertex sphere: {np.unique(c[:, 2])} contacts"
+
+
+def test_merged_mesh_has_one_contact_per_sphere(flat_drops):
+    _, _, c = flat_drops["merged"]
+    assert c.max() == 1, f"contacts per sphere: {np.unique(c)}"
+    assert (c[-100:] == 1).all(), "a sphere lost its contact while resting"
+
+
+@pytest.mark.parametrize("spot", list(SPOTS))
+def test_merged_mesh_falls_and_rests_like_the_plane(flat_drops, spot):
+    """z(t) and x(t) of landing, sliding and rest, wherever the sphere lands on the triangulation, are the plane's."""
+    i = list(SPOTS).index(spot)
+    z_plane, x_plane, _ = flat_drops["plane"]
+    z, x, _ = flat_drops["merged"]
+    assert np.abs(z[:, i] - z_plane[:, i]).max() < 2e-4, f"{spot}: z differs by {np.abs(z - z_plane).max():.2e} m"
+    assert np.abs(x[:, i] - x_plane[:, i]).max() < 2e-4, f"{spot}: drifted {np.abs(x - x_plane).max():.2e} m"
+
+
+def test_stair_corner_keeps_tread_and_riser_contacts():
+    """Both real contacts of an inner corner stay (their normals are 90 deg apart), and a sphere driven into the
+    riser at 0.5 m/s stops at it."""
+    start = np.array([[0.5 - R + 0.001, 0.5, R - 0.001]])  # 1 mm into the tread and the riser
+    _, x, c = drop(corner_mesh(), start, merge=True, seconds=0.5, vel=(0.5, 0.0, 0.0))
+    assert c[0, 0] == 2, f"{c[0, 0]} contacts in the corner"
+    assert x[:, 0].max() < 0.5 - R + 0.003, f"entered the riser: x = {x[:, 0].max():.4f}"
+
+
+def test_cluster_angle_is_validated():
+    import newton
+
+    b = newton.ModelBuilder()
+    b.add_ground_plane()
+    model = b.finalize(device="cpu")
+    with pytest.raises(ValueError, match="cluster_deg"):
+        MeshContactMerge(model, newton.CollisionPipeline(model).contacts(), cluster_deg=120.0)
+
+
+def _standing_sway(damping: float, **sim_kw) -> float:
+    """RMS horizontal trunk speed [m/s] of the A1 standing (quadruped pose, Kp 80) over its second second, with the
+    robot's contacts at the randomization's stiffness and the given normal damping (direct solref)."""
+    sim = Simulator(SimCfg(num_worlds=1, pose="quadruped", kp=80.0, kd=1.0, **sim_kw))
+    m, k = sim.model, sim.shapes_per_world
+    solref = m.mujoco.solref.numpy()
+    solref[:k] = (-CONTACT_STIFFNESS, -damping)
+    m.mujoco.solref.assign(solref)
+    mode = m.mujoco.solref_mode.numpy()
+    mode[:k] = 1  # direct solref, as the env writes it
+    m.mujoco.solref_mode.assign(mode)
+    sim.notify_model_changed("shape")
+    v = []
+    for step in range(100):
+        sim.step()
+        if step >= 50:
+            v.append(sim.root_vel.numpy()[0, :2].copy())
+    return float(np.sqrt((np.array(v) ** 2).sum(-1).mean()))
+
+
+@pytest.mark.parametrize("ground", ["plane", "mesh"])
+def test_full_restitution_does_not_shake_a_standing_robot(ground):
+    """Restitution sets the damping of the contact's normal direction only. With e = 1 (no normal damping) the
+    standing A1 sways no more than with e = 0. (MuJoCo's own plane contacts damp their friction rows with the same
+    solref: there e = 1 made the trunk sway at 0.27 m/s against 0.011 m/s, measured; SimCfg.plane_contacts.)"""
+    flat = (np.array([[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0]], np.float32), np.array([[0, 1, 2], [0, 2, 3]]))
+    kw = {} if ground == "plane" else {"terrain_mesh": flat}
+    critical = 2.0 * np.sqrt(CONTACT_STIFFNESS)  # e = 0
+    damped, undamped = _standing_sway(critical, **kw), _standing_sway(0.0, **kw)
+    assert undamped < 2.0 * damped + 0.005, f"{ground}: sway {undamped:.4f} m/s at e = 1, {damped:.4f} at e = 0"
+    assert damped < 0.03, f"{ground}: the robot does not stand still ({damped:.4f} m/s)"
