@@ -20,3 +20,16 @@ def test_every_registered_benchmark_takes_n_and_opts():
     for name, fn in bench.BENCHMARKS.items():
         assert fn.__name__.startswith("bench_"), f"{name!r} is registered to {fn.__name__}"
         assert list(inspect.signature(fn).parameters) == ["n", "opts"], f"{name!r}: {inspect.signature(fn)}"
+
+
+def test_profile_sorts_cuda_kernel_records_into_ours_and_physics():
+    """Names as the activity timer reported them on an H200: the env's kernels count as ours, mujoco_warp's not
+    (a prefix mismatch once put every kernel under physics and the env at 0.000 ms)."""
+    bench = _load_bench()
+    own = bench._own_kernel_names()
+    assert {"push_history", "policy_obs", "pd_torques", "find_deepest"} <= own
+    assert bench.is_own_kernel("forward kernel push_history_8abf7738", own)
+    assert bench.is_own_kernel("forward kernel reward_terms_bea55f23", own)
+    assert bench.is_own_kernel("policy_obs_b86a7603", own)
+    assert not bench.is_own_kernel("forward kernel _tile_cholesky_solve_block__locals__kernel_3b5b000c", own)
+    assert not bench.is_own_kernel("forward kernel update_geom_properties_kernel_004f626e", own)

@@ -201,11 +201,12 @@ def _spread_on_terrain(sim, grid, pose: str, seed: int = 0) -> None:
 
 @register("terrain_options")
 def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
-    """Simulator.step() at N worlds on the plane, on the terrain grid as a trimesh through Newton's
-    CollisionPipeline (SimCfg.terrain_mesh, the BipedEnv path) and as a newton.Heightfield through MuJoCo's hfield
-    contacts (SimCfg.terrain_heightfield). Terrain worlds start at random places of the grid (not the flat spawn
-    squares). Reports physics steps/s per mode, the ratio to the plane, `low`: worlds whose trunk ended less than
-    0.1 m above the ground under it (fallen, e.g. into a stepping-stone pit) and `sunk`: trunk below the surface."""
+    """Simulator.step() at N worlds on the plane (Newton's contacts, the default, and MuJoCo's own), on the terrain
+    grid as a trimesh through Newton's CollisionPipeline (SimCfg.terrain_mesh, the BipedEnv path) and as a
+    newton.Heightfield through MuJoCo's hfield contacts (SimCfg.terrain_heightfield). Terrain worlds start at random
+    places of the grid (not the flat spawn squares). Reports physics steps/s per mode, the ratio to the plane, `low`:
+    worlds whose trunk ended less than 0.1 m above the ground under it (fallen, e.g. into a stepping-stone pit) and
+    `sunk`: trunk below the surface."""
 
     from warp_biped.sim import SimCfg, Simulator
 
@@ -215,17 +216,20 @@ def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
         kw = {}
         if mode == "mesh":
             kw = {"terrain_mesh": grid.mesh_arrays(), "njmax": opts.terrain_njmax}
+        elif mode == "plane_mujoco":  # the plane through MuJoCo's own collision (SimCfg.plane_contacts)
+            kw = {"plane_contacts": "mujoco"}
         elif mode == "heightfield":
             hf = (grid.heights, grid.origin, grid.horizontal_scale)
             kw = {"terrain_heightfield": hf, "njmax": opts.terrain_njmax}
         t0 = time.perf_counter()
         sim = Simulator(SimCfg(num_worlds=n, device=opts.device, pose=opts.pose, decimation=DECIMATION,
                                use_graph=not opts.no_graph, **kw))
-        if mode != "plane":
+        on_plane = mode.startswith("plane")
+        if not on_plane:
             _spread_on_terrain(sim, grid, opts.pose)
         build, rates = _warm_and_time(sim, n, opts, t0)
         pos = sim.root_pose[:, :3].cpu().numpy()
-        above = pos[:, 2] - (grid.height_at(pos[:, 0], pos[:, 1]) if mode != "plane" else 0.0)
+        above = pos[:, 2] - (grid.height_at(pos[:, 0], pos[:, 1]) if not on_plane else 0.0)
         env = _best_of(rates)
         modes[mode] = {
             "physics_steps_per_s": env["best"] * DECIMATION,
@@ -301,10 +305,17 @@ def _own_kernel_names() -> set[str]:
 
     names = set()
     for mod in ("actuation", "observations", "rewards", "terminations", "randomization", "resets", "heights",
-                "amp_frames"):
+                "amp_frames", "contacts"):
         m = importlib.import_module(f"warp_biped.kernels.{mod}")
         names |= {v.key for v in vars(m).values() if isinstance(v, wp.Kernel)}
     return names
+
+
+def is_own_kernel(timed_name: str, own: set[str]) -> bool:
+    """Whether an activity-timer record names one of our kernels. CUDA records read "forward kernel <key>_<hash>"
+    (the key being the kernel's name, or module-qualified for closures), so the prefix and hash are stripped."""
+    name = timed_name.removeprefix("forward kernel ").removeprefix("backward kernel ")
+    return any(name == o or name.startswith(o + "_") for o in own)
 
 
 def _env_cfg(n: int, terrain: str, opts: argparse.Namespace):
@@ -338,7 +349,10 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
             step()
         calls, el = _timed(step, wp.synchronize, opts.seconds, batch=10)
         graph_ms = 1e3 * el / calls
-        env.cfg.use_graph = False  # the next steps run kernel by kernel, so each one is timed
+        # the next steps run kernel by kernel, so each one is timed: the env's graphs and the Simulator's own
+        # substep graph both off (a launched graph's kernels are invisible to the activity timer)
+        env.cfg.use_graph = False
+        env.sim.cfg.use_graph = False
         for _ in range(opts.warmup):
             step()
         calls, el = _timed(step, wp.synchronize, opts.seconds, batch=10)
@@ -355,7 +369,7 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
             per_name[r.name] = per_name.get(r.name, 0.0) + ms
             if r.filter != wp.TIMING_KERNEL:
                 groups["copies/memsets"] += ms
-            elif any(r.name == o or r.name.startswith(o + "_") for o in own):
+            elif is_own_kernel(r.name, own):
                 groups["env kernels"] += ms
             else:
                 groups["physics kernels"] += ms
@@ -421,8 +435,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="initial pose (quadruped: stands still under Kp 20; the biped falls, adding contacts)")
     p.add_argument("--no_graph", action="store_true", help="step the Simulator eagerly (no graph capture)")
     p.add_argument("--quick", action="store_true", help="N = 16 64 (~30 s warm)")
-    p.add_argument("--terrain_modes", nargs="+", default=["plane", "mesh", "heightfield"],
-                   choices=["plane", "mesh", "heightfield"], help="terrain_options: ground representations")
+    p.add_argument("--terrain_modes", nargs="+", default=["plane", "plane_mujoco", "mesh", "heightfield"],
+                   choices=["plane", "plane_mujoco", "mesh", "heightfield"],
+                   help="terrain_options: ground representations (plane_mujoco: MuJoCo's own plane contacts)")
     p.add_argument("--terrain_rows", type=int, default=5, help="terrain_options: difficulty rows of 4 m tiles")
     p.add_argument("--terrain_cols", type=int, default=5, help="terrain_options: type columns")
     p.add_argument("--terrain_tile", type=float, default=4.0, help="terrain_options: tile size [m]")
