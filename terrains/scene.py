@@ -1,7 +1,8 @@
 """The terrain of a BipedEnv: the tile grid, its collision mesh, per-env origins and the curriculum.
 
 `EnvCfg.terrain` selects it: "rough" = the curriculum grid of all types (rows = difficulty levels);
-a type name (e.g. "stairs_up", "uniform") = a grid of that type only, every tile at `terrain_difficulty`.
+a type name (e.g. "stairs_up", "uniform") = a grid of that type only (`terrain_rows` x `terrain_cols` tiles), every
+tile at `terrain_difficulty`.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ class TerrainScene:
             curriculum = env_cfg.terrain_curriculum
         elif name in TERRAIN_TYPES or name in MIXED_TYPES:
             tcfg = TerrainCfg.single(
-                name, env_cfg.terrain_difficulty, num_rows=env_cfg.terrain_rows, num_cols=1, **common
+                name, env_cfg.terrain_difficulty, num_rows=env_cfg.terrain_rows, num_cols=env_cfg.terrain_cols, **common
             )
             curriculum = False
         else:
@@ -46,10 +47,11 @@ class TerrainScene:
             seed=env_cfg.seed,
         )
         if not curriculum and name != "rough":
-            # one type: spread the robots over all rows (tiles) of it
-            rows = self.grid.tile_origins.shape[0]
-            self.curriculum.levels[:] = torch.arange(env_cfg.num_envs, device=tdev) % rows
-            self.curriculum.env_origins[:] = self.curriculum.tile_origins[self.curriculum.levels, 0]
+            # one type: spread the robots over all its tiles, row by row
+            rows, cols = self.grid.tile_origins.shape[:2]
+            i = torch.arange(env_cfg.num_envs, device=tdev)
+            self.curriculum.levels[:] = i % rows
+            self.curriculum.env_origins[:] = self.curriculum.tile_origins[i % rows, (i // rows) % cols]
         self._origins = self.curriculum.env_origins.contiguous()
         self.origins_wp = wp.from_torch(self._origins, dtype=wp.vec3)
 

@@ -196,8 +196,8 @@ def test_friction_changes_sliding(renv):
 
 @pytest.fixture(scope="module")
 def mesh_env():
-    """The same robots on a flat terrain mesh: its contacts come from Newton's CollisionPipeline, not MuJoCo's."""
-    cfg = EnvCfg(num_envs=N, seed=11, noise=NoiseCfg(enabled=False), terrain="flat", terrain_rows=1,
+    """The same robots on one flat tile of the terrain mesh (triangles instead of a plane)."""
+    cfg = EnvCfg(num_envs=N, seed=11, noise=NoiseCfg(enabled=False), terrain="flat", terrain_rows=1, terrain_cols=1,
                  randomization=RandomizationCfg(inertia_update_interval=1))
     yield BipedEnv(cfg)
 

@@ -116,6 +116,52 @@ def test_block_commands_hold_through_the_run():
     assert not torch.allclose(before[0], before[2])
 
 
+def _yawed_biped_quat(yaw: float) -> torch.Tensor:
+    """The biped stance quaternion (xyzw) turned by `yaw` about world z."""
+    from warp_biped import robot
+
+    qs = torch.as_tensor(robot.BIPED_BASE_QUAT, dtype=torch.float64)
+    qz = torch.tensor([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)], dtype=torch.float64)
+    (x1, y1, z1, w1), (x2, y2, z2, w2) = qz, qs  # qz * qs
+    return torch.stack([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+
+
+def test_biped_heading_of_a_turned_stance():
+    yaws = [0.0, 0.4, -1.2, 3.0]
+    q = torch.stack([_yawed_biped_quat(y) for y in yaws])
+    assert torch.allclose(ev.biped_heading(q), torch.tensor(yaws, dtype=torch.float64), atol=1e-9)
+    # leaning forward (pitching the biped toward its belly) leaves the heading alone
+    lean = torch.tensor([0.0, math.sin(0.15), 0.0, math.cos(0.15)], dtype=torch.float64)
+    qs = q[1]
+    x1, y1, z1, w1 = qs
+    x2, y2, z2, w2 = lean  # qs * lean: a rotation about the trunk's own y axis
+    leaned = torch.stack([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                          w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+    assert abs(float(ev.biped_heading(leaned[None])[0]) - 0.4) < 1e-9
+
+
+def test_heading_hold_steers_back_and_eval_grid_has_room_to_the_sides():
+    cfg = ev.EvalCfg(num_envs=2, randomization=False)
+    env = ev.make_eval_env("flat", 2, 20.0, 2.0, cfg)
+    grid = env.terrain.grid
+    origins = env.terrain._origins
+    # 2 m/s x 20 s + 4 m margin ahead and to both sides of the starting tiles
+    for axis, lo, hi in ((0, grid.origin[0], grid.origin[0] + grid.heights.shape[0] * grid.horizontal_scale),
+                         (1, grid.origin[1], grid.origin[1] + grid.heights.shape[1] * grid.horizontal_scale)):
+        ahead = hi - origins[:, axis].max().item()
+        assert ahead >= 44.0, f"axis {axis}: {ahead:.1f} m of terrain ahead"
+    assert origins[:, 1].min().item() - grid.origin[1] >= 44.0, "no room to the right"
+    cmd = ev.block_commands(2, (1.0,), env.device)
+    ev.start(env, cmd)
+    env.sim.root_pose[0, 3:7] = _yawed_biped_quat(0.3).float()
+    env.sim.root_pose[1, 3:7] = _yawed_biped_quat(-2.0).float()
+    ev.hold_heading(env, cmd, cfg)
+    assert env.commands[0, 2].item() == pytest.approx(-0.15, abs=1e-5)  # 0.5 x -0.3
+    assert env.commands[1, 2].item() == pytest.approx(0.5)  # clipped to the training yaw range
+    assert env.commands[:, 0].tolist() == [1.0, 1.0]
+
+
 def test_eval_run_two_cells_table_json_push_plots(tmp_path):
     cfg = ev.EvalCfg(num_envs=3, seconds=0.6, terrains=("uniform",), speeds=(0.5, 1.0),
                      push_terrains=("plane",), push_time=0.2, recover_s=0.3,

@@ -6,8 +6,11 @@
 Protocol (fixed, written into results.json):
   * one env per terrain, every tile at `difficulty` (default 0.5), seed 0; the env's robots are split into one
     block of `num_envs` per speed, each block with its own fixed command (v*, 0, 0) for the whole horizon;
-  * robots face +x (no random yaw) and start at the centres of the first `start_rows` tiles of a one-column grid
-    that is long enough for speed x horizon (rows run along +x), so they walk on the terrain the whole time;
+  * robots face +x (no random yaw) and start at the centres of the first `start_rows` tiles of the middle column of
+    a grid that reaches speed x horizon ahead and to both sides (rows run along +x), so they walk on the terrain the
+    whole time, even when their heading drifts;
+  * the yaw-rate command holds each robot's heading at +x: 0.5 x (0 - heading), clipped to the training range
+    (`heading_gain`; legged_gym's heading commands), so robots do not drift off the side of the strip;
   * the env config is the checkpoint's training one (Policy.env_cfg; EnvCfg() if it has none) with these changes:
   * observation noise OFF (NoiseCfg: "enabled=False for evaluation"); property randomization ON with the
     training ranges (the paper's Table I: masses, payload, friction, restitution, gains); the random velocity
@@ -16,8 +19,8 @@ Protocol (fixed, written into results.json):
   Metric definitions: `warp_biped.metrics`.
 Push test: 100 N along world +x for 0.1 s at t = 2 s, at 1.0 m/s, on flat ground (the MuJoCo plane,
 terrain "plane") and uniform terrain (the mesh); a robot recovers if it is not terminated within the following 5 s.
-Terrain "flat" is a flat tile of the terrain mesh instead: its contacts come from Newton's collision pipeline, with
-several per foot, and policies trained on the mesh do better there than on the plane (README, "Shipped policies").
+Terrain "flat" is a flat tile of the terrain mesh instead; both grounds' contacts come from Newton's collision
+pipeline (SimCfg.plane_contacts).
 Plots: see `warp_biped.plots`.
 """
 
@@ -54,6 +57,10 @@ class EvalCfg:
     kicks: bool = False
     start_rows: int = 2  #: robots start spread over this many tiles (terrain variety), all facing +x
     margin_m: float = 4.0  #: spare terrain beyond where the fastest robot would get
+    #: yaw-rate command = gain x (0 - heading), clipped to the training yaw range, every step (legged_gym's heading
+    #: commands), against a drifting heading (a GPU teacher turned ~0.7 rad in 9 s at yaw command 0; it follows
+    #: yaw commands loosely, so the grid is also wide enough for drift). 0 turns it off (yaw command 0).
+    heading_gain: float = 0.5
     # push test
     push_terrains: tuple[str, ...] = ("plane", "uniform")
     push_speed: float = 1.0
@@ -80,11 +87,15 @@ def make_eval_env(terrain: str, num_envs: int, horizon_s: float, max_speed: floa
     from warp_biped.env import BipedEnv
 
     base = base or EnvCfg()
-    rows = 1
+    rows = cols = 1
     if terrain != "plane":
         tile = base.terrain_tile_size
+        reach = max_speed * horizon_s + cfg.margin_m
         # the last starting robot sits at the centre of row start_rows - 1 and must not run off the far end
-        rows = max(1, math.ceil(cfg.start_rows - 0.5 + (max_speed * horizon_s + cfg.margin_m) / tile))
+        rows = max(1, math.ceil(cfg.start_rows - 0.5 + reach / tile))
+        # robots start in the middle column; one whose heading drifts (policies track yaw commands loosely) must not
+        # walk off the side either: a one-column strip lost 12 of 32 fast walkers off its edge on flat ground
+        cols = 2 * math.ceil(max(reach / tile - 0.5, 0.0)) + 1
     env_cfg = dataclasses.replace(
         base,
         num_envs=num_envs,
@@ -94,6 +105,7 @@ def make_eval_env(terrain: str, num_envs: int, horizon_s: float, max_speed: floa
         terrain_difficulty=cfg.difficulty,
         terrain_curriculum=False,
         terrain_rows=rows,
+        terrain_cols=cols,
         episode_length_s=horizon_s + 10.0,  # no time-outs inside the horizon
         # commands are set per env after reset; never resampled inside the horizon
         commands=dataclasses.replace(base.commands, fixed=None, resampling_time=max(1e4, 10 * horizon_s)),
@@ -113,7 +125,7 @@ def make_eval_env(terrain: str, num_envs: int, horizon_s: float, max_speed: floa
         tiles = env.terrain.curriculum.tile_origins
         start = torch.arange(num_envs, device=tiles.device) % min(cfg.start_rows, tiles.shape[0])
         env.terrain.curriculum.levels[:] = start
-        env.terrain._origins[:] = tiles[start, 0]
+        env.terrain._origins[:] = tiles[start, tiles.shape[1] // 2]
     return env
 
 
@@ -123,6 +135,28 @@ def block_commands(num_envs_per_block: int, speeds, device) -> torch.Tensor:
     cmd = torch.zeros(len(speeds) * num_envs_per_block, 3, device=device)
     cmd[:, 0] = v.repeat_interleave(num_envs_per_block)
     return cmd
+
+
+def biped_heading(root_quat: torch.Tensor) -> torch.Tensor:
+    """(N,) yaw [rad] of the biped frame's forward axis in the world: the trunk's -z axis (its belly, forward in the
+    biped stance), from (N, 4) trunk quaternions xyzw."""
+    u, w = root_quat[:, :3], root_quat[:, 3:4]
+    v = torch.zeros_like(u)
+    v[:, 2] = -1.0
+    t = 2.0 * torch.cross(u, v, dim=1)
+    f = v + w * t + torch.cross(u, t, dim=1)
+    return torch.atan2(f[:, 1], f[:, 0])
+
+
+def hold_heading(env, commands: torch.Tensor, cfg: EvalCfg) -> None:
+    """Steers every robot back to heading 0 (+x) through its yaw-rate command (EvalCfg.heading_gain)."""
+    if cfg.heading_gain <= 0.0:
+        return
+    lo, hi = env.cfg.commands.ang_vel_yaw
+    err = -biped_heading(env.sim.root_pose[:, 3:7])
+    err = torch.atan2(torch.sin(err), torch.cos(err))
+    commands[:, 2] = torch.clamp(cfg.heading_gain * err, lo, hi)
+    env.set_commands(commands)
 
 
 def start(env, commands: torch.Tensor):
@@ -149,6 +183,7 @@ def evaluate_terrain(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = N
     rec = metrics.TrackingRecorder(env.num_envs, env.device)
     steps = int(round(cfg.seconds / env.step_dt))
     for _ in range(steps):
+        hold_heading(env, cmd, cfg)
         obs, _, _, _ = env.step(policy(obs))
         rec.update(env.base_lin_vel[:, 0], cmd[:, 0], env.terminated_buf, env.termination_cause)
     return {s: rec.summary(slice(b * n, (b + 1) * n), s, env.step_dt) for b, s in enumerate(speeds)}
@@ -176,6 +211,7 @@ def push_test(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None, nu
             alive_at_push = alive.clone()
             v_before = vx_sum / pre
             env.push(torch.arange(n, device=env.device), (cfg.push_force, 0.0, 0.0), cfg.push_duration)
+        hold_heading(env, cmd, cfg)
         obs, _, _, _ = env.step(policy(obs))
         alive &= ~env.terminated_buf.bool()
         vx = env.base_lin_vel[:, 0]
@@ -206,6 +242,7 @@ def record_traces(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None
     for k in range(int(round(cfg.plot_seconds / dt))):
         if k == push_step:
             env.push(torch.arange(n, device=env.device), (cfg.push_force, 0.0, 0.0), cfg.push_duration)
+        hold_heading(env, cmd, cfg)
         obs, _, _, _ = env.step(policy(obs))
         alive &= ~env.terminated_buf.bool()
         f = env.sim.contact_forces
