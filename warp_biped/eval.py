@@ -355,6 +355,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--env_cfg", default=None, help="EnvCfg YAML to start from (default: the checkpoint's)")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING  # not a line per loaded kernel module
     bad = set(a.parts) - {"table", "push", "plots"}
     if bad:
         ap.error(f"--parts: unknown {sorted(bad)}")

@@ -84,6 +84,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
+    wp.config.log_level = wp.LOG_WARNING  # not a line per loaded kernel module
     from warp_biped.policies import load_policy
 
     try:
