@@ -69,7 +69,7 @@ for stage in "$@"; do
     cuda_eval_play 240 120 5 uniform,stairs
     timeout 150 python3 -m warp_biped.refgen --bench --device cuda --bench-sizes 1 128 512 \
       --bench-json "$out/refgen_gpu.json" 2>&1 | quiet | tail -n 20 | tee "$out/refgen.log" ;;
-  cudaeval) cuda_eval_play 190 50 3 uniform --num_envs 64 ;;  # small, for a short lease (compilation first)
+  cudaeval) cuda_eval_play 420 150 3 uniform --num_envs 64 ;;  # small; a fresh H200 spent >190 s compiling
   measure3) cuda_eval_play 230 90 5 uniform,stairs; profile16k 200 ;;
   tf32) trainbench 16384 10 100 highest; trainbench 16384 10 100 high ;;
   rough:*|student:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this warm machine
