@@ -9,8 +9,8 @@
 #   cudaeval       eval/play on CUDA with the shipped student only
 #   measure3       eval/play on CUDA with the shipped student, then the env profile at 16,384 (~5-8 min fresh)
 #   tf32           training env-steps/s at 16,384 with FP32 matmuls, then with TF32 (same call, ~3 min warm)
-#   rough:S,N      rough teacher for S seconds with N envs, from ckpt/teacher_rough_cpu.pt (carried) or, when this
-#                  machine already ran one, resumed from it; slim resume + policy + the run folder (tensorboard events) into $OUT
+#   rough:S,N      rough teacher for S seconds with N envs: resumed from this machine's last one, else from a carried
+#                  ckpt/teacher_rough_gpu.pt (slim resume checkpoint), else started from ckpt/teacher_rough_cpu.pt; slim resume + policy + the run folder (tensorboard events) into $OUT
 #   student:S,N    student distilled for S seconds with N envs from the newest rough teacher of this machine
 #   refgen         batched trajectory-optimisation throughput (gaits/s)
 #   eval:CKPT      Table II + push test + plots, then a headless video, on CUDA
@@ -77,6 +77,10 @@ for stage in "$@"; do
     name=${stage%%:*}; fg=/tmp/fg; mkdir -p "$fg/logs"
     prev=$(ls -d "$fg"/logs/a1_biped/*_teacher_rough 2>/dev/null | tail -1)
     if [ "$name" = rough ]; then
+      if [ -z "$prev" ] && [ -f ckpt/teacher_rough_gpu.pt ]; then  # a carried GPU teacher: resume it in a run folder
+        prev=$fg/logs/a1_biped/carried_teacher_rough; mkdir -p "$prev"
+        cp ckpt/teacher_rough_gpu.pt "$prev/model_$(python3 -c 'import sys, torch; print(torch.load(sys.argv[1], map_location="cpu", weights_only=False)["iter"])' ckpt/teacher_rough_gpu.pt).pt"
+      fi
       if [ -n "$prev" ]; then src=(--resume --load_run "$prev"); else src=(--init_from ckpt/teacher_rough_cpu.pt); fi
       args=(--terrain rough --run_name teacher_rough "${src[@]}")
     else
