@@ -23,16 +23,28 @@ NO_CONTACT = 1.0e9  # "no contact yet" separation [m], larger than any real one
 
 
 @wp.func
-def _robot_shape(shape_a: int, shape_b: int, shape_body: wp.array[int], mergeable: wp.array[wp.int32]) -> int:
-    """The mergeable shape (a sphere on a body) of a pair with a static shape, or -1 for any other pair."""
-    if shape_a < 0 or shape_b < 0:
+def _slot_sphere(
+    tid: int,
+    count: wp.array[wp.int32],
+    shape0: wp.array[wp.int32],
+    shape1: wp.array[wp.int32],
+    shape_body: wp.array[int],
+    mergeable: wp.array[wp.int32],
+) -> int:
+    """The mergeable shape (a sphere on a body) of contact slot `tid` if it is a live contact with a static shape,
+    else -1 (a slot past the count, a switched-off contact, any other pair)."""
+    if tid >= count[0]:
         return -1
-    ba = shape_body[shape_a]
-    bb = shape_body[shape_b]
-    if ba >= 0 and bb < 0 and mergeable[shape_a] != 0:
-        return shape_a
-    if bb >= 0 and ba < 0 and mergeable[shape_b] != 0:
-        return shape_b
+    a = shape0[tid]
+    b = shape1[tid]
+    if a < 0 or b < 0:
+        return -1
+    ba = shape_body[a]
+    bb = shape_body[b]
+    if ba >= 0 and bb < 0 and mergeable[a] != 0:
+        return a
+    if bb >= 0 and ba < 0 and mergeable[b] != 0:
+        return b
     return -1
 
 
@@ -90,9 +102,7 @@ def find_deepest(
 ):
     """Per robot shape, the smallest separation of its terrain contacts (atomic min: order-independent)."""
     tid = wp.tid()
-    if tid >= count[0]:
-        return
-    s = _robot_shape(shape0[tid], shape1[tid], shape_body, mergeable)
+    s = _slot_sphere(tid, count, shape0, shape1, shape_body, mergeable)
     if s < 0:
         return
     d = _separation(tid, body_q, shape_body, shape0, shape1, point0, point1, normal, margin0, margin1)
@@ -114,9 +124,7 @@ def pick_deepest(
     """The contact slot that holds the deepest separation; ties go to the highest slot, so the pick is
     deterministic whatever order the threads run in."""
     tid = wp.tid()
-    if tid >= count[0]:
-        return
-    s = _robot_shape(shape0[tid], shape1[tid], shape_body, mergeable)
+    s = _slot_sphere(tid, count, shape0, shape1, shape_body, mergeable)
     if s < 0:
         return
     if sep[tid] == best_sep[s]:
@@ -140,11 +148,7 @@ def drop_duplicates(
     Every thread reads shape0/shape1 of its own slot and of the deepest slot; the deepest slot is never written, and
     a slot is written only by its own thread, so no thread sees a half-updated pair."""
     tid = wp.tid()
-    if tid >= count[0]:
-        return
-    a = shape0[tid]
-    b = shape1[tid]
-    s = _robot_shape(a, b, shape_body, mergeable)
+    s = _slot_sphere(tid, count, shape0, shape1, shape_body, mergeable)
     if s < 0:
         return
     k = best_idx[s]
@@ -152,7 +156,7 @@ def drop_duplicates(
         return
     # normals point from shape 0 to shape 1; compare them both pointing away from the terrain
     n_t = normal[tid]
-    if a == s:
+    if shape0[tid] == s:
         n_t = -n_t
     n_k = normal[k]
     if shape0[k] == s:
