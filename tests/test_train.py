@@ -209,3 +209,19 @@ def test_interrupted_checkpoint_save_leaves_the_old_file_and_no_temporary(tmp_pa
     monkeypatch.setattr(torch, "save", real_save)
     assert torch.load(path) == {"it": 1}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model_20.pt"]
+
+
+def test_resume_rejects_flags_that_would_redefine_the_run(tmp_path):
+    """--resume keeps the run's own config: --num_envs, --terrain, --teacher ... that differ are a clear error (they
+    were silently ignored), while --max_iterations and --save_interval may change."""
+    train.train(_args(tmp_path, max_iterations=1, save_interval=1, run_name="r"))
+    run = next((tmp_path / "a1_biped").iterdir()).name
+    base = ["--log_root", str(tmp_path), "--resume", "--load_run", run, "--num_steps_per_env", "8"]
+    for extra, named in ((["--num_envs", "16"], "--num_envs 16 (the run has 8)"),
+                         (["--terrain", "rough"], "--terrain rough"),
+                         (["--teacher", "t.pt"], "--teacher t.pt")):
+        with pytest.raises(SystemExit, match=named.replace("(", r"\(").replace(")", r"\)")):
+            train.train(train.parse_args(base + extra))
+    assert not list((tmp_path / "a1_biped" / run).glob("model_2.pt"))  # nothing ran
+    resumed = train.train(train.parse_args(base + ["--num_envs", "8", "--max_iterations", "2", "--save_interval", "5"]))
+    assert resumed.current_learning_iteration == 1

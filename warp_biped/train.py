@@ -379,6 +379,30 @@ def apply_overrides(env_cfg: EnvCfg, tc, overrides: list[str]) -> None:
         setattr(obj, path[-1], _coerce(tp, val, f"--set {o!r}: {key}"))  # the YAML loader's type checks
 
 
+def check_resume_flags(args, env_cfg: EnvCfg, tc: TrainCfg, resume_path: Path) -> None:
+    """--resume continues a run with the config saved in its checkpoint; a flag that would define the run
+    differently is an error rather than silently ignored (a resumed 16,384-env run once ran on a laptop CPU that
+    asked for --num_envs 16). --device, --max_iterations (a total) and --save_interval may change."""
+    clash = []
+    if args.num_envs is not None and args.num_envs != env_cfg.num_envs:
+        clash.append(f"--num_envs {args.num_envs} (the run has {env_cfg.num_envs})")
+    if args.terrain is not None and ("plane" if args.terrain == "flat" else "rough") != env_cfg.terrain:
+        clash.append(f"--terrain {args.terrain} (the run's terrain is {env_cfg.terrain!r})")
+    if args.stage != tc.stage:
+        clash.append(f"--stage {args.stage} (the run is a {tc.stage} run)")
+    if args.seed != 0 and args.seed != tc.seed:
+        clash.append(f"--seed {args.seed} (the run has {tc.seed})")
+    for flag, value, run_value in (("--kp", args.kp, env_cfg.kp), ("--kd", args.kd, env_cfg.kd),
+                                   ("--num_steps_per_env", args.num_steps_per_env, tc.num_steps_per_env)):
+        if value is not None and value != run_value:
+            clash.append(f"{flag} {value} (the run has {run_value})")
+    if args.teacher is not None:  # (--set and --init_from with --resume are refused in parse_args)
+        clash.append(f"--teacher {args.teacher}")
+    if clash:
+        raise SystemExit(f"train --resume {resume_path}: the run keeps its own config; these flags would change it: "
+                         + "; ".join(clash) + ". Drop them, or start a new run (--init_from for a teacher's weights).")
+
+
 def resolve_resume(log_root: Path, experiment: str, load_run: str | None, checkpoint: str | None) -> Path:
     if checkpoint and Path(checkpoint).is_file():
         return Path(checkpoint)
@@ -450,8 +474,11 @@ def build(args: argparse.Namespace):
         env_cfg = EnvCfg.from_dict(meta["env_cfg"])
         tc = _from_plain(TrainCfg, meta["train_cfg"], "TrainCfg")
         env_cfg.device = args.device
+        check_resume_flags(args, env_cfg, tc, resume_path)
         if args.max_iterations:
             tc.max_iterations = args.max_iterations
+        if args.save_interval:
+            tc.save_interval = args.save_interval
         log_dir = resume_path.parent
     else:
         d = device_defaults(args.device)
