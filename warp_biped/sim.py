@@ -55,12 +55,13 @@ class SimCfg:
     terrain_mesh: tuple | None = field(default=None, repr=False)  #: (vertices (V,3), faces (F,3)) or None: plane
     #: (heights (nx, ny), origin (2,), horizontal_scale) as in `TerrainGrid` (heights[i, j] at origin + (i, j) * s):
     #: the terrain as a `newton.Heightfield` through MuJoCo's own hfield contacts instead of a mesh (no vertical
-    #: walls: steps are one-cell ramps). Exclusive with terrain_mesh. See tools/bench_kernels.py terrain_options.
+    #: walls: steps are one-cell ramps; like "mujoco" plane contacts, restitution then reaches friction too).
+    #: Exclusive with terrain_mesh. See tools/bench_kernels.py terrain_options.
     terrain_heightfield: tuple | None = field(default=None, repr=False)
     #: Narrow-phase triangle-pair budget per world on a terrain mesh. Newton's automatic estimate budgets ~2,200 per
     #: A1 world (714 MB at 4,096 worlds); robots falling on the rough grid used at most ~30 per world here.
     triangle_pairs_per_world: int = 256
-    #: On a terrain mesh, merge each robot shape's near-duplicate contacts (one per nearby triangle) into its deepest
+    #: On a terrain mesh, merge each foot sphere's near-duplicate contacts (one per nearby triangle) into its deepest
     #: one, so a foot on a flat tile meets the same ground as on a plane. Contacts whose normals differ from the
     #: deepest by more than `mesh_contact_cluster_deg` (a stair's tread and riser) stay. See kernels/contacts.py.
     merge_mesh_contacts: bool = True
@@ -68,7 +69,7 @@ class SimCfg:
     #: Who finds the robot's contacts with the plane: "newton" (Newton's CollisionPipeline, as on a terrain mesh) or
     #: "mujoco" (MuJoCo's own collision). MuJoCo's own contacts damp their friction rows with the contact's solref,
     #: so the randomized restitution (a normal-direction damping) also undamps friction: at e -> 1 a foot's
-    #: tangential grip became an undamped spring, and policies fell 3x more often on the plane than on the mesh.
+    #: tangential grip became an undamped spring, and policies fell 2-3x more often on the plane than on the mesh.
     #: Newton's contacts damp friction critically whatever the restitution, on every ground alike.
     plane_contacts: str = "newton"
 
