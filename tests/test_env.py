@@ -565,6 +565,8 @@ def _write(tmp_path, d, name="c.yaml"):
         (lambda d: d.update(decimation=2.5), "decimation"),
         (lambda d: d.update(cone="round"), "cone"),
         (lambda d: d.update(solver_iterations=0), "solver_iterations"),
+        (lambda d: d.update(plane_contacts="bullet"), "plane_contacts"),
+        (lambda d: d.update(merge_mesh_contacts="sometimes"), "merge_mesh_contacts"),
     ],
 )
 def test_bad_config_values_raise_naming_the_field(tmp_path, mutate, field):

@@ -173,6 +173,10 @@ class EnvCfg:
                 raise ValueError(f"EnvCfg.{name} must be a positive integer, got {v!r}")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"EnvCfg.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
+        if self.plane_contacts not in ("newton", "mujoco"):
+            raise ValueError(f"EnvCfg.plane_contacts must be 'newton' or 'mujoco', got {self.plane_contacts!r}")
+        if not isinstance(self.merge_mesh_contacts, bool):
+            raise ValueError(f"EnvCfg.merge_mesh_contacts must be true or false, got {self.merge_mesh_contacts!r}")
         if not 0.0 <= self.terrain_difficulty <= 1.0:
             raise ValueError(f"EnvCfg.terrain_difficulty must be in [0, 1], got {self.terrain_difficulty!r}")
         for cfg_name, sub in (("commands", self.commands), ("randomization", self.randomization)):
