@@ -97,12 +97,15 @@ def find_deepest(
     normal: wp.array[wp.vec3],
     margin0: wp.array[wp.float32],
     margin1: wp.array[wp.float32],
+    owner: wp.array[wp.int32],
     sep: wp.array[float],
     best_sep: wp.array[float],
 ):
-    """Per robot shape, the smallest separation of its terrain contacts (atomic min: order-independent)."""
+    """Per slot, its mergeable sphere (`owner`, -1 for any other slot) and separation; per sphere, the smallest
+    separation of its terrain contacts (atomic min: order-independent). The later passes read `owner` only."""
     tid = wp.tid()
     s = _slot_sphere(tid, count, shape0, shape1, shape_body, mergeable)
+    owner[tid] = s
     if s < 0:
         return
     d = _separation(tid, body_q, shape_body, shape0, shape1, point0, point1, normal, margin0, margin1)
@@ -112,11 +115,7 @@ def find_deepest(
 
 @wp.kernel
 def pick_deepest(
-    count: wp.array[wp.int32],
-    shape_body: wp.array[int],
-    mergeable: wp.array[wp.int32],
-    shape0: wp.array[wp.int32],
-    shape1: wp.array[wp.int32],
+    owner: wp.array[wp.int32],
     sep: wp.array[float],
     best_sep: wp.array[float],
     best_idx: wp.array[wp.int32],
@@ -124,18 +123,14 @@ def pick_deepest(
     """The contact slot that holds the deepest separation; ties go to the highest slot, so the pick is
     deterministic whatever order the threads run in."""
     tid = wp.tid()
-    s = _slot_sphere(tid, count, shape0, shape1, shape_body, mergeable)
-    if s < 0:
-        return
-    if sep[tid] == best_sep[s]:
+    s = owner[tid]
+    if s >= 0 and sep[tid] == best_sep[s]:
         wp.atomic_max(best_idx, s, tid)
 
 
 @wp.kernel
 def drop_duplicates(
-    count: wp.array[wp.int32],
-    shape_body: wp.array[int],
-    mergeable: wp.array[wp.int32],
+    owner: wp.array[wp.int32],
     normal: wp.array[wp.vec3],
     best_idx: wp.array[wp.int32],
     cos_cluster: float,
@@ -143,16 +138,16 @@ def drop_duplicates(
     shape1: wp.array[wp.int32],
     dropped: wp.array[wp.int32],
 ):
-    """Switches off a robot shape's terrain contacts whose normal lies within the cluster angle of its deepest one.
+    """Switches off a sphere's terrain contacts whose normal lies within the cluster angle of its deepest one.
 
-    Every thread reads shape0/shape1 of its own slot and of the deepest slot; the deepest slot is never written, and
-    a slot is written only by its own thread, so no thread sees a half-updated pair."""
+    A thread reads shape0 of its own slot and of the deepest slot; the deepest slot is never written, and a slot is
+    written only by its own thread, so no thread sees a half-updated pair."""
     tid = wp.tid()
-    s = _slot_sphere(tid, count, shape0, shape1, shape_body, mergeable)
+    s = owner[tid]
     if s < 0:
         return
     k = best_idx[s]
-    if k == tid or k < 0:
+    if k == tid:
         return
     # normals point from shape 0 to shape 1; compare them both pointing away from the terrain
     n_t = normal[tid]
@@ -182,6 +177,7 @@ class MeshContactMerge:
         self.best_sep = wp.zeros(model.shape_count, dtype=float, device=dev)
         self.best_idx = wp.zeros(model.shape_count, dtype=wp.int32, device=dev)
         self.sep = wp.zeros(contacts.rigid_contact_shape0.shape[0], dtype=float, device=dev)  #: per contact slot
+        self.owner = wp.zeros(contacts.rigid_contact_shape0.shape[0], dtype=wp.int32, device=dev)  #: per slot
         self.dropped = wp.zeros(1, dtype=wp.int32, device=dev)
         spheres = model.shape_type.numpy() == int(newton.GeoType.SPHERE)
         self.mergeable = wp.array(spheres.astype("int32"), dtype=wp.int32, device=dev)
@@ -198,20 +194,16 @@ class MeshContactMerge:
             find_deepest,
             dim=slots,
             inputs=[count, state.body_q, m.shape_body, self.mergeable, *geo],
-            outputs=[self.sep, self.best_sep],
+            outputs=[self.owner, self.sep, self.best_sep],
             device=dev,
         )
         wp.launch(
-            pick_deepest,
-            dim=slots,
-            inputs=[count, m.shape_body, self.mergeable, *pair, self.sep, self.best_sep],
-            outputs=[self.best_idx],
-            device=dev,
+            pick_deepest, dim=slots, inputs=[self.owner, self.sep, self.best_sep], outputs=[self.best_idx], device=dev
         )
         wp.launch(
             drop_duplicates,
             dim=slots,
-            inputs=[count, m.shape_body, self.mergeable, c.rigid_contact_normal, self.best_idx, self.cos_cluster],
+            inputs=[self.owner, c.rigid_contact_normal, self.best_idx, self.cos_cluster],
             outputs=[*pair, self.dropped],
             device=dev,
         )
