@@ -3,6 +3,8 @@
 # usage (on the GPU machine, after the devpack setup): bash tools/gpu_session.sh STAGE...
 #   bench          physics + full env step (plane, rough) at 4,096 and 16,384 worlds, terrain contact options
 #   quick          plane env step at 4,096/16,384, rough at 4,096, a short eval + play on CUDA
+#   contacts16k    env step (plane, rough) at 16,384 with the plane's Newton contacts, then the plane's contacts
+#                  (Newton vs MuJoCo's own) and the mesh side by side in terrain_options at 16,384 (~5-7 min fresh)
 #   profile        env step broken down into env kernels, physics kernels and launch/host overhead
 #   measure        env profile (plane, rough) at 16,384 + training env-steps/s at 4,096 and 16,384, ~5 min
 #   measure2       eval/play on CUDA with the shipped student, then refgen throughput, 4-9 min
@@ -23,7 +25,7 @@ set -u
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/device.txt"
-quiet() { grep -v "^Module\|^Warp CUDA"; }
+quiet() { grep -v "^Module .* on device\|^Warp CUDA"; }  # keeps ModuleNotFoundError
 # watchdog: a run that eats the host's memory is killed before it takes the machine down with it
 ( while sleep 2; do a=$(awk '/MemAvailable/ {print int($2/1048576)}' /proc/meminfo)
     [ "$a" -lt 12 ] && { echo "watchdog: ${a} GB free, killing python" | tee -a "$out/watchdog.log"; pkill -9 python3; }
@@ -61,6 +63,12 @@ for stage in "$@"; do
     MUJOCO_GL=egl timeout 60 python3 -m warp_biped.play --checkpoint teacher --device cuda --seconds 3 \
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 5 | tee -a "$out/eval.log" ;;
   profile) profile16k 200 ;;
+  contacts16k)
+    timeout 330 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_step \
+      --env_terrains plane rough --seconds 2 --repeat 1 --out "$out/bench_env16k.json" 2>&1 | quiet | tee "$out/bench.log"
+    timeout 150 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench terrain_options \
+      --terrain_modes plane plane_mujoco mesh --seconds 2 --repeat 1 --out "$out/bench_terrain16k.json" 2>&1 \
+      | quiet | tee -a "$out/bench.log" ;;
   measure)  # what the open issues still lack (~4-6 min): env profile at 16,384, training env-steps/s at 4,096/16,384
     profile16k 240  # first: it pays the fresh machine's kernel compilation
     trainbench 4096 10 120
