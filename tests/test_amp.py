@@ -143,6 +143,23 @@ def test_replay_buffer_ring_wraps():
     assert s.shape == (50, 1) and set(s.flatten().tolist()) <= {12.0, 13.0, 14.0, 15.0, 16.0}
 
 
+def test_replay_buffer_state_holds_only_filled_rows(tmp_path):
+    """A part-filled buffer saves its filled rows only (not the whole capacity) and round-trips, also through
+    torch.save; a state larger than the capacity is a clear error."""
+    buf = ReplayBuffer(2, capacity=1000)
+    buf.insert(torch.randn(30, 2), torch.randn(30, 2))
+    torch.save(buf.state_dict(), tmp_path / "buf.pt")
+    assert (tmp_path / "buf.pt").stat().st_size < 30 * 2 * 2 * 4 + 2000, "a view would save all 1000 rows"
+    back = ReplayBuffer(2, capacity=1000)
+    back.load_state_dict(torch.load(tmp_path / "buf.pt"))
+    assert len(back) == 30 and back.ptr == 30 and torch.equal(back.states, buf.states)
+    assert torch.equal(back.next_states, buf.next_states)
+    buf.insert(torch.randn(2000, 2), torch.randn(2000, 2))  # full: every row
+    assert buf.state_dict()["states"].shape == (1000, 2)
+    with pytest.raises(ValueError, match="1000 rows.*capacity 10 "):
+        ReplayBuffer(2, capacity=10).load_state_dict(buf.state_dict())
+
+
 def _amp_cfg(lib):
     return {
         "num_steps_per_env": 8,

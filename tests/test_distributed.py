@@ -102,6 +102,8 @@ def _launch(out: Path, log_root: Path, *extra: str) -> dict:
         "--num_envs", str(NPROC * ENVS_PER_RANK), "--num_steps_per_env", str(STEPS),
         "--max_iterations", str(ITERS), "--save_interval", "1", *extra,
     ]  # fmt: skip
+    if "--resume" not in extra:  # every checkpoint keeps its resume state: the resume test starts from model_1
+        argv += ["--set", "train.keep_resume_states=0"]
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={NPROC}"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     env.pop("WORLD_SIZE", None)
@@ -179,7 +181,9 @@ def test_only_rank0_writes(fresh):
     assert not [n for n in names if ".tmp." in n]
     assert len(list(run.glob("events.out.tfevents.*"))) == 1, "one tensorboard writer (rank 0)"
 
-    ck = torch.load(run / "model_1.pt", weights_only=False)
+    from warp_biped import train
+
+    ck = train.read_checkpoint(run / "model_1.pt", resume_state=True)
     meta = ck["warp_biped"]
     assert meta["distributed"]["world_size"] == NPROC
     assert meta["distributed"]["num_envs_per_rank"] == ENVS_PER_RANK

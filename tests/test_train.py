@@ -28,6 +28,9 @@ def test_resume_reproduces_uninterrupted_run(tmp_path):
     run = next((tmp_path / "b" / "a1_biped").iterdir())
     assert (run / "model_1.pt").is_file() and (run / "env.yaml").is_file() and (run / "train.yaml").is_file()
     assert not list(run.glob("*.tmp.*")), "checkpoints are written to a temporary file, then renamed"
+    # the env state lives beside the newest checkpoint only (TrainCfg.keep_resume_states = 1)
+    assert sorted(p.name for p in run.glob("resume_state_*.pt")) == ["resume_state_1.pt"]
+    assert "env_state" not in torch.load(run / "model_1.pt", weights_only=False)
     resumed = train.train(
         _args(tmp_path / "b", max_iterations=3, resume=True, load_run=run.name, checkpoint="model_1.pt")
     )
@@ -75,6 +78,31 @@ def test_bad_cli_values_are_clear_errors(tmp_path, capsys):
     with pytest.raises(ValueError, match="not a warp_biped training checkpoint"):
         train.read_checkpoint(junk)
     assert train.main(["--log_root", str(tmp_path), "--resume", "--load_run", "nothing"]) == 2
+
+
+def test_resume_states_are_pruned_and_checked(tmp_path, capsys):
+    """keep_resume_states = 2 keeps the two newest; a checkpoint whose state was pruned resumes with fresh episodes
+    and says so; a state file from another iteration is a clear error."""
+    a = _args(tmp_path, max_iterations=4, save_interval=1, run_name="keep2")
+    a.overrides = ["train.keep_resume_states=2"]
+    train.train(a)
+    run = next((tmp_path / "a1_biped").iterdir())
+    assert sorted(p.name for p in run.glob("resume_state_*.pt")) == ["resume_state_2.pt", "resume_state_3.pt"]
+    st = train.read_checkpoint(run / "model_3.pt", resume_state=True)
+    assert st["env_state"] and st["torch_rng"]
+    assert "env_state" not in train.read_checkpoint(run / "model_3.pt"), "eval and export skip the state file"
+    resumed = train.train(_args(tmp_path, max_iterations=2, resume=True, load_run=run.name, checkpoint="model_0.pt"))
+    assert resumed.current_learning_iteration == 1
+    assert "resume_state_0.pt was removed" in capsys.readouterr().out
+    # pruned by write time: the continuation's model_1 and the abandoned model_3 keep theirs
+    assert sorted(p.name for p in run.glob("resume_state_*.pt")) == ["resume_state_1.pt", "resume_state_3.pt"]
+    (run / "resume_state_1.pt").replace(run / "resume_state_3.pt")  # the wrong iteration under model_3's name
+    with pytest.raises(ValueError, match="resume_state_3.pt.*from iteration 1, not 3"):
+        train.read_checkpoint(run / "model_3.pt", resume_state=True)
+    bad = _args(tmp_path / "bad", max_iterations=1)
+    bad.overrides = ["train.keep_resume_states=-1"]
+    with pytest.raises(ValueError, match="keep_resume_states.*-1"):
+        train.train(bad)
 
 
 def test_resume_from_a_slimmed_checkpoint(tmp_path):

@@ -13,7 +13,7 @@ import os
 import tempfile
 from pathlib import Path
 
-DROPPED = ("env_state", "torch_rng", "amp_replay_buffer")
+DROPPED = ("env_state", "torch_rng", "amp_replay_buffer", "rank_states", "resume_state")
 POLICY_KEPT = ("warp_biped", "iter", "actor_state_dict", "student_state_dict")  # what warp_biped.policies reads
 
 
@@ -22,7 +22,7 @@ def slim(src: str | Path, dst: str | Path, policy_only: bool = False) -> dict:
 
     from warp_biped.train import read_checkpoint
 
-    ck = read_checkpoint(src)
+    ck = read_checkpoint(src)  # without its resume_state_<it>.pt
     if policy_only:
         out = {k: v for k, v in ck.items() if k in POLICY_KEPT}
         if ck["warp_biped"].get("stage") == "student":

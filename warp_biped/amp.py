@@ -202,11 +202,19 @@ class ReplayBuffer:
         return self.states[idx], self.next_states[idx]
 
     def state_dict(self) -> dict:
-        return {"states": self.states, "next_states": self.next_states, "ptr": self.ptr, "size": self.size}
+        # Rows fill from 0 until the first wrap, so the first `size` rows are all that hold data: a short run's
+        # checkpoint does not carry the whole (25 MB by default) capacity
+        n = self.size  # clone: torch.save writes a view's whole storage
+        states, next_states = self.states[:n].clone(), self.next_states[:n].clone()
+        return {"states": states, "next_states": next_states, "ptr": self.ptr, "size": n}
 
     def load_state_dict(self, state: dict) -> None:
-        self.states.copy_(state["states"])
-        self.next_states.copy_(state["next_states"])
+        n = state["states"].shape[0]  # older checkpoints stored every row
+        if n > self.capacity or int(state["size"]) > n:
+            raise ValueError(f"replay buffer state of {n} rows (size {state['size']}) does not fit capacity "
+                             f"{self.capacity} (AMPCfg.replay_buffer_size)")
+        self.states[:n].copy_(state["states"])
+        self.next_states[:n].copy_(state["next_states"])
         self.ptr, self.size = int(state["ptr"]), int(state["size"])
 
 

@@ -82,6 +82,10 @@ class TrainCfg:
     #: torch.set_float32_matmul_precision on CUDA: "high" lets the MLPs' matmuls use TF32 tensor cores (PPO and
     #: discriminator updates are matmul bound at thousands of envs); "highest" keeps full FP32. CPU runs keep "highest".
     cuda_matmul_precision: str = "high"
+    #: How many of the newest checkpoints keep their resume state (env state and RNG, ~26 KB per env: 420 MB at
+    #: 16,384 envs) in a resume_state_<it>.pt beside them; older ones keep weights, optimizers and the replay buffer
+    #: and resume with fresh episodes. 0 keeps every one.
+    keep_resume_states: int = 1
 
     def validate(self) -> None:
         if self.stage not in ("teacher", "student"):
@@ -90,6 +94,8 @@ class TrainCfg:
             v = getattr(self, name)
             if not isinstance(v, int) or v <= 0:
                 raise ValueError(f"TrainCfg.{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.keep_resume_states, int) or self.keep_resume_states < 0:
+            raise ValueError(f"TrainCfg.keep_resume_states must be an integer >= 0, got {self.keep_resume_states!r}")
         if self.cuda_matmul_precision not in ("highest", "high", "medium"):
             raise ValueError("TrainCfg.cuda_matmul_precision must be 'highest', 'high' or 'medium', "
                              f"got {self.cuda_matmul_precision!r}")
@@ -199,21 +205,25 @@ def _make_runner_class(base):
                 ranks = distributed.gather_to_main(distributed.rank_state(self), info)
                 if not info.is_main:
                     return
+            it = self.current_learning_iteration
             saved = self.alg.save()
-            saved["iter"] = self.current_learning_iteration
+            saved["iter"] = it
             saved["infos"] = infos
             saved["warp_biped"] = {**self.meta, "format": CHECKPOINT_FORMAT}
+            # The env state is most of a checkpoint's size and only an exact resume needs it: it goes to a file of
+            # its own, kept for the newest checkpoints only (TrainCfg.keep_resume_states)
             if ranks is None:
-                saved["env_state"] = self.env.state_dict()
-                saved["torch_rng"] = _rng_state()
+                state = {"env_state": self.env.state_dict(), "torch_rng": _rng_state()}
             else:  # rank 0's entries where single-process tools look for them, every rank's in rank_states
-                saved["env_state"] = ranks[0]["env_state"]
-                saved["torch_rng"] = ranks[0]["torch_rng"]
+                state = {"env_state": ranks[0]["env_state"], "torch_rng": ranks[0]["torch_rng"], "rank_states": ranks}
                 if "amp_replay_buffer" in ranks[0]:
                     saved["amp_replay_buffer"] = ranks[0]["amp_replay_buffer"]
-                saved["rank_states"] = ranks
+            state_path = Path(path).with_name(f"{RESUME_STATE_PREFIX}{it}.pt")
+            _atomic_torch_save({**state, "iter": it}, state_path)  # first: a model file never names a missing state
+            saved["resume_state"] = state_path.name
             _atomic_torch_save(saved, path)
-            self.logger.save_model(path, self.current_learning_iteration)
+            _prune_resume_states(state_path, self.meta.get("train_cfg", {}).get("keep_resume_states", 1))
+            self.logger.save_model(path, it)
 
         def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
             if not self.is_distributed or self.gpu_global_rank == 0:
@@ -226,6 +236,20 @@ def _make_runner_class(base):
 
     Runner.__name__ = f"WarpBiped{base.__name__}"
     return Runner
+
+
+RESUME_STATE_PREFIX = "resume_state_"
+
+
+def _prune_resume_states(newest: Path, keep: int) -> None:
+    """Removes all but the `keep` most recently written resume states of the run folder (0: keep all). By write
+    time, not iteration: a run resumed from an older checkpoint writes lower iterations than ones it abandoned."""
+    if keep <= 0:
+        return
+    others = [p for p in newest.parent.glob(f"{RESUME_STATE_PREFIX}*.pt") if p != newest]
+    others.sort(key=lambda p: p.stat().st_mtime_ns, reverse=True)
+    for p in others[keep - 1 :]:
+        p.unlink(missing_ok=True)
 
 
 def _rng_state() -> dict:
@@ -245,8 +269,9 @@ def _set_rng_state(s: dict) -> None:
         torch.cuda.set_rng_state_all(s["cuda"])
 
 
-def read_checkpoint(path: str | Path, map_location="cpu") -> dict:
-    """Loads a warp_biped checkpoint, with errors that name the file and what is wrong."""
+def read_checkpoint(path: str | Path, map_location="cpu", resume_state: bool = False) -> dict:
+    """Loads a warp_biped checkpoint, with errors that name the file and what is wrong. resume_state: also merge in
+    its resume_state_<it>.pt (env state, RNG, per-rank states) when that file is still there."""
     import torch
 
     p = Path(path)
@@ -263,6 +288,19 @@ def read_checkpoint(path: str | Path, map_location="cpu") -> dict:
         and "student_state_dict" not in ck
     ):
         raise ValueError(f"checkpoint {str(p)!r} is not a warp_biped training checkpoint")
+    if resume_state and "resume_state" in ck:
+        sp = p.with_name(ck["resume_state"])
+        if sp.is_file():
+            try:
+                st = torch.load(sp, map_location=map_location, weights_only=False)
+            except Exception as e:
+                raise ValueError(f"resume state {str(sp)!r} of {str(p)!r} could not be read: {e}") from e
+            if not isinstance(st, dict) or st.get("iter") != ck.get("iter"):
+                got = st.get("iter") if isinstance(st, dict) else type(st).__name__
+                raise ValueError(
+                    f"resume state {str(sp)!r} is from iteration {got}, not {ck.get('iter')} of {str(p)!r}"
+                )
+            ck.update({k: v for k, v in st.items() if k != "iter"})
     return ck
 
 
@@ -539,16 +577,18 @@ def build(args: argparse.Namespace):
     if info.enabled:
         runner.meta["distributed"] = distributed.meta(info, env_cfg, device)
     if resume_path is not None:
-        ck = read_checkpoint(resume_path)
+        ck = read_checkpoint(resume_path, resume_state=True)
         runner.load(str(resume_path), map_location=env.device)
         runner.current_learning_iteration = ck["iter"] + 1  # model_<it>.pt holds the state after iteration it
-        if info.enabled:
+        if "env_state" not in ck:  # slimmed (tools/slim_checkpoint.py), or an older one whose resume state was pruned
+            why = (f"its {ck['resume_state']} was removed (TrainCfg.keep_resume_states keeps the newest only)"
+                   if "resume_state" in ck else "no env state in the checkpoint")
+            print(f"[warp_biped] {resume_path}: {why}; episodes start afresh", flush=True)
+        elif info.enabled:
             distributed.restore_rank_state(runner, ck, info)  # this rank's env, RNG and replay buffer
-        elif "env_state" in ck:
+        else:
             env.load_state_dict(ck["env_state"])
             _set_rng_state(ck["torch_rng"])
-        else:  # a slimmed checkpoint (tools/slim_checkpoint.py): weights and optimizers only
-            print(f"[warp_biped] {resume_path}: no env state in the checkpoint; episodes start afresh", flush=True)
     elif getattr(args, "init_from", None):
         try:
             runner.load(args.init_from, map_location=env.device)
