@@ -82,7 +82,7 @@ class TrainCfg:
     #: torch.set_float32_matmul_precision on CUDA: "high" lets the MLPs' matmuls use TF32 tensor cores (PPO and
     #: discriminator updates are matmul bound at thousands of envs); "highest" keeps full FP32. CPU runs keep "highest".
     cuda_matmul_precision: str = "high"
-    #: How many of the newest checkpoints keep their resume state (env state and RNG, ~26 KB per env: 420 MB at
+    #: How many of the newest checkpoints keep their resume state (env state and RNG, ~23 KB per env: ~370 MB at
     #: 16,384 envs) in a resume_state_<it>.pt beside them; older ones keep weights, optimizers and the replay buffer
     #: and resume with fresh episodes. 0 keeps every one.
     keep_resume_states: int = 1
