@@ -126,6 +126,12 @@ def test_resume_from_a_slimmed_checkpoint(tmp_path):
     assert resumed.current_learning_iteration == 2
     moved = [not torch.equal(v, saved[k]) for k, v in _actor_weights(resumed).items()]
     assert any(moved), "the resumed run trained further"
+    # a loose file is not a run folder: the continuation gets a folder of its own under the log root
+    assert sorted(p.name for p in (tmp_path / "slim").iterdir()) == ["teacher.pt"], "nothing written beside it"
+    cont = max((tmp_path / "a" / "a1_biped").iterdir(), key=lambda d: d.stat().st_mtime_ns)
+    assert cont != run and (cont / "train.yaml").is_file() and (cont / "model_2.pt").is_file()
+    meta = train.read_checkpoint(cont / "model_2.pt")["warp_biped"]
+    assert meta["resumed_from"] == str(tmp_path / "slim" / "teacher.pt")
     # --policy: only what eval/play need; it acts like the full checkpoint
     from warp_biped.policies import dummy_obs, load_policy
 

@@ -85,11 +85,9 @@ for stage in "$@"; do
     name=${stage%%:*}; fg=/tmp/fg; mkdir -p "$fg/logs"
     prev=$(ls -d "$fg"/logs/a1_biped/*_teacher_rough 2>/dev/null | tail -1)
     if [ "$name" = rough ]; then
-      if [ -z "$prev" ] && [ -f ckpt/teacher_rough_gpu.pt ]; then  # a carried GPU teacher: resume it in a run folder
-        prev=$fg/logs/a1_biped/carried_teacher_rough; mkdir -p "$prev"
-        cp ckpt/teacher_rough_gpu.pt "$prev/model_$(python3 -c 'import sys, torch; print(torch.load(sys.argv[1], map_location="cpu", weights_only=False)["iter"])' ckpt/teacher_rough_gpu.pt).pt"
-      fi
-      if [ -n "$prev" ]; then src=(--resume --load_run "$prev"); else src=(--init_from ckpt/teacher_rough_cpu.pt); fi
+      if [ -n "$prev" ]; then src=(--resume --load_run "$prev")
+      elif [ -f ckpt/teacher_rough_gpu.pt ]; then src=(--resume --checkpoint ckpt/teacher_rough_gpu.pt)  # new run folder
+      else src=(--init_from ckpt/teacher_rough_cpu.pt); fi
       args=(--terrain rough --run_name teacher_rough "${src[@]}")
     else
       args=(--terrain rough --stage student --run_name student --teacher "$(newest "$prev")")

@@ -462,6 +462,15 @@ def resolve_resume(log_root: Path, experiment: str, load_run: str | None, checkp
     return newest_checkpoint(run)
 
 
+def _new_run_dir(log_root: Path, tc: TrainCfg) -> Path:
+    stamp = datetime.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    name = f"{stamp}_{tc.stage}" + (f"_{tc.run_name}" if tc.run_name else "")
+    d, k = log_root / tc.experiment / name, 2
+    while d.exists():  # two runs started within the same second must not share a folder
+        d, k = log_root / tc.experiment / f"{name}_{k}", k + 1
+    return d
+
+
 def newest_checkpoint(run: str | Path) -> Path:
     """The run folder's model_<it>.pt with the highest iteration (by number: model_525 after model_75)."""
     cks = sorted(Path(run).glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
@@ -517,7 +526,12 @@ def build(args: argparse.Namespace):
             tc.max_iterations = args.max_iterations
         if args.save_interval:
             tc.save_interval = args.save_interval
-        log_dir = resume_path.parent
+        if (resume_path.parent / "train.yaml").is_file():
+            log_dir = resume_path.parent  # the run's own folder: its checkpoints and events continue there
+        else:  # a loose file (shipped, slimmed, carried): the continuation gets a run folder of its own
+            if args.run_name:
+                tc.run_name = args.run_name
+            log_dir = _new_run_dir(log_root, tc)
     else:
         d = device_defaults(args.device)
         env_cfg = EnvCfg(
@@ -553,15 +567,13 @@ def build(args: argparse.Namespace):
         if args.num_steps_per_env:
             tc.num_steps_per_env = args.num_steps_per_env
         apply_overrides(env_cfg, tc, getattr(args, "overrides", []))
-        stamp = datetime.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
-        name = f"{stamp}_{tc.stage}" + (f"_{tc.run_name}" if tc.run_name else "")
-        log_dir = log_root / tc.experiment / name
+        log_dir = _new_run_dir(log_root, tc)
     tc.validate()
     env_cfg.validate()
     # K processes: env_cfg is the run's (total num_envs, base seed); each rank simulates its share with seed + rank
     rank_cfg = distributed.rank_env_cfg(env_cfg, info, device)
     distributed.init_process_group(info, device)
-    if resume_path is None:
+    if resume_path is None or log_dir != resume_path.parent:
         log_dir = Path(distributed.broadcast_object(str(log_dir), info))  # rank 0's time stamp names the run
     torch.manual_seed(tc.seed + info.rank)
     set_matmul_precision(tc, device)
@@ -574,6 +586,8 @@ def build(args: argparse.Namespace):
     # other ranks get no log_dir, so rsl-rl's logger writes nothing there
     runner = runner_cls(env, copy.deepcopy(cfg), log_dir=str(log_dir) if info.is_main else None, device=env.device)
     runner.meta = {"stage": tc.stage, "env_cfg": env_cfg.to_dict(), "train_cfg": _plain(tc)}
+    if resume_path is not None and log_dir != resume_path.parent:
+        runner.meta["resumed_from"] = str(resume_path)
     if info.enabled:
         runner.meta["distributed"] = distributed.meta(info, env_cfg, device)
     if resume_path is not None:
