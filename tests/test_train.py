@@ -193,6 +193,10 @@ def test_init_from_starts_a_new_rough_run_from_flat_weights(tmp_path, capsys):
     assert write_csv(scalars(ck.parent), tmp_path / "flat.csv", ["Perf/total_fps", "Loss/style_reward"]) == 1
     rows = list(csv.reader(open(tmp_path / "flat.csv")))
     assert rows[0] == ["iteration", "Perf/total_fps", "Loss/style_reward"] and rows[1][0] == "0"
+    # by default every tag stepped by iteration; rsl-rl's wall-clock "/time" series would add rows at seconds
+    synthetic = {"Train/mean_reward": {0: 1.0, 1: 2.0}, "Train/mean_reward/time": {57: 1.0, 113: 2.0}}
+    assert write_csv(synthetic, tmp_path / "all.csv") == 2
+    assert next(csv.reader(open(tmp_path / "all.csv"))) == ["iteration", "Train/mean_reward"]
     with pytest.raises(ValueError, match="none of the requested tags"):
         write_csv(scalars(ck.parent), tmp_path / "x.csv", ["no/such_tag"])
     student_like = torch.load(ck, weights_only=False)

@@ -28,7 +28,10 @@ def scalars(run_dir: str | Path) -> dict[str, dict[int, float]]:
 
 
 def write_csv(data: dict[str, dict[int, float]], path: str | Path, tags: list[str] | None = None) -> int:
-    tags = sorted(data) if not tags else [t for t in tags if t in data]
+    if not tags:  # rsl-rl's ".../time" series are stepped by wall-clock seconds, not iterations: rows of their own
+        tags = sorted(t for t in data if not t.endswith("/time"))
+    else:
+        tags = [t for t in tags if t in data]
     if not tags:
         raise ValueError(f"none of the requested tags is in the run (it has: {', '.join(sorted(data))})")
     steps = sorted(set().union(*(data[t].keys() for t in tags)))
@@ -44,7 +47,7 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir")
     ap.add_argument("out")
-    ap.add_argument("--tags", nargs="+", default=None, help="default: every scalar tag")
+    ap.add_argument("--tags", nargs="+", default=None, help="default: every scalar tag stepped by iteration")
     a = ap.parse_args()
     n = write_csv(scalars(a.run_dir), a.out, a.tags)
     print(f"{a.out}: {n} iterations")
