@@ -67,3 +67,28 @@ def test_play_writes_a_gif(tmp_path):
         last = np.asarray(im.convert("RGB"), dtype=int)
     assert first.std() > 5.0
     assert np.abs(first - last).mean() > 0.1  # the robots moved
+
+
+def test_play_starts_robots_on_flat_ground_on_stepping_stones():
+    """Spread 1 m apart, robots used to start across stepping-stone gaps and fall at once; each now starts where
+    the ground under its trunk is flat, at the stones' top, and the robots stay apart."""
+    import warp as wp
+
+    from warp_biped import eval as ev
+    from warp_biped.play import spread_robots
+
+    env = ev.make_eval_env("stepping_stones", 4, 1.0, 1.0, ev.EvalCfg(device="cpu", start_rows=1))
+    centre = wp.to_torch(env.origins_wp).cpu().numpy()[0, :2].copy()
+    spread_robots(env)
+    o = wp.to_torch(env.origins_wp).cpu().numpy()
+    grid = env.terrain.grid
+    d = np.linspace(-0.25, 0.25, 6)
+    dx, dy = (a.ravel() for a in np.meshgrid(d, d))
+    for x, y, z in o:
+        h = grid.height_at(x + dx, y + dy)
+        assert h.max() - h.min() <= 0.01 and abs(z - h.max()) < 1e-6, f"robot at ({x:.2f}, {y:.2f}) straddles a gap"
+    assert np.all(np.diff(o[:, 1]) > 0.3), "the robots stay side by side"
+    assert np.abs(o[:, :2] - centre).max() < 2.2
+    # the old layout (centre +- 0.5 and 1.5 m along y) straddles a gap: what the test guards against
+    h = grid.height_at(centre[0] + dx, centre[1] + 1.5 + dy)
+    assert h.max() - h.min() > 0.1

@@ -22,19 +22,32 @@ import warp as wp
 from warp_biped import eval as ev
 
 
-def spread_robots(env, spacing: float = 1.0) -> None:
+def spread_robots(env, spacing: float = 1.0, search: float = 0.6, flat_tol: float = 0.01) -> None:
     """Places the robots' start points side by side along y (they would otherwise share one spot, each in its
-    own world, and be drawn on top of each other); on a terrain the start height follows the ground there."""
+    own world, and be drawn on top of each other). On a terrain each moves to the nearest point (within `search`
+    m) where the ground under its trunk is flat to `flat_tol`: spread 1 m apart, robots otherwise started across
+    stepping-stone gaps or stair edges and fell at once, ~25 times each in 6 s, while the eval's robots start on the
+    tile's flat spawn square. The start height is the ground's highest point under the trunk, never inside it."""
     origins = wp.to_torch(env.origins_wp)  # the reset reads these; a view, so writing them is enough
     n = env.num_envs
     origins[:, 1] += (torch.arange(n, device=origins.device, dtype=origins.dtype) - 0.5 * (n - 1)) * spacing
-    if env.terrain is not None:
-        grid = env.terrain.grid
-        o = origins.cpu().numpy()
-        d = np.linspace(-0.25, 0.25, 6)  # the trunk's footprint: spawn on its highest point, never inside
-        dx, dy = np.meshgrid(d, d)
-        z = [float(grid.height_at(x + dx.ravel(), y + dy.ravel()).max()) for x, y in o[:, :2]]
-        origins[:, 2] = torch.tensor(z, dtype=origins.dtype, device=origins.device)
+    if env.terrain is None:
+        return
+    grid = env.terrain.grid
+    o = origins.cpu().numpy()
+    d = np.linspace(-0.25, 0.25, 6)  # the trunk's footprint
+    foot = np.stack(np.meshgrid(d, d), -1).reshape(-1, 2)
+    s = np.arange(-search, search + 1e-6, 0.05)
+    cand = np.stack(np.meshgrid(s, s), -1).reshape(-1, 2)
+    cand = cand[np.argsort(np.hypot(cand[:, 0], cand[:, 1]), kind="stable")]  # nearest first
+    for i, (x, y) in enumerate(o[:, :2]):
+        pts = np.array([x, y]) + cand[:, None, :] + foot[None, :, :]  # (candidates, footprint, 2)
+        h = grid.height_at(pts[..., 0].ravel(), pts[..., 1].ravel()).reshape(len(cand), len(foot))
+        flat = np.nonzero(h.max(1) - h.min(1) <= flat_tol)[0]
+        k = flat[0] if len(flat) else 0  # nothing flat nearby: stay, on the highest point
+        origins[i, 0] = float(x + cand[k, 0])
+        origins[i, 1] = float(y + cand[k, 1])
+        origins[i, 2] = float(h[k].max())
 
 
 @torch.inference_mode()
