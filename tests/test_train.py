@@ -30,7 +30,8 @@ def test_resume_reproduces_uninterrupted_run(tmp_path):
     assert not list(run.glob("*.tmp.*")), "checkpoints are written to a temporary file, then renamed"
     # the env state lives beside the newest checkpoint only (TrainCfg.keep_resume_states = 1)
     assert sorted(p.name for p in run.glob("resume_state_*.pt")) == ["resume_state_1.pt"]
-    assert "env_state" not in torch.load(run / "model_1.pt", weights_only=False)
+    model_1 = torch.load(run / "model_1.pt", weights_only=False)
+    assert "env_state" not in model_1 and "amp_replay_buffer" not in model_1
     resumed = train.train(
         _args(tmp_path / "b", max_iterations=3, resume=True, load_run=run.name, checkpoint="model_1.pt")
     )
@@ -89,7 +90,7 @@ def test_resume_states_are_pruned_and_checked(tmp_path, capsys):
     run = next((tmp_path / "a1_biped").iterdir())
     assert sorted(p.name for p in run.glob("resume_state_*.pt")) == ["resume_state_2.pt", "resume_state_3.pt"]
     st = train.read_checkpoint(run / "model_3.pt", resume_state=True)
-    assert st["env_state"] and st["torch_rng"]
+    assert st["env_state"] and st["torch_rng"] and st["amp_replay_buffer"]["size"] > 0
     assert "env_state" not in train.read_checkpoint(run / "model_3.pt"), "eval and export skip the state file"
     resumed = train.train(_args(tmp_path, max_iterations=2, resume=True, load_run=run.name, checkpoint="model_0.pt"))
     assert resumed.current_learning_iteration == 1

@@ -82,9 +82,9 @@ class TrainCfg:
     #: torch.set_float32_matmul_precision on CUDA: "high" lets the MLPs' matmuls use TF32 tensor cores (PPO and
     #: discriminator updates are matmul bound at thousands of envs); "highest" keeps full FP32. CPU runs keep "highest".
     cuda_matmul_precision: str = "high"
-    #: How many of the newest checkpoints keep their resume state (env state and RNG, ~23 KB per env: ~370 MB at
-    #: 16,384 envs) in a resume_state_<it>.pt beside them; older ones keep weights, optimizers and the replay buffer
-    #: and resume with fresh episodes. 0 keeps every one.
+    #: How many of the newest checkpoints keep their resume state (env state, RNG and the AMP replay buffer; ~23 KB
+    #: per env: ~370 MB at 16,384 envs, plus up to 25 MB) in a resume_state_<it>.pt beside them; older ones keep
+    #: weights, optimizers and normalizers and resume with fresh episodes and an empty replay buffer. 0 keeps all.
     keep_resume_states: int = 1
 
     def validate(self) -> None:
@@ -212,12 +212,16 @@ def _make_runner_class(base):
             saved["warp_biped"] = {**self.meta, "format": CHECKPOINT_FORMAT}
             # The env state is most of a checkpoint's size and only an exact resume needs it: it goes to a file of
             # its own, kept for the newest checkpoints only (TrainCfg.keep_resume_states)
+            # and so does the AMP replay buffer (25 MB once full): a resumed run's discriminator trains on the same
+            # samples, but eval, export and an older checkpoint's resume do without it
+            buf = saved.pop("amp_replay_buffer", None)
             if ranks is None:
                 state = {"env_state": self.env.state_dict(), "torch_rng": _rng_state()}
             else:  # rank 0's entries where single-process tools look for them, every rank's in rank_states
                 state = {"env_state": ranks[0]["env_state"], "torch_rng": ranks[0]["torch_rng"], "rank_states": ranks}
-                if "amp_replay_buffer" in ranks[0]:
-                    saved["amp_replay_buffer"] = ranks[0]["amp_replay_buffer"]
+                buf = ranks[0].get("amp_replay_buffer", buf)
+            if buf is not None:
+                state["amp_replay_buffer"] = buf
             state_path = Path(path).with_name(f"{RESUME_STATE_PREFIX}{it}.pt")
             _atomic_torch_save({**state, "iter": it}, state_path)  # first: a model file never names a missing state
             saved["resume_state"] = state_path.name
@@ -597,12 +601,14 @@ def build(args: argparse.Namespace):
         if "env_state" not in ck:  # slimmed (tools/slim_checkpoint.py), or an older one whose resume state was pruned
             why = (f"its {ck['resume_state']} was removed (TrainCfg.keep_resume_states keeps the newest only)"
                    if "resume_state" in ck else "no env state in the checkpoint")
-            print(f"[warp_biped] {resume_path}: {why}; episodes start afresh", flush=True)
+            print(f"[warp_biped] {resume_path}: {why}; episodes start afresh, the replay buffer empty", flush=True)
         elif info.enabled:
             distributed.restore_rank_state(runner, ck, info)  # this rank's env, RNG and replay buffer
         else:
             env.load_state_dict(ck["env_state"])
             _set_rng_state(ck["torch_rng"])
+            if "amp_replay_buffer" in ck and getattr(runner.alg, "replay_buffer", None) is not None:
+                runner.alg.replay_buffer.load_state_dict(ck["amp_replay_buffer"])  # (restore_rank_state does its own)
     elif getattr(args, "init_from", None):
         try:
             runner.load(args.init_from, map_location=env.device)
