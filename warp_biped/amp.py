@@ -203,8 +203,9 @@ class ReplayBuffer:
 
     def state_dict(self) -> dict:
         # Rows fill from 0 until the first wrap, so the first `size` rows are all that hold data: a short run's
-        # checkpoint does not carry the whole (25 MB by default) capacity
-        n = self.size  # clone: torch.save writes a view's whole storage
+        # checkpoint does not carry the whole (25 MB by default) capacity. Cloned: torch.save writes a view's
+        # whole storage.
+        n = self.size
         states, next_states = self.states[:n].clone(), self.next_states[:n].clone()
         return {"states": states, "next_states": next_states, "ptr": self.ptr, "size": n}
 

@@ -210,10 +210,9 @@ def _make_runner_class(base):
             saved["iter"] = it
             saved["infos"] = infos
             saved["warp_biped"] = {**self.meta, "format": CHECKPOINT_FORMAT}
-            # The env state is most of a checkpoint's size and only an exact resume needs it: it goes to a file of
-            # its own, kept for the newest checkpoints only (TrainCfg.keep_resume_states)
-            # and so does the AMP replay buffer (25 MB once full): a resumed run's discriminator trains on the same
-            # samples, but eval, export and an older checkpoint's resume do without it
+            # The env state and the AMP replay buffer (25 MB once full) are most of a checkpoint's size, and only an
+            # exact resume needs them: they go to a file of their own, kept for the newest checkpoints only
+            # (TrainCfg.keep_resume_states); eval, export and an older checkpoint's resume do without
             buf = saved.pop("amp_replay_buffer", None)
             if ranks is None:
                 state = {"env_state": self.env.state_dict(), "torch_rng": _rng_state()}
@@ -275,7 +274,7 @@ def _set_rng_state(s: dict) -> None:
 
 def read_checkpoint(path: str | Path, map_location="cpu", resume_state: bool = False) -> dict:
     """Loads a warp_biped checkpoint, with errors that name the file and what is wrong. resume_state: also merge in
-    its resume_state_<it>.pt (env state, RNG, per-rank states) when that file is still there."""
+    its resume_state_<it>.pt (env state, RNG, AMP replay buffer, per-rank states) when that file is still there."""
     import torch
 
     p = Path(path)
