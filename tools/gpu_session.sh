@@ -22,6 +22,9 @@
 #   chain:F,R,S[,N] start tools/gpu_train_chain.sh in the background (flat F s, rough R s, student S s, N envs);
 #                  it outlives this call (setsid) and runs on while later calls wait on it
 #   wait:SECONDS   wait for the chain (at most SECONDS), then copy what it has made so far into $OUT
+#   cacheout       this machine's Warp kernel cache (CUDA modules compiled so far) into $OUT as xz parts of 15 MB;
+#                  put them in .warpcache/ here and carry that folder (beside the checkpoint, not with p1 or p2):
+#                  every later call restores them first, sparing a fresh machine's minutes of compilation
 set -u
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 export PYTHONUNBUFFERED=1
@@ -33,6 +36,12 @@ quiet() { grep -v "^Module .* on device\|^Warp CUDA"; }  # keeps ModuleNotFoundE
   done ) &
 wd=$!
 trap 'kill $wd 2>/dev/null' EXIT
+# a carried kernel cache (stage cacheout of an earlier machine): restored once per machine, before anything compiles
+cache_dir=${WARP_CACHE_PATH:-$HOME/.cache/warp}
+if ls .warpcache/warpcache.part.* > /dev/null 2>&1 && [ ! -f /tmp/warpcache.restored ]; then
+  mkdir -p "$cache_dir" && cat .warpcache/warpcache.part.* | xz -d | tar xf - -C "$cache_dir" \
+    && touch /tmp/warpcache.restored && echo "warp cache: $(ls "$cache_dir"/*/ | wc -l) modules restored"
+fi
 newest() { python3 -c 'import sys; from warp_biped.train import newest_checkpoint as n; print(n(sys.argv[1]))' "$1"; }
 profile16k() {  # where the env step's time goes at 16,384 envs (kernels per group, launch/host gap)
   timeout "$1" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
@@ -154,6 +163,9 @@ for stage in "$@"; do
       latest=$(ls -t /tmp/chain/teacher_*_resume.pt 2>/dev/null | head -1)
       [ -n "$latest" ] && cp "$latest" "$out/"
     fi ;;
+  cacheout)
+    tar cf - -C "$cache_dir" . | xz -T0 -3 | split -b 15M -d - "$out/warpcache.part."
+    ls -la "$out"/warpcache.part.* ;;
   *) echo "unknown stage $stage" ;;
   esac
 done
