@@ -7,14 +7,15 @@ tile centre is vertex ``[n // 2, n // 2]``; around it a flat spawn square of sid
 the tile's local ground level (the stone top, the pyramid top or bottom, ...), so a robot can start there.
 Tile borders sit at (or near) height 0, so neighbouring tiles of different types meet without big cliffs.
 
-``difficulty`` is in [0, 1]; the quantities below are linear in it (``d``):
+``difficulty`` is in [0, 1]; the quantities below are linear in it (``d``; stepping stones: the gap is 0.1 m for
+every d > 0):
 
 | type              | parameter                          | d = 0        | d = 1        |
 |-------------------|------------------------------------|--------------|--------------|
 | ``flat``          | -                                  | 0            | 0            |
 | ``uniform``       | noise amplitude a, heights in ±a   | 0.01 m       | 0.05 m       |
 | ``wave``          | wave amplitude A (peak to mean)    | 0.0 m        | 0.2 m        |
-| ``stepping_stones``| stone side / gap between stones   | 0.8 / 0.05 m | 0.3 / 0.25 m |
+| ``stepping_stones``| stone side / gap between stones   | 1.575 / 0 m  | 0.075 / 0.1 m |
 | ``slope_up/down`` | pyramid slope (rise / run)         | 0.0          | 0.4          |
 | ``stairs_up/down``| step height (tread 0.3 m)          | 0.02 m       | 0.12 m       |
 | ``obstacles``     | max obstacle height h, ``|z|`` in [0.02, h] | 0.02 m | 0.12 m    |
@@ -123,12 +124,15 @@ def wave(difficulty: float, size: float, horizontal_scale: float, rng: np.random
 def stepping_stones(difficulty: float, size: float, horizontal_scale: float, rng: np.random.Generator) -> np.ndarray:
     """Square stones with tops at 0 separated by pits ``PIT_DEPTH`` (0.5 m) deep.
 
-    Stone side 0.8 - 0.5 d m (0.8 -> 0.3 m), gap 0.05 + 0.2 d m (0.05 -> 0.25 m), both rounded to whole cells
-    (at least one cell each). Stones are laid in a regular pattern from the tile edge; the spawn square is one
-    big stone."""
+    legged_gym's geometry, which the paper's code built on: stone side 1.5 (1.05 - d) m (1.575 -> 0.075 m), gap
+    0.1 m for d > 0 and none at d = 0 (a flat level the curriculum can start from), both in whole cells (at least
+    one). Stones are laid in a regular pattern from the tile edge; the spawn square is one big stone. The earlier
+    0.8 -> 0.3 m stones with 0.1-0.2 m gaps were not walked at any difficulty (a teacher stood still at d = 0)."""
     n = _check(difficulty, size, horizontal_scale)
-    stone = max(1, int(round(_lerp(0.8, 0.3, difficulty) / horizontal_scale)))
-    gap = max(1, int(round(_lerp(0.05, 0.25, difficulty) / horizontal_scale)))
+    stone = max(1, int(round(1.5 * (1.05 - difficulty) / horizontal_scale)))
+    if difficulty == 0.0:
+        return np.zeros((n, n), np.float32)
+    gap = max(1, int(round(0.1 / horizontal_scale)))
     period = stone + gap
     idx = np.arange(n) % period
     on = idx >= gap  # each period starts with its gap, so the tile edge is a pit row

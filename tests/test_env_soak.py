@@ -65,6 +65,12 @@ def test_terrain_covers_every_type(env):
 
 def test_height_scan_on_terrain_matches_numpy(env):
     grid = env.terrain.grid
+    # the top level (difficulty 1): level 0 of every type is flat or nearly, so no scan would see relief there
+    cur = env.terrain.curriculum
+    cur.levels[:] = 1
+    cur.env_origins[:] = cur.tile_origins[cur.levels, cur.types]
+    env.terrain._origins.copy_(cur.env_origins)  # origins_wp views this tensor: the next reset starts there
+    env.reset()
     for _ in range(2):
         st = np_state(env)
         p, q = st["pos"], st["quat"]

@@ -67,13 +67,17 @@ def test_wave_amplitude(d):
     assert np.ptp(h) == pytest.approx(2 * amp, abs=0.01)
 
 
-@pytest.mark.parametrize("d", DIFFS)
+def test_stepping_stones_start_flat():
+    assert np.all(gen("stepping_stones", 0.0) == 0.0), "difficulty 0 is the curriculum's flat entry"
+
+
+@pytest.mark.parametrize("d", (0.25, 0.5, 1.0))
 def test_stepping_stones(d):
     h = gen("stepping_stones", d)
     assert set(np.unique(h).round(6)) == {0.0, -hf.PIT_DEPTH}
-    # along a line of stones, runs of stone (0) between pits are one stone side long
-    stone = int(round((0.8 - 0.5 * d) / SCALE))
-    gap = max(1, int(round((0.05 + 0.2 * d) / SCALE)))
+    # along a line of stones, runs of stone (0) between pits are one stone side long (legged_gym's 1.5 (1.05 - d))
+    stone = max(1, int(round(1.5 * (1.05 - d) / SCALE)))
+    gap = int(round(0.1 / SCALE))
     assert np.all(h[:gap] == -hf.PIT_DEPTH)  # each period starts with its gap, at the tile edge
     row = h[:, gap]
     runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], (row == 0).astype(int), [0]]))))[::2]
