@@ -4,7 +4,8 @@
 #   bench          physics + full env step (plane, rough) at 4,096 and 16,384 worlds, terrain contact options
 #   quick          plane env step at 4,096/16,384, rough at 4,096, a short eval + play on CUDA
 #   contacts16k    env step (plane, rough) at 16,384 with the plane's Newton contacts (a fresh H100 spent more than
-#                  330 s compiling here: give it a call of its own, or run it after a training stage)
+#                  330 s compiling here: give it a call of its own, or run it after a training stage with a shorter
+#                  limit, e.g. BENCH_LIMIT=150 bash tools/gpu_session.sh rough:380,16384 contacts16k)
 #   options16k     the plane's contacts (Newton vs MuJoCo's own) and the mesh in terrain_options at 16,384
 #   profile        env step broken down into env kernels, physics kernels and launch/host overhead
 #   measure        env profile (plane, rough) at 16,384 + training env-steps/s at 4,096 and 16,384, ~5 min
@@ -74,10 +75,10 @@ for stage in "$@"; do
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 5 | tee -a "$out/eval.log" ;;
   profile) profile16k 200 ;;
   contacts16k)
-    timeout 560 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_step \
+    timeout "${BENCH_LIMIT:-560}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_step \
       --env_terrains plane rough --seconds 2 --repeat 1 --out "$out/bench_env16k.json" 2>&1 | quiet | tee "$out/bench.log" ;;
   options16k)
-    timeout 560 python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench terrain_options \
+    timeout "${BENCH_LIMIT:-560}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench terrain_options \
       --terrain_modes plane plane_mujoco mesh --seconds 2 --repeat 1 --out "$out/bench_terrain16k.json" 2>&1 \
       | quiet | tee -a "$out/bench.log" ;;
   measure)  # what the open issues still lack (~4-6 min): env profile at 16,384, training env-steps/s at 4,096/16,384
