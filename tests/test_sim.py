@@ -211,6 +211,7 @@ def test_external_wrench_impulse(sim):
         ({"num_worlds": -3}, ValueError, "num_worlds"),
         ({"device": "tpu"}, ValueError, "tpu"),
         ({"model_file": "/nonexistent/a1.xml"}, FileNotFoundError, "does not exist"),
+        ({"collide_interval": 0}, ValueError, "collide_interval"),
     ],
 )
 def test_bad_config_raises(overrides, exc, match):
@@ -260,3 +261,21 @@ def test_graph_and_eager_agree(sim):
     torch.testing.assert_close(sim.joint_q[:2], eager.joint_q, atol=1e-5, rtol=0)
     torch.testing.assert_close(sim.joint_qd[:2], eager.joint_qd, atol=1e-3, rtol=0)
     torch.testing.assert_close(sim.body_q[:2], eager.body_q, atol=1e-5, rtol=0)
+
+
+def test_collide_interval_sets_collision_passes():
+    """SimCfg.collide_interval k: Newton's collision runs every k-th of the 4 substeps; the standing robot settles
+    where it does with a pass every substep (the solver moves the reused contacts with the bodies)."""
+    z = {}
+    for interval, passes in ((1, 4), (2, 2), (4, 1)):
+        s = Simulator(SimCfg(num_worlds=2, device="cpu", pose="quadruped", use_graph=False, collide_interval=interval))
+        calls = []
+        collide = s._pipeline.collide
+        s._pipeline.collide = lambda *a, c=collide, n=calls, **k: (n.append(1), c(*a, **k))
+        for _ in range(25):
+            s.step()
+        assert len(calls) == 25 * passes, interval
+        z[interval] = s.root_pose[:, 2].numpy().copy()
+    assert z[1].min() > 0.2, z
+    for interval in (2, 4):
+        np.testing.assert_allclose(z[interval], z[1], atol=2e-3, err_msg=f"collide_interval {interval}")

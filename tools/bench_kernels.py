@@ -212,15 +212,18 @@ def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
 
     grid = _bench_grid(opts)
     modes = {}
+    runs = []  # (name, mode, collide interval): the mesh once per --collide_intervals entry
     for mode in opts.terrain_modes:
-        kw = {}
+        cis = opts.collide_intervals if mode == "mesh" else [1]
+        runs += [(mode if ci == 1 else f"{mode}_collide{ci}", mode, ci) for ci in cis]
+    for name, mode, ci in runs:
+        kw = {"collide_interval": ci}
         if mode == "mesh":
-            kw = {"terrain_mesh": grid.mesh_arrays(), "njmax": opts.terrain_njmax}
+            kw.update(terrain_mesh=grid.mesh_arrays(), njmax=opts.terrain_njmax)
         elif mode == "plane_mujoco":  # the plane through MuJoCo's own collision (SimCfg.plane_contacts)
-            kw = {"plane_contacts": "mujoco"}
+            kw.update(plane_contacts="mujoco")
         elif mode == "heightfield":
-            hf = (grid.heights, grid.origin, grid.horizontal_scale)
-            kw = {"terrain_heightfield": hf, "njmax": opts.terrain_njmax}
+            kw.update(terrain_heightfield=(grid.heights, grid.origin, grid.horizontal_scale), njmax=opts.terrain_njmax)
         t0 = time.perf_counter()
         sim = Simulator(SimCfg(num_worlds=n, device=opts.device, pose=opts.pose, decimation=DECIMATION,
                                use_graph=not opts.no_graph, **kw))
@@ -231,7 +234,7 @@ def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
         pos = sim.root_pose[:, :3].cpu().numpy()
         above = pos[:, 2] - (grid.height_at(pos[:, 0], pos[:, 1]) if not on_plane else 0.0)
         env = _best_of(rates)
-        modes[mode] = {
+        modes[name] = {
             "physics_steps_per_s": env["best"] * DECIMATION,
             "env_steps_per_s": env["best"],
             "env_steps_per_s_windows": env,
@@ -438,6 +441,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--terrain_modes", nargs="+", default=["plane", "plane_mujoco", "mesh", "heightfield"],
                    choices=["plane", "plane_mujoco", "mesh", "heightfield"],
                    help="terrain_options: ground representations (plane_mujoco: MuJoCo's own plane contacts)")
+    p.add_argument("--collide_intervals", nargs="+", type=int, default=[1],
+                   help="terrain_options: SimCfg.collide_interval values for the mesh (mesh_collide<k> for k > 1)")
     p.add_argument("--terrain_rows", type=int, default=5, help="terrain_options: difficulty rows of 4 m tiles")
     p.add_argument("--terrain_cols", type=int, default=5, help="terrain_options: type columns")
     p.add_argument("--terrain_tile", type=float, default=4.0, help="terrain_options: tile size [m]")

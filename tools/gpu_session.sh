@@ -79,7 +79,8 @@ for stage in "$@"; do
       --env_terrains plane rough --seconds 2 --repeat 1 --out "$out/bench_env16k.json" 2>&1 | quiet | tee "$out/bench.log" ;;
   options16k)
     timeout "${BENCH_LIMIT:-560}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench terrain_options \
-      --terrain_modes plane plane_mujoco mesh --seconds 2 --repeat 1 --out "$out/bench_terrain16k.json" 2>&1 \
+      --terrain_modes plane plane_mujoco mesh --collide_intervals 1 2 --seconds 2 --repeat 1 \
+      --out "$out/bench_terrain16k.json" 2>&1 \
       | quiet | tee -a "$out/bench.log" ;;
   measure)  # what the open issues still lack (~4-6 min): env profile at 16,384, training env-steps/s at 4,096/16,384
     profile16k 240  # first: it pays the fresh machine's kernel compilation

@@ -72,6 +72,14 @@ class SimCfg:
     #: tangential grip became an undamped spring, and policies fell 2-3x more often on the plane than on the mesh.
     #: Newton's contacts damp friction critically whatever the restitution, on every ground alike.
     plane_contacts: str = "newton"
+    #: Substeps between Newton collision passes (terrain mesh, or the plane with "newton" contacts). 1: every
+    #: substep. Larger reuses the contact set in between: SolverMuJoCo then recomputes each contact's distance and
+    #: point from the bodies' new poses (its fast path), but contacts that begin between passes wait for the next.
+    #: Measured on the CPU (N = 64, tools/bench_kernels.py terrain_options): the mesh 0.49x the plane at 1, 0.81x at
+    #: 2, 0.85x at 4 (a shorter timing right after the robots landed: 0.43 -> 0.49 -> 0.56x); but a robot
+    #: dropped at 2.6 m/s onto the mesh at restitution 0 then rebounds at 1.0 m/s (a late contact starts deep), so
+    #: the default stays 1 until a GPU run weighs the two.
+    collide_interval: int = 1
 
     def validate(self) -> None:
         if not isinstance(self.num_worlds, (int, np.integer)) or self.num_worlds <= 0:
@@ -82,7 +90,8 @@ class SimCfg:
                 raise ValueError(f"SimCfg.{name} must be a positive number, got {v!r}")
         if self.kd < 0:
             raise ValueError(f"SimCfg.kd must be >= 0, got {self.kd!r}")
-        ints = ("decimation", "njmax", "nconmax", "solver_iterations", "ls_iterations", "triangle_pairs_per_world")
+        ints = ("decimation", "njmax", "nconmax", "solver_iterations", "ls_iterations", "triangle_pairs_per_world",
+                "collide_interval")
         for name in ints:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v <= 0:
@@ -310,7 +319,7 @@ class Simulator:
                 device=self.device,
             )
             last = k == self.cfg.decimation - 1
-            if self._pipeline is not None:
+            if self._pipeline is not None and k % self.cfg.collide_interval == 0:
                 self._pipeline.collide(s_in, self.contacts)
                 if self._merge is not None:
                     self._merge(s_in)
