@@ -567,6 +567,7 @@ def _write(tmp_path, d, name="c.yaml"):
         (lambda d: d.update(solver_iterations=0), "solver_iterations"),
         (lambda d: d.update(plane_contacts="bullet"), "plane_contacts"),
         (lambda d: d.update(merge_mesh_contacts="sometimes"), "merge_mesh_contacts"),
+        (lambda d: d.update(collide_interval=0), "collide_interval"),
     ],
 )
 def test_bad_config_values_raise_naming_the_field(tmp_path, mutate, field):

@@ -141,6 +141,8 @@ class EnvCfg:
     merge_mesh_contacts: bool = True
     #: "newton" or "mujoco": who collides the robot with the plane (SimCfg.plane_contacts says why "newton")
     plane_contacts: str = "newton"
+    #: substeps between Newton collision passes (SimCfg.collide_interval says what it saves and costs)
+    collide_interval: int = 1
     commands: CommandsCfg = field(default_factory=CommandsCfg)
     rewards: RewardsCfg = field(default_factory=RewardsCfg)
     randomization: RandomizationCfg = field(default_factory=RandomizationCfg)
@@ -167,7 +169,7 @@ class EnvCfg:
                 raise ValueError(f"EnvCfg.{name} must be a positive number, got {v!r}")
         if not isinstance(self.decimation, int) or self.decimation <= 0:
             raise ValueError(f"EnvCfg.decimation must be a positive integer, got {self.decimation!r}")
-        for name in ("njmax", "nconmax", "solver_iterations", "ls_iterations"):
+        for name in ("njmax", "nconmax", "solver_iterations", "ls_iterations", "collide_interval"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
                 raise ValueError(f"EnvCfg.{name} must be a positive integer, got {v!r}")
