@@ -518,7 +518,7 @@ def build(args: argparse.Namespace):
     resume_path = None
     if args.resume:
         resume_path = resolve_resume(log_root, args.experiment, args.load_run, args.checkpoint)
-        ck = read_checkpoint(resume_path)
+        ck = read_checkpoint(resume_path, resume_state=True)  # read once: config here, state after the env is built
         distributed.check_world_size(ck, resume_path, info)
         meta = ck["warp_biped"]
         env_cfg = EnvCfg.from_dict(meta["env_cfg"])
@@ -594,7 +594,6 @@ def build(args: argparse.Namespace):
     if info.enabled:
         runner.meta["distributed"] = distributed.meta(info, env_cfg, device)
     if resume_path is not None:
-        ck = read_checkpoint(resume_path, resume_state=True)
         runner.load(str(resume_path), map_location=env.device)
         runner.current_learning_iteration = ck["iter"] + 1  # model_<it>.pt holds the state after iteration it
         if "env_state" not in ck:  # slimmed (tools/slim_checkpoint.py), or an older one whose resume state was pruned
