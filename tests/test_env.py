@@ -568,6 +568,7 @@ def _write(tmp_path, d, name="c.yaml"):
         (lambda d: d.update(plane_contacts="bullet"), "plane_contacts"),
         (lambda d: d.update(merge_mesh_contacts="sometimes"), "merge_mesh_contacts"),
         (lambda d: d.update(collide_interval=0), "collide_interval"),
+        (lambda d: d.update(contact_gap=-0.01), "contact_gap"),
     ],
 )
 def test_bad_config_values_raise_naming_the_field(tmp_path, mutate, field):
@@ -575,6 +576,13 @@ def test_bad_config_values_raise_naming_the_field(tmp_path, mutate, field):
     mutate(d)
     with pytest.raises(ValueError, match=field):
         EnvCfg.from_yaml(_write(tmp_path, d))
+
+
+def test_physics_fields_reach_the_simulator():
+    """EnvCfg's contact settings arrive in the Simulator and in Newton's model (the shapes' detection gap)."""
+    env = BipedEnv(EnvCfg(num_envs=1, contact_gap=0.012, collide_interval=2, use_graph=False))
+    assert env.sim.cfg.contact_gap == 0.012 and env.sim.cfg.collide_interval == 2
+    np.testing.assert_allclose(env.sim.model.shape_gap.numpy(), 0.012)
 
 
 def test_bad_config_in_constructor_raises():

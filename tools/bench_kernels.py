@@ -287,6 +287,8 @@ def bench_env_step(n: int, opts: argparse.Namespace) -> dict:
         terrains[terrain] = {"env_steps_per_s": r["best"], "physics_steps_per_s": r["best"] * DECIMATION,
                              "env_steps_per_s_windows": r, "build_and_warmup_s": build,
                              "base_height_end": float(env.base_height.mean())}
+        # printed at once: a call cut short (a fresh GPU compiling, MuJoCo C at large N) still shows it
+        print(f"  env_step N={n} {terrain}: {r['best']:,.0f} env/s (build + warmup {build:.0f} s)", flush=True)
         del env
     mj = BENCHMARKS["mujoco_c"](n, opts)
     line = [f"N={n}"]

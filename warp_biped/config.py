@@ -143,6 +143,8 @@ class EnvCfg:
     plane_contacts: str = "newton"
     #: substeps between Newton collision passes (SimCfg.collide_interval says what it saves and costs)
     collide_interval: int = 1
+    #: contact detection distance [m] (SimCfg.contact_gap says why small)
+    contact_gap: float = 0.005
     commands: CommandsCfg = field(default_factory=CommandsCfg)
     rewards: RewardsCfg = field(default_factory=RewardsCfg)
     randomization: RandomizationCfg = field(default_factory=RandomizationCfg)
@@ -163,7 +165,7 @@ class EnvCfg:
     def validate(self) -> None:
         if not isinstance(self.num_envs, int) or isinstance(self.num_envs, bool) or self.num_envs <= 0:
             raise ValueError(f"EnvCfg.num_envs must be a positive integer, got {self.num_envs!r}")
-        for name in ("episode_length_s", "sim_dt", "action_scale", "kp", "terrain_tile_size"):
+        for name in ("episode_length_s", "sim_dt", "action_scale", "kp", "terrain_tile_size", "contact_gap"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"EnvCfg.{name} must be a positive number, got {v!r}")

@@ -70,6 +70,7 @@ class BipedEnv(VecEnv):
             merge_mesh_contacts=cfg.merge_mesh_contacts,
             plane_contacts=cfg.plane_contacts,
             collide_interval=cfg.collide_interval,
+            contact_gap=cfg.contact_gap,
             terrain_mesh=None if self.terrain is None else self.terrain.mesh_arrays(),
         )
         self.sim = Simulator(sim_cfg)
