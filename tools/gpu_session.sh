@@ -3,9 +3,9 @@
 # usage (on the GPU machine, after the devpack setup): bash tools/gpu_session.sh STAGE...
 #   bench          physics + full env step (plane, rough) at 4,096 and 16,384 worlds, terrain contact options
 #   quick          plane env step at 4,096/16,384, rough at 4,096, a short eval + play on CUDA
-#   contacts16k    env step (plane, rough) at 16,384 with the plane's Newton contacts (a fresh H100 spent more than
-#                  330 s compiling here: give it a call of its own, or run it after a training stage with a shorter
-#                  limit, e.g. BENCH_LIMIT=150 bash tools/gpu_session.sh rough:380,16384 contacts16k)
+#   contacts16k    env step (plane, rough) at 16,384 with the plane's Newton contacts (391 s on a fresh H100, each
+#                  env ~170 s of build and compilation: give it a call of its own with BENCH_LIMIT=540, which also
+#                  warms the kernel cache for training; on a warm machine BENCH_LIMIT=150 is enough)
 #   options16k     the plane's contacts (Newton vs MuJoCo's own) and the mesh in terrain_options at 16,384
 #   profile        env step broken down into env kernels, physics kernels and launch/host overhead
 #   measure        env profile (plane, rough) at 16,384 + training env-steps/s at 4,096 and 16,384, ~5 min
