@@ -23,9 +23,15 @@
 #   chain:F,R,S[,N] start tools/gpu_train_chain.sh in the background (flat F s, rough R s, student S s, N envs);
 #                  it outlives this call (setsid) and runs on while later calls wait on it
 #   wait:SECONDS   wait for the chain (at most SECONDS), then copy what it has made so far into $OUT
+#   cachein        nothing more than every call does first: restore a carried .warpcache/ (see cacheout)
 #   cacheout       this machine's Warp kernel cache (CUDA modules compiled so far) into $OUT as xz parts of 15 MB;
 #                  put them in .warpcache/ here and carry that folder (beside the checkpoint, not with p1 or p2):
 #                  every later call restores them first, sparing a fresh machine's minutes of compilation
+#
+# Start-up with a kernel cache (tools/devpack_split.sh 3 makes three ~38 MB parts, so the cache and the checkpoint fit
+# beside them): 1. carry .devpack/p1: `bash .devpack/p1/setup.sh`; 2. carry .devpack/p2 and .warpcache:
+# `bash .devpack/p2/setup.sh && bash tools/gpu_session.sh cachein`; 3. carry .devpack/p3, .whl and
+# ckpt/teacher_rough_gpu.pt: setup, the .whl install, then `bash tools/gpu_session.sh rough:S,16384 ...`.
 set -u
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 export PYTHONUNBUFFERED=1
@@ -165,6 +171,7 @@ for stage in "$@"; do
       latest=$(ls -t /tmp/chain/teacher_*_resume.pt 2>/dev/null | head -1)
       [ -n "$latest" ] && cp "$latest" "$out/"
     fi ;;
+  cachein) ;;  # the restore above is all
   cacheout)
     tar cf - -C "$cache_dir" . | xz -T0 -3 | split -b 15M -d - "$out/warpcache.part."
     ls -la "$out"/warpcache.part.* ;;
