@@ -77,11 +77,13 @@ class SimCfg:
     #: point from the bodies' new poses (its fast path), but contacts that begin between passes wait for the next.
     #: Measured on the CPU (N = 64, tools/bench_kernels.py terrain_options): the mesh 0.49x the plane at 1, 0.81x at
     #: 2, 0.85x at 4 (a shorter timing right after the robots landed: 0.43 -> 0.49 -> 0.56x); on one H100 at
-    #: N = 16,384 the mesh's physics steps/s rose 1.50x at 2. But on the mesh the reused contacts do not follow the
-    #: bodies: one 5 ms substep after a pass, a falling trunk's reused distances were -2.3 / +0.5 / +0.6 mm where a
-    #: fresh pass found -2.4 / -2.4 / -2.1 mm (on the plane reused and fresh agree to 0.01 mm), and a widened
-    #: contact_gap does not help. A robot dropped on its back at restitution 0 then rebounds at 1.5 m/s instead of
-    #: 0.4 (at 1: the plane's k = 2 also gives 0.4), and lies 4 cm too high. So the default stays 1.
+    #: N = 16,384 the mesh's physics steps/s rose 1.50x at 2. But a box's contact set on the mesh is not its
+    #: corners (as on the plane) but the mesh vertices under its face plus 45-degree edge contacts
+    #: (tools/repro_mesh_speculative_normals.py), so a trunk that tilts between passes sinks at its corners: one
+    #: 5 ms substep after a pass the reused set of a falling trunk held one contact at -2.3 mm where a fresh pass
+    #: found four corners at -2.1 to -2.4 mm. A robot dropped on its back at restitution 0 then rebounds at 1.5 m/s
+    #: instead of 0.4 (the plane at 2 also gives 0.4) and lies 4 cm too high; a wider or narrower contact_gap
+    #: (0.5-25 mm) does not help. So the default stays 1.
     collide_interval: int = 1
 
     def validate(self) -> None:
