@@ -54,6 +54,12 @@ class TerrainScene:
             self.curriculum.env_origins[:] = self.curriculum.tile_origins[i % rows, (i // rows) % cols]
         self._origins = self.curriculum.env_origins.contiguous()
         self.origins_wp = wp.from_torch(self._origins, dtype=wp.vec3)
+        # per-type curriculum progress (a mixed grid only): which column type each env walks, as a one-hot (N, T)
+        names = list(dict.fromkeys(self.grid.col_types))
+        self.level_type_names = names if curriculum and len(names) > 1 else []
+        col_type = torch.tensor([names.index(t) for t in self.grid.col_types], device=tdev)
+        self._type_onehot = torch.nn.functional.one_hot(col_type[self.curriculum.types], len(names)).float()
+        self._type_counts = self._type_onehot.sum(0).clamp(min=1.0)
 
     def mesh_arrays(self):
         return self.grid.mesh_arrays()
@@ -70,6 +76,14 @@ class TerrainScene:
 
     def mean_level(self) -> torch.Tensor:
         return self.curriculum.mean_level()
+
+    def mean_level_by_type(self) -> dict[str, torch.Tensor]:
+        """{"terrain_level/<type>": mean level of the envs on that type's columns} (0-dim tensors, no host sync);
+        empty unless the grid mixes types under the curriculum."""
+        if not self.level_type_names:
+            return {}
+        means = self.curriculum.levels.float() @ self._type_onehot / self._type_counts
+        return {f"terrain_level/{name}": means[k] for k, name in enumerate(self.level_type_names)}
 
 
 def make_terrain(env_cfg) -> TerrainScene:

@@ -124,3 +124,9 @@ def test_soak_10k_random_steps_every_terrain_no_nan(env):
     assert resets.sum() > 0 and (resets > 0).sum() >= N // 2, "random actions make robots fall and reset"
     assert math.isfinite(float(env.terrain.mean_level()))
     assert float(extras["episode"]["terrain_level"]) == float(env.terrain.mean_level())  # logged per iteration
+    # and per terrain type: the mean level of the envs whose column has that type
+    cur, cols = env.terrain.curriculum, np.array(env.terrain.grid.col_types)
+    types = cols[cur.types.numpy()]
+    for name in set(cols):
+        want = cur.levels.numpy()[types == name].mean()
+        np.testing.assert_allclose(float(extras["episode"][f"terrain_level/{name}"]), want, rtol=1e-6)

@@ -687,6 +687,7 @@ class BipedEnv(VecEnv):
         out = dict(self._episode_log)
         if self.terrain is not None:
             out["terrain_level"] = self.terrain.mean_level()  # curriculum progress (rsl-rl logs it per iteration)
+            out.update(self.terrain.mean_level_by_type())
         return out
 
     # ------------------------------------------------------------------ checkpointing
