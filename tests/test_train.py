@@ -81,6 +81,35 @@ def test_bad_cli_values_are_clear_errors(tmp_path, capsys):
     assert train.main(["--log_root", str(tmp_path), "--resume", "--load_run", "nothing"]) == 2
 
 
+def test_interrupt_mid_save_keeps_the_last_checkpoint_and_says_how_to_resume(tmp_path, capsys, monkeypatch):
+    """Ctrl-C (or a time limit's SIGINT) during the third checkpoint write: exit code 130, no half-written file, and
+    the message names the newest complete checkpoint and the --resume flags, which then continue the run."""
+    real_save, saves = train._atomic_torch_save, []
+
+    class Interrupt:  # pickling it raises, as a SIGINT does halfway through torch.save
+        def __reduce__(self):
+            raise KeyboardInterrupt
+
+    def save(obj, path):
+        saves.append(path)
+        # model_0, resume_state_0, model_1, resume_state_1, then model_2: interrupted mid-write
+        real_save({**obj, "cut": Interrupt()} if len(saves) == 5 else obj, path)
+
+    monkeypatch.setattr(train, "_atomic_torch_save", save)
+    argv = ["--log_root", str(tmp_path), "--num_envs", "8", "--num_steps_per_env", "8", "--max_iterations", "4",
+            "--save_interval", "1", "--run_name", "cut"]
+    assert train.main(argv) == 130
+    run = next((tmp_path / "a1_biped").iterdir())
+    out = capsys.readouterr().out
+    assert "interrupted at iteration" in out
+    assert f"newest checkpoint model_1.pt; continue with --resume --load_run {run}" in out
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
+    assert not list(run.glob("*.tmp.*")), "the interrupted write leaves no partial file"
+    monkeypatch.setattr(train, "_atomic_torch_save", real_save)
+    resumed = train.train(_args(tmp_path, max_iterations=3, resume=True, load_run=str(run)))
+    assert resumed.current_learning_iteration == 2
+
+
 def test_resume_states_are_pruned_and_checked(tmp_path, capsys):
     """keep_resume_states = 2 keeps the two newest; a checkpoint whose state was pruned resumes with fresh episodes
     and says so; a state file from another iteration is a clear error."""

@@ -643,7 +643,17 @@ def train(args: argparse.Namespace):
     if remaining <= 0:
         print(f"[warp_biped] nothing to do: the run already reached {tc.max_iterations} iterations")
         return runner
-    runner.learn(remaining, init_at_random_ep_len=tc.init_at_random_ep_len and start == 0)
+    try:
+        runner.learn(remaining, init_at_random_ep_len=tc.init_at_random_ep_len and start == 0)
+    except KeyboardInterrupt:  # Ctrl-C, or SIGINT from a time limit: say where to pick up, then stop
+        if runner.gpu_global_rank == 0:
+            try:
+                newest = newest_checkpoint(log_dir).name
+                where = f"newest checkpoint {newest}; continue with --resume --load_run {log_dir}"
+            except FileNotFoundError:
+                where = "no checkpoint written yet"
+            print(f"\n[warp_biped] interrupted at iteration {runner.current_learning_iteration}: {where}", flush=True)
+        raise
     if runner.gpu_global_rank == 0:
         print(f"[warp_biped] done: checkpoints in {log_dir}", flush=True)
     return runner
@@ -656,6 +666,8 @@ def main(argv=None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return 130  # the shell's code for SIGINT
     finally:
         if args.distributed:
             from warp_biped import distributed
