@@ -80,9 +80,10 @@ for stage in "$@"; do
     MUJOCO_GL=egl timeout 60 python3 -m warp_biped.play --checkpoint teacher --device cuda --seconds 3 \
       --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 5 | tee -a "$out/eval.log" ;;
   profile) profile16k 200 ;;
-  contacts16k)
+  contacts16k)  # ENV_SET="collide_interval=2" (space-separated KEY=VALUE) measures EnvCfg overrides
     timeout "${BENCH_LIMIT:-560}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_step \
-      --env_terrains plane rough --seconds 2 --repeat 1 --out "$out/bench_env16k.json" 2>&1 | quiet | tee "$out/bench.log" ;;
+      --env_terrains plane rough --seconds 2 --repeat 1 ${ENV_SET:+--env_set $ENV_SET} \
+      --out "$out/bench_env16k${ENV_SET:+_${ENV_SET//[^a-z0-9]/_}}.json" 2>&1 | quiet | tee -a "$out/bench.log" ;;
   options16k)
     timeout "${BENCH_LIMIT:-560}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench terrain_options \
       --terrain_modes plane plane_mujoco mesh --collide_intervals 1 2 --seconds 2 --repeat 1 \
