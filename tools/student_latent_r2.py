@@ -1,7 +1,7 @@
 """How much of the teacher's latent the student recovers from its observation history, per latent dimension.
 
 The student acts (DAgger-style, as in distillation); at every step after a warm-up both the teacher latent
-l = [z_terrain (16), z_privileged (8)] and the student's estimate are recorded; R^2 = 1 - MSE / Var(teacher) per
+l = [z_terrain, z_privileged] and the student's estimate are recorded; R^2 = 1 - MSE / Var(teacher) per
 dimension. Run: python tools/student_latent_r2.py [--teacher teacher] [--student student] [--terrain rough]
 """
 
@@ -47,7 +47,8 @@ def main() -> None:
     zt, zs = torch.cat(zt), torch.cat(zs)
     err = (zs - zt).pow(2)
     r2 = 1.0 - err.mean(0) / zt.var(0).clamp(min=1e-12)
-    for name, sl in (("terrain", slice(0, 16)), ("privileged", slice(16, 24))):
+    nt = teacher.model.terrain_latent_dim  # the latent is [z_terrain, z_privileged]
+    for name, sl in (("terrain", slice(0, nt)), ("privileged", slice(nt, None))):
         vals = " ".join(f"{v:.2f}" for v in r2[sl].tolist())
         print(f"{name:10s} MSE {err[:, sl].mean():.3f}  R^2 per dimension: {vals}")
 
