@@ -293,3 +293,16 @@ def test_resume_rejects_flags_that_would_redefine_the_run(tmp_path):
     assert not list((tmp_path / "a1_biped" / run).glob("model_2.pt"))  # nothing ran
     resumed = train.train(train.parse_args(base + ["--num_envs", "8", "--max_iterations", "2", "--save_interval", "5"]))
     assert resumed.current_learning_iteration == 1
+    with pytest.raises(SystemExit, match=r"--set env.num_envs=16 would redefine the run"):
+        train.train(train.parse_args(base + ["--set", "env.num_envs=16"]))
+    # other fields may change on resume: applied to the checkpoint's config, recorded in the YAML and checkpoints
+    again = train.train(train.parse_args(base + ["--max_iterations", "3", "--set", "env.collide_interval=2",
+                                                 "--set", "env.rewards.torques=-1e-3"]))
+    assert again.current_learning_iteration == 2 and again.env.cfg.collide_interval == 2
+    assert again.env.sim.cfg.collide_interval == 2, "the override reached the simulator"
+    meta = train.read_checkpoint(train.newest_checkpoint(tmp_path / "a1_biped" / run))["warp_biped"]
+    assert meta["env_cfg"]["collide_interval"] == 2 and meta["env_cfg"]["rewards"]["torques"] == -1e-3
+    assert meta["resume_overrides"] == ["env.collide_interval: 1 -> 2", "env.rewards.torques: -0.0002 -> -0.001"]
+    assert "collide_interval: 2" in (tmp_path / "a1_biped" / run / "env.yaml").read_text()
+    with pytest.raises(ValueError, match="no field 'colide_interval'"):
+        train.train(train.parse_args(base + ["--max_iterations", "4", "--set", "env.colide_interval=2"]))

@@ -14,7 +14,8 @@
 #   measure3       eval/play on CUDA with the shipped student, then the env profile at 16,384 (~5-8 min fresh)
 #   tf32           training env-steps/s at 16,384 with FP32 matmuls, then with TF32 (same call, ~3 min warm)
 #   rough:S,N      rough teacher for S seconds with N envs: resumed from this machine's last one, else from a carried
-#                  ckpt/teacher_rough_gpu.pt (slim resume checkpoint), else started from ckpt/teacher_rough_cpu.pt; slim resume + policy + the run folder (tensorboard events) into $OUT
+#                  ckpt/teacher_rough_gpu.pt (slim resume checkpoint), else started from ckpt/teacher_rough_cpu.pt; slim resume + policy + the run folder (tensorboard events) into $OUT;
+#                  TRAIN_SET="env.collide_interval=2 ..." passes --set overrides (also on resume)
 #   student:S,N    student distilled for S seconds with N envs from the newest rough teacher of this machine
 #   refgen         batched trajectory-optimisation throughput (gaits/s)
 #   eval:CKPT      Table II + push test + plots, then a headless video, on CUDA
@@ -109,6 +110,7 @@ for stage in "$@"; do
       elif [ -f ckpt/teacher_rough_gpu.pt ]; then src=(--resume --checkpoint ckpt/teacher_rough_gpu.pt)  # new run folder
       else src=(--init_from ckpt/teacher_rough_cpu.pt); fi
       args=(--terrain rough --run_name teacher_rough "${src[@]}")
+      for kv in ${TRAIN_SET:-}; do args+=(--set "$kv"); done  # e.g. TRAIN_SET="env.collide_interval=2"
     else
       args=(--terrain rough --stage student --run_name student --teacher "$(newest "$prev")")
     fi

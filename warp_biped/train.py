@@ -358,8 +358,9 @@ def parse_args(argv=None) -> argparse.Namespace:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a config field of a new run, e.g. env.init.reference_state_init=0.5, env.rewards.torques=-1e-4,"
-        " train.ppo.learning_rate=3e-4 (YAML values; repeatable)",
+        help="override a config field, e.g. env.init.reference_state_init=0.5, env.rewards.torques=-1e-4,"
+        " train.ppo.learning_rate=3e-4 (YAML values; repeatable). With --resume it changes the continued run"
+        " (recorded in its env.yaml/train.yaml and checkpoints); fields that define the run's shape are refused",
     )
     p.add_argument(
         "--distributed",
@@ -379,8 +380,6 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--load_run/--checkpoint are for --resume")
     if a.init_from and (a.resume or a.stage != "teacher"):
         p.error("--init_from starts a new teacher run; it does not combine with --resume or --stage student")
-    if a.overrides and a.resume:
-        p.error("--set changes a new run's config; a resumed run keeps the config saved in its checkpoint")
     for o in a.overrides:
         key = o.split("=", 1)[0]
         if "=" not in o or not key.startswith(("env.", "train.")):
@@ -420,6 +419,33 @@ def apply_overrides(env_cfg: EnvCfg, tc, overrides: list[str]) -> None:
         setattr(obj, path[-1], _coerce(tp, val, f"--set {o!r}: {key}"))  # the YAML loader's type checks
 
 
+#: --set fields a resumed run cannot change: the env count and terrain size the saved state, the stage and seed name it
+RUN_DEFINING = ("env.num_envs", "env.terrain", "env.device", "env.seed", "train.stage", "train.seed",
+                "train.experiment", "train.num_steps_per_env")
+
+
+def resume_overrides(env_cfg: EnvCfg, tc, overrides: list[str], resume_path: Path) -> list[str]:
+    """--set on --resume: applied to the checkpoint's config; returns 'key: old -> new' lines for the log. Fields
+    that size the saved state (RUN_DEFINING) and network sizes (checked when the weights load) cannot change."""
+    bad = [o for o in overrides if o.split("=", 1)[0] in RUN_DEFINING]
+    if bad:
+        raise SystemExit(
+            f"train --resume {resume_path}: --set {', '.join(bad)} would redefine the run "
+            f"({', '.join(RUN_DEFINING)} are fixed); start a new run (--init_from for a teacher's weights)"
+        )
+    before = {"env": env_cfg.to_dict(), "train": _plain(tc)}
+    apply_overrides(env_cfg, tc, overrides)
+    after = {"env": env_cfg.to_dict(), "train": _plain(tc)}
+    changes = []
+    for o in overrides:
+        root, *path = o.split("=", 1)[0].split(".")
+        old, new = before[root], after[root]
+        for name in path:
+            old, new = old[name], new[name]
+        changes.append(f"{'.'.join([root, *path])}: {old!r} -> {new!r}")
+    return changes
+
+
 def check_resume_flags(args, env_cfg: EnvCfg, tc: TrainCfg, resume_path: Path) -> None:
     """--resume continues a run with the config saved in its checkpoint; a flag that would define the run
     differently is an error rather than silently ignored (a resumed 16,384-env run once ran on a laptop CPU that
@@ -437,7 +463,7 @@ def check_resume_flags(args, env_cfg: EnvCfg, tc: TrainCfg, resume_path: Path) -
                                    ("--num_steps_per_env", args.num_steps_per_env, tc.num_steps_per_env)):
         if value is not None and value != run_value:
             clash.append(f"{flag} {value} (the run has {run_value})")
-    if args.teacher is not None:  # (--set and --init_from with --resume are refused in parse_args)
+    if args.teacher is not None:  # (--init_from with --resume is refused in parse_args; --set: resume_overrides)
         clash.append(f"--teacher {args.teacher}")
     if clash:
         raise SystemExit(f"train --resume {resume_path}: the run keeps its own config; these flags would change it: "
@@ -515,7 +541,7 @@ def build(args: argparse.Namespace):
         torch.set_num_threads(max(1, torch.get_num_threads() // info.world_size))
     wp.config.log_level = wp.LOG_WARNING  # Warp 1.19: quiet was replaced by log_level
     log_root = Path(args.log_root)
-    resume_path = None
+    resume_path, changes = None, []
     if args.resume:
         resume_path = resolve_resume(log_root, args.experiment, args.load_run, args.checkpoint)
         ck = read_checkpoint(resume_path, resume_state=True)  # read once: config here, state after the env is built
@@ -529,6 +555,9 @@ def build(args: argparse.Namespace):
             tc.max_iterations = args.max_iterations
         if args.save_interval:
             tc.save_interval = args.save_interval
+        changes = resume_overrides(env_cfg, tc, getattr(args, "overrides", []), resume_path)
+        for c in changes:
+            print(f"[warp_biped] resume with --set {c}", flush=True)
         if (resume_path.parent / "train.yaml").is_file():
             log_dir = resume_path.parent  # the run's own folder: its checkpoints and events continue there
         else:  # a loose file (shipped, slimmed, carried): the continuation gets a run folder of its own
@@ -591,6 +620,8 @@ def build(args: argparse.Namespace):
     runner.meta = {"stage": tc.stage, "env_cfg": env_cfg.to_dict(), "train_cfg": _plain(tc)}
     if resume_path is not None and log_dir != resume_path.parent:
         runner.meta["resumed_from"] = str(resume_path)
+    if changes:
+        runner.meta["resume_overrides"] = changes  # env_cfg / train_cfg above already hold the new values
     if info.enabled:
         runner.meta["distributed"] = distributed.meta(info, env_cfg, device)
     if resume_path is not None:
