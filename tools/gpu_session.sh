@@ -17,6 +17,9 @@
 #                  ckpt/teacher_rough_gpu.pt (slim resume checkpoint), else started from ckpt/teacher_rough_cpu.pt; slim resume + policy + the run folder (tensorboard events) into $OUT;
 #                  TRAIN_SET="env.collide_interval=2 ..." passes --set overrides (also on resume)
 #   student:S,N    student distilled for S seconds with N envs from the newest rough teacher of this machine
+#   finetune:S,N   the carried student (FT_STUDENT, default ckpt/student_gpu.pt) trained further by PPO + AMP with the
+#                  critic and discriminator of its teacher (FT_TEACHER, default ckpt/teacher_rough_gpu.pt); resumes
+#                  this machine's finetune run when there is one
 #   refgen         batched trajectory-optimisation throughput (gaits/s)
 #   eval:CKPT      Table II + push test + plots, then a headless video, on CUDA
 #   train:SECONDS  teacher training (resumes ckpt/teacher_gpu.pt when present), newest checkpoint copied to $OUT
@@ -101,7 +104,7 @@ for stage in "$@"; do
   cudaeval) cuda_eval_play 420 150 3 uniform --num_envs 64 ;;  # small; a fresh H200 spent >190 s compiling
   measure3) cuda_eval_play 230 90 5 uniform,stairs; profile16k 200 ;;
   tf32) trainbench 16384 10 100 highest; trainbench 16384 10 100 high ;;
-  rough:*|student:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this warm machine
+  rough:*|student:*|finetune:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this machine
     IFS=, read -r secs envs <<< "${stage#*:}"
     name=${stage%%:*}; fg=/tmp/fg; mkdir -p "$fg/logs"
     prev=$(ls -d "$fg"/logs/a1_biped/*_teacher_rough 2>/dev/null | tail -1)
@@ -111,17 +114,23 @@ for stage in "$@"; do
       else src=(--init_from ckpt/teacher_rough_cpu.pt); fi
       args=(--terrain rough --run_name teacher_rough "${src[@]}")
       for kv in ${TRAIN_SET:-}; do args+=(--set "$kv"); done  # e.g. TRAIN_SET="env.collide_interval=2"
+    elif [ "$name" = finetune ]; then  # the carried pair (FT_TEACHER, FT_STUDENT), or this machine's finetune run
+      ftprev=$(ls -d "$fg"/logs/a1_biped/*_finetune 2>/dev/null | tail -1)
+      if [ -n "$ftprev" ]; then args=(--stage finetune --resume --load_run "$ftprev")
+      else args=(--stage finetune --run_name finetune --teacher "${FT_TEACHER:-ckpt/teacher_rough_gpu.pt}"
+                 --student "${FT_STUDENT:-ckpt/student_gpu.pt}"); fi
     else
       args=(--terrain rough --stage student --run_name student --teacher "$(newest "$prev")")
     fi
     echo "train ${args[*]}"
     timeout -s INT "$secs" python3 -m warp_biped.train --device cuda --num_envs "$envs" --max_iterations 100000 \
       --save_interval 20 --log_root "$fg/logs" "${args[@]}" 2>&1 \
-      | grep -E "Learning iteration|Steps per second|Collection time|Learning time|Mean reward|Mean episode length|style_reward|amp_acc|tracking_lin|terrain_level|imitation|reconstruction|interrupted|Error|Traceback|File " \
+      | grep -E "Learning iteration|Steps per second|Collection time|Learning time|Mean reward|Mean episode length|style_reward|amp_acc|tracking_lin|terrain_level|imitation|reconstruction|value_function|interrupted|Error|Traceback|File " \
       > "$out/train_$name.log"
     tail -n 24 "$out/train_$name.log"
     run=$(ls -d "$fg"/logs/a1_biped/*_teacher_rough | tail -1)
     [ "$name" = student ] && run=$(ls -d "$fg"/logs/a1_biped/*_student | tail -1)
+    [ "$name" = finetune ] && run=$(ls -d "$fg"/logs/a1_biped/*_finetune | tail -1)
     ck=$(newest "$run"); echo "newest: $ck"
     python3 tools/slim_checkpoint.py --policy "$ck" "$out/${name}_policy.pt"
     [ "$name" = rough ] && python3 tools/slim_checkpoint.py "$ck" "$out/teacher_rough_resume.pt"

@@ -70,13 +70,18 @@ def load_policy(path: str | Path, device: str = "cpu") -> Policy:
     ck = read_checkpoint(path, map_location=device)
     meta = ck["warp_biped"]
     stage = meta.get("stage")
-    if stage not in ("teacher", "student"):
+    if stage not in ("teacher", "student", "finetune"):
         raise ValueError(f"checkpoint {str(path)!r}: unknown stage {stage!r}")
     env_cfg = EnvCfg.from_dict(meta["env_cfg"])
     tc = _from_plain(TrainCfg, meta["train_cfg"], "TrainCfg")
     cfg = runner_cfg(tc, env_cfg) if stage == "student" or not tc.amp_enabled else _teacher_cfg_without_clips(tc)
     obs = dummy_obs(1, device)
-    if stage == "teacher":
+    if stage == "finetune":  # a student trained further by PPO: its weights are the RL actor's
+        groups = {"actor": cfg["obs_groups"]["actor"]}
+        cls, kw = resolve_class(dict(cfg["actor"]))
+        model = cls(obs, groups, "actor", 12, **kw).to(device)
+        state = ck.get("actor_state_dict")
+    elif stage == "teacher":
         groups = {"actor": cfg["obs_groups"]["actor"]}
         cls, kw = resolve_class(dict(cfg["actor"]))
         model = cls(obs, groups, "actor", 12, **kw).to(device)
@@ -92,11 +97,14 @@ def load_policy(path: str | Path, device: str = "cpu") -> Policy:
         model.load_state_dict(state, strict=True)
     except RuntimeError as e:
         raise ValueError(f"checkpoint {str(path)!r} does not fit a {stage} network: {e}") from e
-    return Policy(model, stage, env_cfg, meta["train_cfg"], str(path))
+    # a finetuned student reads what a distilled one reads: eval, play and export treat it as a student
+    return Policy(model, "student" if stage == "finetune" else stage, env_cfg, meta["train_cfg"], str(path))
 
 
 def _teacher_cfg_without_clips(tc) -> dict:
     """The actor part of the teacher config does not need the motion clips; avoid requiring them to load."""
-    from warp_biped.train import TEACHER_GROUPS, teacher_actor_cfg
+    from warp_biped.train import STUDENT_GROUPS, TEACHER_GROUPS, student_model_cfg, teacher_actor_cfg
 
+    if tc.stage == "finetune":
+        return {"obs_groups": {"actor": list(STUDENT_GROUPS)}, "actor": student_model_cfg(tc)}
     return {"obs_groups": {"actor": list(TEACHER_GROUPS)}, "actor": teacher_actor_cfg(tc)}

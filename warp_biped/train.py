@@ -1,8 +1,11 @@
-"""Train the biped: `python -m warp_biped.train [--device cpu|cuda[:i]] [--stage teacher|student] ...`
+"""Train the biped: `python -m warp_biped.train [--device cpu|cuda[:i]] [--stage teacher|student|finetune] ...`
 
 Teacher: PPO (rsl-rl-lib's OnPolicyRunner) with the AMP style reward (`warp_biped.amp:AMPPPO`) and the
 teacher model (terrain + privileged encoders). Student: rsl-rl's DistillationRunner with
-`warp_biped.distill:StudentDistillation`, driven by the student, labelled by the frozen teacher.
+`warp_biped.distill:StudentDistillation`, driven by the student, labelled by the frozen teacher. Finetune: the
+distilled student as the actor of the teacher's PPO + AMP (its critic, discriminator and action noise), so the
+blind student learns to act on what its history cannot tell it (the terrain ahead) instead of copying a teacher
+that sees it.
 
 Runs go to logs/<experiment>/<timestamp>_<run_name>/ with env.yaml and train.yaml (the full configuration),
 tensorboard events, and checkpoints model_<it>.pt written atomically (temporary file, then rename) every
@@ -58,6 +61,9 @@ class AMPCfg:
     motion_files: tuple[str, ...] = ()  #: default: the shipped clips walk, run, fast_run
 
 
+STAGES = ("teacher", "student", "finetune")
+
+
 @dataclass
 class TrainCfg:
     experiment: str = "a1_biped"
@@ -79,6 +85,9 @@ class TrainCfg:
     student_learning_rate: float = 1e-3
     reconstruction_coef: float = 1.0
     memory_encoder_dims: tuple[int, ...] = (512, 256)
+    #: finetune: PPO's starting learning rate (the adaptive schedule moves it); lower than a teacher's 1e-3 because
+    #: the actor starts from a working policy
+    finetune_learning_rate: float = 1e-4
     #: torch.set_float32_matmul_precision on CUDA: "high" lets the MLPs' matmuls use TF32 tensor cores (PPO and
     #: discriminator updates are matmul bound at thousands of envs); "highest" keeps full FP32. CPU runs keep "highest".
     cuda_matmul_precision: str = "high"
@@ -88,8 +97,8 @@ class TrainCfg:
     keep_resume_states: int = 1
 
     def validate(self) -> None:
-        if self.stage not in ("teacher", "student"):
-            raise ValueError(f"TrainCfg.stage must be 'teacher' or 'student', got {self.stage!r}")
+        if self.stage not in STAGES:
+            raise ValueError(f"TrainCfg.stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
         for name in ("max_iterations", "num_steps_per_env", "save_interval"):
             v = getattr(self, name)
             if not isinstance(v, int) or v <= 0:
@@ -104,6 +113,7 @@ class TrainCfg:
 
 
 TEACHER_GROUPS = ["policy", "privileged", "height_scan"]
+STUDENT_GROUPS = ["policy", "history"]
 
 
 def teacher_actor_cfg(tc: TrainCfg) -> dict:
@@ -112,6 +122,16 @@ def teacher_actor_cfg(tc: TrainCfg) -> dict:
         "hidden_dims": list(tc.actor_hidden_dims),
         "obs_normalization": True,
         "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": tc.init_noise_std},
+    }
+
+
+def student_model_cfg(tc: TrainCfg) -> dict:
+    return {
+        "class_name": "warp_biped.models:StudentModel",
+        "obs_normalization": True,
+        "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.1},
+        "memory_encoder_dims": list(tc.memory_encoder_dims),
+        "latent_dim": 24,
     }
 
 
@@ -124,8 +144,10 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
         "check_for_nan": True,
         "seed": tc.seed,
     }
-    if tc.stage == "teacher":
+    if tc.stage in ("teacher", "finetune"):
         alg = {"class_name": "warp_biped.amp:AMPPPO" if tc.amp_enabled else "PPO", **dataclasses.asdict(tc.ppo)}
+        if tc.stage == "finetune":
+            alg["learning_rate"] = tc.finetune_learning_rate
         if tc.amp_enabled:
             files = list(tc.amp.motion_files) or default_motion_files()
             if not files:
@@ -137,11 +159,15 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
             amp["hidden_dims"] = list(tc.amp.hidden_dims)
             amp["dt"] = env_cfg.step_dt
             alg["amp_cfg"] = amp
+        student = tc.stage == "finetune"  # the student acts; the critic keeps the teacher's inputs
         return {
             **common,
-            "obs_groups": {"actor": list(TEACHER_GROUPS), "critic": list(TEACHER_GROUPS)},
+            "obs_groups": {
+                "actor": list(STUDENT_GROUPS if student else TEACHER_GROUPS),
+                "critic": list(TEACHER_GROUPS),
+            },
             "algorithm": alg,
-            "actor": teacher_actor_cfg(tc),
+            "actor": student_model_cfg(tc) if student else teacher_actor_cfg(tc),
             "critic": {
                 "class_name": "MLPModel",
                 "hidden_dims": list(tc.critic_hidden_dims),
@@ -150,7 +176,7 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
         }
     return {
         **common,
-        "obs_groups": {"student": ["policy", "history"], "teacher": list(TEACHER_GROUPS)},
+        "obs_groups": {"student": list(STUDENT_GROUPS), "teacher": list(TEACHER_GROUPS)},
         "algorithm": {
             "class_name": "warp_biped.distill:StudentDistillation",
             "learning_rate": tc.student_learning_rate,
@@ -160,13 +186,7 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
             "reconstruction_coef": tc.reconstruction_coef,
             "init_student_from_teacher": True,
         },
-        "student": {
-            "class_name": "warp_biped.models:StudentModel",
-            "obs_normalization": True,
-            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.1},
-            "memory_encoder_dims": list(tc.memory_encoder_dims),
-            "latent_dim": 24,
-        },
+        "student": student_model_cfg(tc),
         "teacher": teacher_actor_cfg(tc),
     }
 
@@ -315,6 +335,42 @@ def read_teacher_checkpoint(path: str | Path, flag: str) -> dict:
     return ck
 
 
+def read_student_checkpoint(path: str | Path, flag: str) -> dict:
+    """read_checkpoint of a distilled student (the DistillationRunner's, or slimmed to its policy)."""
+    ck = read_checkpoint(path)
+    stage = ck["warp_biped"].get("stage")
+    if stage != "student" or "student_state_dict" not in ck:
+        raise ValueError(f"{flag} {str(path)!r} is a {stage} checkpoint, not a distilled student's")
+    return ck
+
+
+def load_finetune(alg, teacher_ck: dict, student_ck: dict, teacher_path, student_path, device) -> None:
+    """The finetune stage's start: the student's weights act, with the teacher's action noise (the level its critic
+    learned values for); the teacher's critic and discriminator (with its optimizer) continue; PPO's optimizer is
+    fresh (its parameters are new)."""
+    import torch
+
+    def to(sd: dict) -> dict:
+        return {k: v.to(device) for k, v in sd.items()}
+
+    try:
+        alg.actor.load_state_dict(to(student_ck["student_state_dict"]), strict=True)
+    except RuntimeError as e:
+        raise ValueError(f"--student {str(student_path)!r} does not fit the finetune actor: {e}") from e
+    teacher_actor = teacher_ck["actor_state_dict"]
+    key = "distribution.std_param"
+    if key in teacher_actor and key in alg.actor.state_dict():
+        with torch.no_grad():
+            alg.actor.distribution.std_param.copy_(teacher_actor[key].to(device))
+    try:
+        alg.critic.load_state_dict(to(teacher_ck["critic_state_dict"]), strict=True)
+        if hasattr(alg, "discriminator") and "discriminator_state_dict" in teacher_ck:
+            alg.discriminator.load_state_dict(to(teacher_ck["discriminator_state_dict"]), strict=True)
+            alg.disc_optimizer.load_state_dict(teacher_ck["discriminator_optimizer_state_dict"])
+    except (RuntimeError, KeyError, ValueError) as e:
+        raise ValueError(f"--teacher {str(teacher_path)!r} does not fit the finetune critic/discriminator: {e}") from e
+
+
 # ---------------------------------------------------------------------------- CLI
 def device_defaults(device: str) -> dict:
     """CPU: a small flat-ground teacher that learns visibly in ~10 minutes on 2 cores. CUDA: the full setup."""
@@ -327,7 +383,8 @@ def device_defaults(device: str) -> dict:
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m warp_biped.train", description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:<i>")
-    p.add_argument("--stage", default="teacher", choices=["teacher", "student"])
+    p.add_argument("--stage", default="teacher", choices=list(STAGES),
+                   help="finetune: PPO + AMP on a distilled student (--student) with the teacher's critic (--teacher)")
     p.add_argument("--terrain", default=None, choices=["flat", "rough"], help="default: flat on CPU, rough on CUDA")
     p.add_argument("--num_envs", type=int, default=None)
     p.add_argument("--max_iterations", type=int, default=None)
@@ -338,7 +395,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--resume", action="store_true", help="continue a run (--load_run, --checkpoint)")
     p.add_argument("--load_run", default=None, help="run folder name under logs/<experiment>/ (default: latest)")
     p.add_argument("--checkpoint", default=None, help="model_<it>.pt in that run (default: latest) or a path")
-    p.add_argument("--teacher", default=None, help="teacher checkpoint for --stage student")
+    p.add_argument("--teacher", default=None, help="teacher checkpoint for --stage student and --stage finetune")
+    p.add_argument("--student", default=None, help="distilled student checkpoint for --stage finetune")
     p.add_argument(
         "--init_from",
         default=None,
@@ -376,6 +434,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f"--device must be cpu, cuda or cuda:<index>, got {a.device!r}")
     if a.stage == "student" and not a.teacher and not a.resume:
         p.error("--stage student needs --teacher PATH (a teacher checkpoint), or --resume")
+    if a.stage == "finetune" and not a.resume and not (a.teacher and a.student):
+        p.error("--stage finetune needs --student PATH (a distilled student) and --teacher PATH (its teacher: critic, "
+                "discriminator and action noise), or --resume")
+    if a.student and a.stage != "finetune":
+        p.error(f"--student is for --stage finetune (this is --stage {a.stage})")
     if (a.load_run or a.checkpoint) and not a.resume and a.stage == "teacher":
         p.error("--load_run/--checkpoint are for --resume")
     if a.init_from and (a.resume or a.stage != "teacher"):
@@ -465,6 +528,8 @@ def check_resume_flags(args, env_cfg: EnvCfg, tc: TrainCfg, resume_path: Path) -
             clash.append(f"{flag} {value} (the run has {run_value})")
     if args.teacher is not None:  # (--init_from with --resume is refused in parse_args; --set: resume_overrides)
         clash.append(f"--teacher {args.teacher}")
+    if getattr(args, "student", None) is not None:
+        clash.append(f"--student {args.student}")
     if clash:
         raise SystemExit(f"train --resume {resume_path}: the run keeps its own config; these flags would change it: "
                          + "; ".join(clash) + ". Drop them, or start a new run (--init_from for a teacher's weights).")
@@ -578,19 +643,22 @@ def build(args: argparse.Namespace):
             env_cfg.kd = args.kd
         if getattr(args, "init_from", None):
             read_teacher_checkpoint(args.init_from, "--init_from")  # before the env is built: fail fast
-        if args.stage == "student":
+        if args.stage in ("student", "finetune"):
             tck = read_teacher_checkpoint(args.teacher, "--teacher")
             tc = _from_plain(TrainCfg, tck["warp_biped"]["train_cfg"], "TrainCfg")
-            tc.stage = "student"
+            tc.stage = args.stage
             teacher_env = EnvCfg.from_dict(tck["warp_biped"]["env_cfg"])
             env_cfg.terrain = teacher_env.terrain
+            if args.stage == "finetune":
+                sck = read_student_checkpoint(args.student, "--student")
+                tc.memory_encoder_dims = tuple(sck["warp_biped"]["train_cfg"]["memory_encoder_dims"])
         else:
             tc = TrainCfg()
         tc.seed = args.seed
         tc.run_name = args.run_name
         tc.experiment = args.experiment
         tc.logger = args.logger
-        tc.amp_enabled = args.amp and tc.stage == "teacher"
+        tc.amp_enabled = args.amp and tc.stage in ("teacher", "finetune")
         tc.max_iterations = args.max_iterations or d["max_iterations"]
         tc.amp.mini_batch_size = d["amp_mini_batch"]
         tc.amp.num_mini_batches = d["amp_batches"]
@@ -611,7 +679,7 @@ def build(args: argparse.Namespace):
     set_matmul_precision(tc, device)
     env = BipedEnv(rank_cfg)
     cfg = runner_cfg(tc, env_cfg)
-    base = OnPolicyRunner if tc.stage == "teacher" else DistillationRunner
+    base = DistillationRunner if tc.stage == "student" else OnPolicyRunner
     runner_cls = _make_runner_class(base)
     if info.is_main:
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -651,6 +719,10 @@ def build(args: argparse.Namespace):
         except RuntimeError as e:
             raise ValueError(f"--teacher {args.teacher!r} does not fit the student's teacher network: {e}") from e
         runner.current_learning_iteration = 0
+    elif tc.stage == "finetune":
+        load_finetune(runner.alg, tck, sck, args.teacher, args.student, env.device)
+        runner.current_learning_iteration = 0
+        runner.meta["finetune_from"] = {"teacher": str(args.teacher), "student": str(args.student)}
     if info.is_main:
         env_cfg.to_yaml(log_dir / "env.yaml")
         (log_dir / "train.yaml").write_text(yaml.safe_dump(_plain(tc), sort_keys=False))

@@ -1,0 +1,88 @@
+"""--stage finetune: a distilled student trained further by PPO + AMP with its teacher's critic and discriminator."""
+
+import pytest
+import torch
+
+from warp_biped import train
+
+
+def _args(root, *extra):
+    return train.parse_args(["--log_root", str(root), "--num_envs", "8", "--num_steps_per_env", "8", *extra])
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    """A 2-iteration teacher and a 2-iteration student distilled from it (CPU, flat, 8 envs)."""
+    root = tmp_path_factory.mktemp("pair")
+    train.train(_args(root / "t", "--max_iterations", "2", "--save_interval", "1"))
+    teacher = train.newest_checkpoint(next((root / "t" / "a1_biped").iterdir()))
+    train.train(_args(root / "s", "--stage", "student", "--teacher", str(teacher), "--max_iterations", "2",
+                      "--save_interval", "1"))
+    student = train.newest_checkpoint(next((root / "s" / "a1_biped").iterdir()))
+    return root, teacher, student
+
+
+def test_finetune_starts_from_the_student_with_the_teachers_critic_and_trains(pair):
+    root, teacher, student = pair
+    tck, sck = torch.load(teacher, weights_only=False), torch.load(student, weights_only=False)
+    args = _args(root / "f", "--stage", "finetune", "--teacher", str(teacher), "--student", str(student),
+                 "--max_iterations", "3", "--save_interval", "1")
+    env, runner, tc, log_dir = train.build(args)
+    alg = runner.alg
+    assert type(alg).__name__ == "AMPPPO" and type(alg.actor).__name__ == "StudentModel"
+    actor = alg.actor.state_dict()
+    for k, v in sck["student_state_dict"].items():
+        want = tck["actor_state_dict"][k] if k == "distribution.std_param" else v
+        assert torch.equal(actor[k], want), f"actor {k}: the student's weights (the teacher's action noise)"
+    assert not torch.equal(sck["student_state_dict"]["distribution.std_param"],
+                           tck["actor_state_dict"]["distribution.std_param"]), "the noise copy is visible"
+    for k, v in tck["critic_state_dict"].items():
+        assert torch.equal(alg.critic.state_dict()[k], v), f"critic {k} is the teacher's"
+    for k, v in tck["discriminator_state_dict"].items():
+        assert torch.equal(alg.discriminator.state_dict()[k], v), f"discriminator {k} is the teacher's"
+    # the deterministic action is the distilled student's own
+    from warp_biped.policies import load_policy
+
+    obs = env.get_observations()
+    with torch.no_grad():
+        got = alg.actor(obs, stochastic_output=False)
+        want = load_policy(student)(obs)
+    assert torch.allclose(got, want, atol=1e-6)
+    assert tc.stage == "finetune" and tc.amp_enabled
+    assert alg.optimizer.param_groups[0]["lr"] == tc.finetune_learning_rate
+    del env, runner
+
+    before = {k: v.clone() for k, v in actor.items()}
+    done = train.train(args)
+    after = done.alg.actor.state_dict()
+    assert any(not torch.equal(after[k], before[k]) for k in before), "PPO moved the student's weights"
+    run = next((root / "f" / "a1_biped").iterdir())
+    ck = train.newest_checkpoint(run)
+    meta = train.read_checkpoint(ck)["warp_biped"]
+    assert meta["stage"] == "finetune" and meta["finetune_from"] == {"teacher": str(teacher), "student": str(student)}
+    # eval, play and export take it as a student (it reads policy + history)
+    pol = load_policy(ck)
+    assert pol.stage == "student"
+    with torch.no_grad():
+        a = pol(obs)
+        b = done.alg.actor(obs, stochastic_output=False)
+    assert a.shape == (8, 12) and torch.allclose(a, b, atol=1e-6)
+    # resume continues the count
+    resumed = train.train(train.parse_args(["--log_root", str(root / "f"), "--stage", "finetune", "--resume",
+                                            "--load_run", run.name, "--max_iterations", "4"]))
+    assert resumed.current_learning_iteration == 3
+
+
+def test_finetune_flags_are_checked(pair, capsys):
+    root, teacher, student = pair
+    with pytest.raises(SystemExit):
+        train.parse_args(["--stage", "finetune", "--teacher", str(teacher)])
+    assert "--stage finetune needs --student PATH" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.parse_args(["--student", str(student)])
+    assert "--student is for --stage finetune" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="--student .* is a teacher checkpoint, not a distilled student's"):
+        train.build(_args(root / "bad", "--stage", "finetune", "--teacher", str(teacher), "--student", str(teacher)))
+    with pytest.raises(ValueError, match="--teacher .* is a student checkpoint"):
+        train.build(_args(root / "bad", "--stage", "finetune", "--teacher", str(student), "--student", str(student)))
+    assert not (root / "bad").exists(), "nothing written for a refused start"
