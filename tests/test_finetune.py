@@ -25,12 +25,12 @@ def pair(tmp_path_factory):
 def test_finetune_starts_from_the_student_with_the_teachers_critic_and_trains(pair):
     root, teacher, student = pair
     tck, sck = torch.load(teacher, weights_only=False), torch.load(student, weights_only=False)
-    args = _args(root / "f", "--stage", "finetune", "--teacher", str(teacher), "--student", str(student),
-                 "--max_iterations", "3", "--save_interval", "1")
-    env, runner, tc, log_dir = train.build(args)
+    argv = ["--log_root", str(root / "f"), "--num_envs", "8", "--num_steps_per_env", "8", "--stage", "finetune",
+            "--teacher", str(teacher), "--student", str(student), "--max_iterations", "3", "--save_interval", "1"]
+    env, runner, tc, log_dir = train.build(train.parse_args([*argv, "--run_name", "probe"]))
     alg = runner.alg
     assert type(alg).__name__ == "AMPPPO" and type(alg.actor).__name__ == "StudentModel"
-    actor = alg.actor.state_dict()
+    actor = {k: v.clone() for k, v in alg.actor.state_dict().items()}  # copies: state_dict() is live
     for k, v in sck["student_state_dict"].items():
         want = tck["actor_state_dict"][k] if k == "distribution.std_param" else v
         assert torch.equal(actor[k], want), f"actor {k}: the student's weights (the teacher's action noise)"
@@ -49,14 +49,25 @@ def test_finetune_starts_from_the_student_with_the_teachers_critic_and_trains(pa
         want = load_policy(student)(obs)
     assert torch.allclose(got, want, atol=1e-6)
     assert tc.stage == "finetune" and tc.amp_enabled
-    assert alg.optimizer.param_groups[0]["lr"] == tc.finetune_learning_rate
+    lr = alg.optimizer.param_groups[0]["lr"]
+    assert lr == tc.finetune_learning_rate
+    # critic warm-up: the first update trains the critic only, and leaves the adaptive learning rate alone
+    alg.critic_warmup_updates = 1
+    critic0 = {k: v.clone() for k, v in alg.critic.state_dict().items()}
+    runner.learn(1)
+    assert all(torch.equal(v, actor[k]) for k, v in alg.actor.state_dict().items() if "normalizer" not in k)
+    assert any(not torch.equal(v, critic0[k]) for k, v in alg.critic.state_dict().items())
+    assert alg.optimizer.param_groups[0]["lr"] == lr and alg.updates_done == 1
+    runner.learn(1)
+    assert any(not torch.equal(v, actor[k]) for k, v in alg.actor.state_dict().items() if "normalizer" not in k)
+    assert all(p.requires_grad for p in alg.actor.parameters())
     del env, runner
 
-    before = {k: v.clone() for k, v in actor.items()}
-    done = train.train(args)
+    before = {k: v.clone() for k, v in sck["student_state_dict"].items()}
+    done = train.train(train.parse_args([*argv, "--run_name", "ft"]))
     after = done.alg.actor.state_dict()
     assert any(not torch.equal(after[k], before[k]) for k in before), "PPO moved the student's weights"
-    run = next((root / "f" / "a1_biped").iterdir())
+    run = next((root / "f" / "a1_biped").glob("*_finetune_ft"))
     ck = train.newest_checkpoint(run)
     meta = train.read_checkpoint(ck)["warp_biped"]
     assert meta["stage"] == "finetune" and meta["finetune_from"] == {"teacher": str(teacher), "student": str(student)}
@@ -71,6 +82,7 @@ def test_finetune_starts_from_the_student_with_the_teachers_critic_and_trains(pa
     resumed = train.train(train.parse_args(["--log_root", str(root / "f"), "--stage", "finetune", "--resume",
                                             "--load_run", run.name, "--max_iterations", "4"]))
     assert resumed.current_learning_iteration == 3
+    assert resumed.alg.updates_done == 4 and resumed.alg.critic_warmup_updates == tc.finetune_critic_warmup
 
 
 def test_finetune_flags_are_checked(pair, capsys):
@@ -81,6 +93,9 @@ def test_finetune_flags_are_checked(pair, capsys):
     with pytest.raises(SystemExit):
         train.parse_args(["--student", str(student)])
     assert "--student is for --stage finetune" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.parse_args(["--stage", "finetune", "--teacher", str(teacher), "--student", str(student), "--no-amp"])
+    assert "drop --no-amp" in capsys.readouterr().err
     with pytest.raises(ValueError, match="--student .* is a teacher checkpoint, not a distilled student's"):
         train.build(_args(root / "bad", "--stage", "finetune", "--teacher", str(teacher), "--student", str(teacher)))
     with pytest.raises(ValueError, match="--teacher .* is a student checkpoint"):

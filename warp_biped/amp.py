@@ -239,13 +239,23 @@ class AMPPPO(PPO):
         learning_rate (1e-4), weight_decay (0.0), num_mini_batches (4), mini_batch_size (1024),
         replay_buffer_size (100000), max_grad_norm (None).
 
+    ``critic_warmup_updates`` (0): for that many first updates the actor is frozen (no gradient; the KL is then 0,
+    which leaves the adaptive learning rate alone) while the critic and discriminator learn. The finetune stage uses
+    it: the teacher's critic first learns the student's values, so the first policy steps follow right advantages.
+
     Checkpoints (``save``/``load``, called by OnPolicyRunner) add ``discriminator_state_dict`` (MLP and normalizer)
     and ``discriminator_optimizer_state_dict``. With an explicit ``load_cfg``, set ``"discriminator": True`` to load
     them (and ``"optimizer": True`` for its optimizer); with ``load_cfg=None`` everything is loaded.
     """
 
-    def __init__(self, actor, critic, storage, amp_cfg: dict | None = None, **kwargs) -> None:
+    def __init__(
+        self, actor, critic, storage, amp_cfg: dict | None = None, critic_warmup_updates: int = 0, **kwargs
+    ) -> None:
         super().__init__(actor, critic, storage, **kwargs)
+        if not isinstance(critic_warmup_updates, int) or critic_warmup_updates < 0:
+            raise ValueError(f"critic_warmup_updates must be an integer >= 0, got {critic_warmup_updates!r}")
+        self.critic_warmup_updates = critic_warmup_updates
+        self.updates_done = 0  # saved in checkpoints, so a resumed warm-up does not start over
         cfg = dict(amp_cfg or {})
         self.amp_obs_group = cfg.pop("obs_group", "amp")
         self.amp_next_key = cfg.pop("next_obs_key", "amp_obs_next")
@@ -312,7 +322,20 @@ class AMPPPO(PPO):
         super().process_env_step(obs, rewards + style, dones, extras)
 
     def update(self) -> dict[str, float]:
-        loss_dict = super().update()
+        frozen = self.updates_done < self.critic_warmup_updates
+        if frozen:
+            grads = [p.requires_grad for p in self.actor.parameters()]
+            for p in self.actor.parameters():
+                p.requires_grad_(False)
+        try:
+            loss_dict = super().update()
+        finally:
+            if frozen:
+                for p, g in zip(self.actor.parameters(), grads):
+                    p.requires_grad_(g)
+        self.updates_done += 1
+        if self.critic_warmup_updates:
+            loss_dict["actor_frozen"] = float(frozen)
         loss_dict.update(self.update_discriminator())
         loss_dict["style_reward"] = float(self._style_sum) / max(self._style_count, 1)
         self._style_sum, self._style_count = 0.0, 0
@@ -360,10 +383,13 @@ class AMPPPO(PPO):
         saved["discriminator_optimizer_state_dict"] = self.disc_optimizer.state_dict()
         # the replay buffer too, so a resumed run trains the discriminator on the same samples
         saved["amp_replay_buffer"] = self.replay_buffer.state_dict()
+        saved["ppo_updates_done"] = self.updates_done
         return saved
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
         load_iteration = super().load(loaded_dict, load_cfg, strict)
+        if load_cfg is None or load_cfg.get("iteration"):
+            self.updates_done = int(loaded_dict.get("ppo_updates_done", self.updates_done))
         if load_cfg is None or load_cfg.get("discriminator"):
             if "discriminator_state_dict" in loaded_dict:
                 self.discriminator.load_state_dict(loaded_dict["discriminator_state_dict"], strict=strict)

@@ -88,6 +88,9 @@ class TrainCfg:
     #: finetune: PPO's starting learning rate (the adaptive schedule moves it); lower than a teacher's 1e-3 because
     #: the actor starts from a working policy
     finetune_learning_rate: float = 1e-4
+    #: finetune: first iterations with the student frozen while the teacher's critic learns the student's values, so
+    #: the first policy steps follow the student's advantages, not the teacher's
+    finetune_critic_warmup: int = 20
     #: torch.set_float32_matmul_precision on CUDA: "high" lets the MLPs' matmuls use TF32 tensor cores (PPO and
     #: discriminator updates are matmul bound at thousands of envs); "highest" keeps full FP32. CPU runs keep "highest".
     cuda_matmul_precision: str = "high"
@@ -103,6 +106,10 @@ class TrainCfg:
             v = getattr(self, name)
             if not isinstance(v, int) or v <= 0:
                 raise ValueError(f"TrainCfg.{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.finetune_critic_warmup, int) or self.finetune_critic_warmup < 0:
+            raise ValueError(
+                f"TrainCfg.finetune_critic_warmup must be an integer >= 0, got {self.finetune_critic_warmup!r}"
+            )
         if not isinstance(self.keep_resume_states, int) or self.keep_resume_states < 0:
             raise ValueError(f"TrainCfg.keep_resume_states must be an integer >= 0, got {self.keep_resume_states!r}")
         if self.cuda_matmul_precision not in ("highest", "high", "medium"):
@@ -148,6 +155,7 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
         alg = {"class_name": "warp_biped.amp:AMPPPO" if tc.amp_enabled else "PPO", **dataclasses.asdict(tc.ppo)}
         if tc.stage == "finetune":
             alg["learning_rate"] = tc.finetune_learning_rate
+            alg["critic_warmup_updates"] = tc.finetune_critic_warmup
         if tc.amp_enabled:
             files = list(tc.amp.motion_files) or default_motion_files()
             if not files:
@@ -437,6 +445,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     if a.stage == "finetune" and not a.resume and not (a.teacher and a.student):
         p.error("--stage finetune needs --student PATH (a distilled student) and --teacher PATH (its teacher: critic, "
                 "discriminator and action noise), or --resume")
+    if a.stage == "finetune" and not a.amp:
+        p.error("--stage finetune continues its teacher's PPO + AMP (discriminator, critic warm-up): drop --no-amp")
     if a.student and a.stage != "finetune":
         p.error(f"--student is for --stage finetune (this is --stage {a.stage})")
     if (a.load_run or a.checkpoint) and not a.resume and a.stage == "teacher":
