@@ -141,6 +141,19 @@ def test_biped_heading_of_a_turned_stance():
     assert abs(float(ev.biped_heading(leaned[None])[0]) - 0.4) < 1e-9
 
 
+def test_eval_envs_find_contacts_every_substep_whatever_the_training_used():
+    """A policy trained with reused contacts (--set env.collide_interval=2) is judged on the full physics."""
+    import dataclasses
+
+    from warp_biped.config import EnvCfg
+
+    trained = dataclasses.replace(EnvCfg(), collide_interval=2)
+    env = ev.make_eval_env("flat", 2, 1.0, 1.0, ev.EvalCfg(num_envs=2), trained)
+    assert env.sim.cfg.collide_interval == 1
+    kept = ev.make_eval_env("flat", 2, 1.0, 1.0, ev.EvalCfg(num_envs=2, collide_interval=None), trained)
+    assert kept.sim.cfg.collide_interval == 2
+
+
 def test_heading_hold_steers_back_and_eval_grid_has_room_to_the_sides():
     cfg = ev.EvalCfg(num_envs=2, randomization=False)
     env = ev.make_eval_env("flat", 2, 20.0, 2.0, cfg)

@@ -15,7 +15,9 @@ Protocol (fixed, written into results.json):
   * observation noise OFF (NoiseCfg: "enabled=False for evaluation"); property randomization ON with the
     training ranges (the paper's Table I: masses, payload, friction, restitution, gains); the random velocity
     kicks of training OFF (the push test is the scheduled disturbance); initial-state noise as in training;
-  * the episode limit is set past the horizon, so only terminations end a robot's run.
+  * the episode limit is set past the horizon, so only terminations end a robot's run;
+  * Newton's contacts are found every substep (`collide_interval` 1), whatever the training used: reusing them
+    (`--set env.collide_interval=2`) is a training speed knob, not the physics a policy is judged on.
   Metric definitions: `warp_biped.metrics`.
 Push test: 100 N along world +x for 0.1 s at t = 2 s, at 1.0 m/s, on flat ground (the MuJoCo plane,
 terrain "plane") and uniform terrain (the mesh); a robot recovers if it is not terminated within the following 5 s.
@@ -61,6 +63,8 @@ class EvalCfg:
     #: commands), against a drifting heading (a GPU teacher turned ~0.7 rad in 9 s at yaw command 0; it follows
     #: yaw commands loosely, so the grid is also wide enough for drift). 0 turns it off (yaw command 0).
     heading_gain: float = 0.5
+    #: substeps between collision passes (EnvCfg.collide_interval) in every eval env; None keeps the checkpoint's
+    collide_interval: int | None = 1
     # push test
     push_terrains: tuple[str, ...] = ("plane", "uniform")
     push_speed: float = 1.0
@@ -117,6 +121,7 @@ def make_eval_env(terrain: str, num_envs: int, horizon_s: float, max_speed: floa
         ),
         # every robot starts from the biped pose (no reference-state init), facing +x
         init=dataclasses.replace(base.init, random_yaw=False, reference_state_init=0.0),
+        collide_interval=base.collide_interval if cfg.collide_interval is None else cfg.collide_interval,
     )
     env = BipedEnv(env_cfg)
     if env.terrain is not None:
@@ -353,6 +358,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--noise", action=argparse.BooleanOptionalAction, default=EvalCfg.noise)
     ap.add_argument("--randomization", action=argparse.BooleanOptionalAction, default=EvalCfg.randomization)
     ap.add_argument("--env_cfg", default=None, help="EnvCfg YAML to start from (default: the checkpoint's)")
+    ap.add_argument("--collide_interval", type=int, default=EvalCfg.collide_interval,
+                    help="substeps between contact passes (default 1, whatever the training used; 0 keeps the "
+                         "checkpoint's)")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     import warp as wp
@@ -368,7 +376,10 @@ def main(argv=None) -> dict:
     except ValueError as e:
         raise SystemExit(f"eval: cannot use {a.checkpoint}: {e}") from e
     cfg = EvalCfg(device=a.device, num_envs=a.num_envs, seconds=a.seconds, terrains=a.terrains, speeds=a.speeds,
-                  difficulty=a.difficulty, seed=a.seed, noise=a.noise, randomization=a.randomization)
+                  difficulty=a.difficulty, seed=a.seed, noise=a.noise, randomization=a.randomization,
+                  collide_interval=a.collide_interval or None)
+    if a.collide_interval is not None and a.collide_interval < 0:
+        ap.error(f"--collide_interval must be >= 0, got {a.collide_interval}")
     base = EnvCfg.from_yaml(a.env_cfg) if a.env_cfg else None
     return run(policy, cfg, a.out, a.parts, base, checkpoint=str(a.checkpoint))
 
