@@ -78,6 +78,10 @@ def test_finetune_starts_from_the_student_with_the_teachers_critic_and_trains(pa
         a = pol(obs)
         b = done.alg.actor(obs, stochastic_output=False)
     assert a.shape == (8, 12) and torch.allclose(a, b, atol=1e-6)
+    from warp_biped.export import export
+
+    (written,) = export(str(ck), str(root / "export"))  # checks TorchScript == torch itself
+    assert written.name == "student_policy.pt"
     # resume continues the count
     resumed = train.train(train.parse_args(["--log_root", str(root / "f"), "--stage", "finetune", "--resume",
                                             "--load_run", run.name, "--max_iterations", "4"]))
