@@ -56,6 +56,26 @@ def test_recorder_fall_at_3s_and_half_speed():
     fast = rec.summary(slice(2, 3), 2.0, DT)
     assert fast["acc"] == pytest.approx(50.0)
     assert fast["horizon_s"] == pytest.approx(5.0)
+    assert fell["falls_by_body"] == {} and "falls_by_body" in half  # no body names given
+
+
+def test_recorder_keeps_the_bodies_touching_at_each_fall():
+    rec = metrics.TrackingRecorder(3, body_names=("trunk", "RR_calf", "RL_calf"))
+    cmd = torch.ones(3)
+    touch = torch.zeros(3, 3, dtype=torch.bool)
+    touch[0, 1] = True  # robot 0 touches with its right calf and does not fall: not counted
+    rec.update(cmd, cmd, torch.tensor([0, 0, 0]), torch.tensor([0, 0, 0]), touch)
+    touch = torch.zeros(3, 3, dtype=torch.bool)
+    touch[1, 1] = touch[1, 2] = True  # robot 1 falls on both calves
+    touch[2, 0] = True  # robot 2 falls on its trunk
+    rec.update(cmd, cmd, torch.tensor([0, 1, 1]), torch.tensor([0, 1, 1]), touch)
+    touch = torch.ones(3, 3, dtype=torch.bool)  # after the falls: a reset robot's contacts must not count
+    rec.update(cmd, cmd, torch.tensor([0, 0, 0]), torch.tensor([0, 0, 0]), touch)
+    assert rec.summary(slice(0, 3), 1.0, DT)["falls_by_body"] == {"trunk": 1, "RR_calf": 1, "RL_calf": 1}
+    assert rec.summary(slice(1, 2), 1.0, DT)["falls_by_body"] == {"RR_calf": 1, "RL_calf": 1}
+    assert rec.summary(slice(0, 1), 1.0, DT)["falls_by_body"] == {}
+    with pytest.raises(ValueError, match=r"touching must be \(3, 3\)"):
+        rec.update(cmd, cmd, torch.zeros(3), None, torch.zeros(3, 2, dtype=torch.bool))
 
 
 def test_accuracy_floor_and_errors():
@@ -208,6 +228,9 @@ def test_eval_run_two_cells_table_json_push_plots(tmp_path):
     for a in data["asymmetry"].values():
         assert math.isfinite(a["asymmetry_pct"])
     assert res["table"]["uniform"]["0.5"]["num_robots"] == 3
+    for c in cells.values():  # every contact fall names a body that touched, never a rear foot (they may touch)
+        assert sum(c["falls_by_body"].values()) >= c["falls_by"]["contact"]
+        assert not {"RR_foot", "RL_foot"} & set(c["falls_by_body"])
     assert any(ln.startswith("[push] plane") for ln in lines)
 
 

@@ -176,6 +176,20 @@ def start(env, commands: torch.Tensor):
     return env.get_observations()
 
 
+def forbidden_contacts(env):
+    """(names, fn): the bodies whose contact ends an episode (all but the rear feet) and a function returning which
+    of them touch now, (N, len(names)) bool, from the contact sensor and the termination threshold."""
+    import warp as wp
+
+    from warp_biped.sim import ROBOT_BODIES
+
+    keep = [i for i, b in enumerate(ROBOT_BODIES) if b not in ("RR_foot", "RL_foot")]
+    forces = wp.to_torch(env.sim.contact_sensor.total_force).view(env.num_envs, len(ROBOT_BODIES), 3)
+    idx = torch.tensor(keep, device=forces.device)
+    thr = env.cfg.termination.contact_force
+    return tuple(ROBOT_BODIES[i] for i in keep), lambda: forces.index_select(1, idx).norm(dim=-1) > thr
+
+
 # ---------------------------------------------------------------------------------------------------- parts
 @torch.inference_mode()
 def evaluate_terrain(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None) -> dict[float, dict]:
@@ -185,12 +199,13 @@ def evaluate_terrain(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = N
     env = make_eval_env(terrain, n * len(speeds), cfg.seconds, max(speeds), cfg, base)
     cmd = block_commands(n, speeds, env.device)
     obs = start(env, cmd)
-    rec = metrics.TrackingRecorder(env.num_envs, env.device)
+    names, touching = forbidden_contacts(env)
+    rec = metrics.TrackingRecorder(env.num_envs, env.device, names)
     steps = int(round(cfg.seconds / env.step_dt))
     for _ in range(steps):
         hold_heading(env, cmd, cfg)
         obs, _, _, _ = env.step(policy(obs))
-        rec.update(env.base_lin_vel[:, 0], cmd[:, 0], env.terminated_buf, env.termination_cause)
+        rec.update(env.base_lin_vel[:, 0], cmd[:, 0], env.terminated_buf, env.termination_cause, touching())
     return {s: rec.summary(slice(b * n, (b + 1) * n), s, env.step_dt) for b, s in enumerate(speeds)}
 
 
@@ -303,6 +318,13 @@ def run(policy, cfg: EvalCfg, out: str | Path | None = None, parts=("table", "pu
                 + f" ({time.time() - t0:.0f} s)")
             falls = {k: sum(c["falls_by"][k] for c in cells[terrain].values()) for k in metrics.CAUSE_NAMES.values()}
             log(f"[eval] {terrain}: falls by cause " + ", ".join(f"{k} {v}" for k, v in falls.items()))
+            bodies: dict[str, int] = {}
+            for c in cells[terrain].values():
+                for k, v in c["falls_by_body"].items():
+                    bodies[k] = bodies.get(k, 0) + v
+            if bodies:
+                log(f"[eval] {terrain}: contact falls by body " + ", ".join(
+                    f"{k} {v}" for k, v in sorted(bodies.items(), key=lambda kv: -kv[1])))
         table = metrics.markdown_table(cells)
         log(table)
         res["table"] = {t: {str(s): c for s, c in row.items()} for t, row in cells.items()}

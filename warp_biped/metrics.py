@@ -63,9 +63,11 @@ class TrackingRecorder:
 
     `update(v_x, v_cmd, terminated, cause)` after each `env.step`: `terminated` (N,) marks robots whose episode
     ended by termination in that step; their v_x is not counted (it belongs to the reset state) and they stay dead.
-    `cause` (N,), optional, the env's `termination_cause` bits, is kept per robot for `summary`'s "falls_by"."""
+    `cause` (N,), optional, the env's `termination_cause` bits, is kept per robot for `summary`'s "falls_by".
+    `touching` (N, B) bool, optional, the bodies in forbidden contact, is kept per robot at its fall for "falls_by_body"
+    (counts per name of `body_names`; one fall can count under several bodies)."""
 
-    def __init__(self, num_envs: int, device="cpu"):
+    def __init__(self, num_envs: int, device="cpu", body_names: tuple[str, ...] = ()):
         self.alive = torch.ones(num_envs, dtype=torch.bool, device=device)
         self.err_sum = torch.zeros(num_envs, dtype=torch.float64, device=device)
         self.alive_steps = torch.zeros(num_envs, dtype=torch.long, device=device)
@@ -73,16 +75,29 @@ class TrackingRecorder:
         self.fall_step = torch.zeros(num_envs, dtype=torch.long, device=device)
         #: termination-cause bits at each robot's fall (0 = survived, or no cause given)
         self.fall_cause = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.body_names = tuple(body_names)
+        #: bodies in forbidden contact at each robot's fall
+        self.fall_touch = torch.zeros(num_envs, len(self.body_names), dtype=torch.bool, device=device)
         self.steps = 0
 
     def update(
-        self, v_x: torch.Tensor, v_cmd: torch.Tensor, terminated: torch.Tensor, cause: torch.Tensor | None = None
+        self,
+        v_x: torch.Tensor,
+        v_cmd: torch.Tensor,
+        terminated: torch.Tensor,
+        cause: torch.Tensor | None = None,
+        touching: torch.Tensor | None = None,
     ) -> None:
         self.steps += 1
         died = self.alive & terminated.bool()
         self.fall_step[died] = self.steps
         if cause is not None:
             self.fall_cause = torch.where(died, cause.long(), self.fall_cause)
+        if touching is not None:
+            if touching.shape != self.fall_touch.shape:
+                raise ValueError(f"touching must be {tuple(self.fall_touch.shape)} (robots x body_names), "
+                                 f"got {tuple(touching.shape)}")
+            self.fall_touch = torch.where(died[:, None], touching.bool(), self.fall_touch)
         self.alive &= ~died
         a = self.alive
         self.err_sum += torch.where(a, (v_x.double() - v_cmd.double()).abs(), torch.zeros_like(self.err_sum))
@@ -110,6 +125,10 @@ class TrackingRecorder:
             "mean_fall_time_s": float(falls.mean()) if falls.numel() else None,
             #: falls per termination cause; one fall can count under several causes
             "falls_by": {name: int(((causes & bit) != 0).sum()) for bit, name in CAUSE_NAMES.items()},
+            #: contact falls per body that touched (only bodies that did; empty without body_names)
+            "falls_by_body": {
+                name: k for name, k in zip(self.body_names, self.fall_touch[ids][~alive].sum(0).tolist()) if k
+            },
             "horizon_s": self.steps * dt,
         }
 
