@@ -79,6 +79,23 @@ def sample_heights(
 
 
 @wp.kernel
+def feet_height(
+    grid: wp.array2d[float],
+    origin: wp.vec2,
+    inv_scale: float,
+    foot_pos: wp.array2d[float],
+    radius: float,
+    height: wp.array2d[float],
+):
+    """height[w, f] = sole height of rear foot f (RR, RL) above the ground under it: centre z - ground - radius (m).
+    foot_pos (N, 6): RR xyz, RL xyz foot centres, world. dim = (worlds, 2)."""
+    w, f = wp.tid()
+    x = foot_pos[w, 3 * f]
+    y = foot_pos[w, 3 * f + 1]
+    height[w, f] = foot_pos[w, 3 * f + 2] - terrain_height(grid, origin, inv_scale, x, y) - radius
+
+
+@wp.kernel
 def height_scan(
     grid: wp.array2d[float],
     origin: wp.vec2,
@@ -151,6 +168,7 @@ class HeightSampler:
         self.num_points = self.scan_xy.shape[0]
         self.scan_out = wp.zeros((self.num_worlds, self.num_points), dtype=float, device=self.device)
         self.base_height_out = wp.zeros(self.num_worlds, dtype=float, device=self.device)
+        self.feet_height_out = wp.zeros((self.num_worlds, 2), dtype=float, device=self.device)
 
     @classmethod
     def from_grid(cls, grid, num_worlds: int, device=None, **kw) -> HeightSampler:
@@ -176,6 +194,17 @@ class HeightSampler:
             device=self.device,
         )
         return self.base_height_out
+
+    def feet_height(self, foot_pos: wp.array, radius: float) -> wp.array:
+        """(N, 2) sole heights of the rear feet above the ground under them; foot_pos (N, 6) world centres."""
+        wp.launch(
+            feet_height,
+            dim=(self.num_worlds, 2),
+            inputs=[self.grid, self.origin, self.inv_scale, foot_pos, float(radius)],
+            outputs=[self.feet_height_out],
+            device=self.device,
+        )
+        return self.feet_height_out
 
     def sample(self, points: wp.array, out: wp.array) -> wp.array:
         wp.launch(

@@ -28,6 +28,7 @@ REWARD_TERMS = (
     "feet_air_time",
     "arm_pose",
     "termination",
+    "feet_clearance",
 )
 NUM_TERMS = len(REWARD_TERMS)
 
@@ -78,8 +79,11 @@ def reward_terms(
     contact_forces: wp.array[wp.vec3],
     first_contact_air: wp.array2d[float],
     terminated: wp.array[int],
+    feet_height: wp.array2d[float],  # (N, 2) rear soles above the ground under them
+    foot_vel: wp.array2d[float],  # (N, 6) rear foot centre velocities, world
     scales: wp.array[float],  # NUM_TERMS, each already x dt
-    params: wp.array[float],  # base_height_target, air_time_target, contact_threshold, dt, only_positive
+    params: wp.array[float],  # base_height_target, air_time_target, contact_threshold, dt, only_positive,
+    # clearance_target
     terms: wp.array2d[float],
     total: wp.array[float],
 ):
@@ -138,6 +142,14 @@ def reward_terms(
         arm += d * d
     r[12] = arm
     r[13] = float(terminated[w])
+    low = 0.0
+    for f in range(2):
+        if contact_forces[w * NUM_BODIES + 12 + 4 * f][2] <= thr:  # in swing
+            gap = wp.max(params[5] - feet_height[w, f], 0.0)
+            vx = foot_vel[w, 3 * f]
+            vy = foot_vel[w, 3 * f + 1]
+            low += gap * gap * wp.sqrt(vx * vx + vy * vy + 1.0e-12)  # (epsilon: a finite gradient at rest)
+    r[14] = low
     s = 0.0
     for k in range(NUM_TERMS):
         x = r[k] * scales[k]

@@ -54,6 +54,9 @@ def _state(seed=0) -> dict:
         "first_air": first_air,
         "contact": f,
         "base_height": jq[:, 2] - 0.01,  # the heights sampler's output in the env
+        # rear soles below the clearance target (0.08 m); world 1's RL foot and world 2's feet are in swing
+        "feet_height": rng.uniform(0.01, 0.06, (N, 2)),
+        "rear_foot_vel": rng.normal(0, 0.8, (N, 6)),
         "W": rng.normal(0, 1.0, (N, observations.POLICY_DIM)),
     }
 
@@ -69,6 +72,8 @@ DIFF_INPUTS = (
     "last_actions",
     "first_air",
     "base_height",
+    "feet_height",
+    "rear_foot_vel",
 )
 
 
@@ -96,7 +101,7 @@ def _run(s: dict, grad: bool):
     scales[rewards.REWARD_TERMS.index("dof_acc")] = 1e-4  # terms of order one
     scales[rewards.REWARD_TERMS.index("torques")] = 1e-2
     scales_wp = wp.array(scales.astype(np.float32), dtype=float, device=dev)
-    params = wp.array([0.47, 0.3, 1.0, DT, 0.0], dtype=float, device=dev)
+    params = wp.array([0.47, 0.3, 1.0, DT, 0.0, 0.08], dtype=float, device=dev)
     obs_scales = wp.array([2.0, 0.25, 1.0, 0.05, 100.0], dtype=float, device=dev)
     noise = wp.zeros(5, dtype=float, device=dev)
     step = wp.zeros(1, dtype=int, device=dev)
@@ -154,6 +159,8 @@ def _run(s: dict, grad: bool):
                 contact,
                 arr["first_air"],
                 terminated,
+                arr["feet_height"],
+                arr["rear_foot_vel"],
                 scales_wp,
                 params,
             ],
@@ -197,6 +204,8 @@ CASES = [
     ("last_actions", [(1, 0)]),
     ("first_air", [(0, 1)]),
     ("base_height", [(0,), (2,)]),
+    ("feet_height", [(1, 1), (2, 0)]),
+    ("rear_foot_vel", [(2, 0), (1, 4), (2, 4)]),
 ]
 
 
@@ -212,6 +221,8 @@ def test_state_is_smooth_and_grads_nonzero(autodiff):
     names = rewards.REWARD_TERMS
     assert np.all(terms[:, names.index("joint_limits")] == 0) and np.all(terms[:, names.index("collision")] == 0)
     assert terms[0, names.index("feet_air_time")] != 0
+    k = names.index("feet_clearance")
+    assert terms[0, k] == 0 and terms[1, k] != 0 and terms[2, k] != 0, "stance feet pay nothing, swing feet do"
     for name, _ in CASES:
         assert np.abs(grads[name]).max() > 1e-3, f"no gradient reaches {name}"
 

@@ -29,7 +29,9 @@ def env():
     # inertials are handed over, which changes the trunk-origin velocity after the rewards were computed.
     # Restitution 0: a staged touchdown overlaps the ground by 3 mm, and a nearly undamped contact throws it off.
     rnd = RandomizationCfg(inertia_update_interval=1, restitution=(0.0, 0.0))
-    return BipedEnv(EnvCfg(num_envs=N, seed=7, noise=NoiseCfg(enabled=False), randomization=rnd))
+    cfg = EnvCfg(num_envs=N, seed=7, noise=NoiseCfg(enabled=False), randomization=rnd)
+    cfg.rewards.feet_clearance = -50.0  # off by default: on here so the numpy comparison sees it
+    return BipedEnv(cfg)
 
 
 class AirTimeRef:
@@ -70,6 +72,11 @@ def ref_terms(env, cmd, last_dq, last_a, first_air, terminated) -> np.ndarray:
     f = st["F"]
     legs = list(HIPS + THIGHS + CALVES)
     moving = np.linalg.norm(cmd[:, :2], axis=1) > 0.1
+    assert env.cfg.terrain == "plane"  # the ground under a foot is z = 0
+    rear = [12, 16]
+    swing = f[:, rear, 2] <= env.cfg.termination.contact_force
+    sole = st["body_pos"][:, rear, 2] - robot.FOOT_RADIUS
+    speed = np.linalg.norm(st["body_vel"][:, rear, :2], axis=-1)
     raw = {
         "tracking_lin_vel": np.exp(-np.linalg.norm(cmd[:, :2] - v[:, :2], axis=1)),
         "tracking_ang_vel": np.exp(-np.abs(cmd[:, 2] - om[:, 2])),
@@ -85,6 +92,7 @@ def ref_terms(env, cmd, last_dq, last_a, first_air, terminated) -> np.ndarray:
         "feet_air_time": np.where(first_air > 0, first_air - rw.air_time_target, 0.0).sum(1) * moving,
         "arm_pose": ((q[:, :6] - q0[:6]) ** 2).sum(1),
         "termination": terminated.astype(np.float64),
+        "feet_clearance": (swing * np.maximum(rw.clearance_target - sole, 0.0) ** 2 * speed).sum(1),
     }
     return np.stack([raw[name] * getattr(rw, name) * dt for name in REWARD_TERMS], axis=1)
 
@@ -127,9 +135,36 @@ def test_every_term_matches_numpy_over_a_rollout(env):
     dense = [
         k
         for k, name in enumerate(REWARD_TERMS)
-        if name not in ("collision", "feet_air_time", "termination", "joint_limits")
+        if name not in ("collision", "feet_air_time", "termination", "joint_limits", "feet_clearance")
     ]
     assert seen_nonzero[dense].all(), [REWARD_TERMS[k] for k in dense if not seen_nonzero[k]]
+    assert seen_nonzero[T["feet_clearance"]], "some swing foot moved low over the ground"
+
+
+def test_feet_clearance_pays_for_a_low_moving_swing_foot_only(env):
+    """In flight (both feet in swing) moving at 0.7 m/s: each rear sole below clearance_target pays
+    (target - height)^2 x speed; high enough, it pays nothing; standing feet pay nothing."""
+    rw, dt = env.cfg.rewards, env.step_dt
+    biped_q = np.tile(robot.default_joint_pos("biped"), (N, 1))
+    sole0 = robot.BIPED_BASE_HEIGHT - robot.FOOT_RADIUS  # base height minus the sole height at rest is constant
+    v = np.array([[0.7, 0.0, 0.0, 0.0, 0.0, 0.0]] * N)
+    for lift, expect_zero in ((0.03, False), (0.2, True)):
+        env.reset()
+        stage(env, [pose(robot.BIPED_BASE_HEIGHT + lift, BIPED_R)] * N, biped_q, root_vel=v)
+        env.step(torch.zeros(N, 12))
+        st = np_state(env)
+        sole = st["body_pos"][:, [12, 16], 2] - robot.FOOT_RADIUS
+        speed = np.linalg.norm(st["body_vel"][:, [12, 16], :2], axis=-1)
+        ref = (np.maximum(rw.clearance_target - sole, 0.0) ** 2 * speed).sum(1) * rw.feet_clearance * dt
+        got = env.reward_terms.numpy()[:, T["feet_clearance"]]
+        np.testing.assert_allclose(got, ref, rtol=1e-3, atol=1e-9)
+        assert (got == 0).all() == expect_zero, (lift, got, sole0)
+    # on the ground: both feet in stance, nothing to pay however low they are
+    env.reset()
+    stage(env, [pose(robot.BIPED_BASE_HEIGHT - 0.003, BIPED_R)] * N, biped_q)
+    env.step(torch.zeros(N, 12))
+    assert (env.sim.contact_forces.numpy()[:, [12, 16], 2] > env.cfg.termination.contact_force).all()
+    assert (env.reward_terms.numpy()[:, T["feet_clearance"]] == 0).all()
 
 
 def _flight_then_touchdown(env, flight_steps: int, command) -> tuple[np.ndarray, np.ndarray]:

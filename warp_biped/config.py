@@ -47,9 +47,14 @@ class RewardsCfg:
     feet_air_time: float = 1.0  #: sum over rear feet of (air time - 0.3 s) at touchdown, when commanded to move
     arm_pose: float = -0.5  #: sum over the front legs of (q - q_default)^2: arms held still
     termination: float = -5.0  #: on a non-timeout termination
+    #: sum over rear feet in swing of max(clearance_target - sole height above the ground under it, 0)^2 x foot
+    #: speed in xy: a low foot moving forward is what trips on a step's or block's edge (the rear shins end most
+    #: stairs/obstacle runs, README). 0: off, as the shipped policies were trained; not yet tried in training
+    feet_clearance: float = 0.0
     base_height_target: float = 0.47  #: trunk-origin height above the terrain [m]
     soft_joint_limit: float = 0.9  #: fraction of the joint range inside which joint_limits is zero
     air_time_target: float = 0.3  #: [s]
+    clearance_target: float = 0.08  #: swing sole height for feet_clearance [m] (stairs rise 0.02-0.12 m)
     only_positive_rewards: bool = False  #: clip the total at 0 (legged_gym's option)
 
 

@@ -273,7 +273,7 @@ class BipedEnv(VecEnv):
             "noise_wp": [nz.lin_vel, nz.ang_vel, nz.gravity, nz.joint_pos, nz.joint_vel],
             "reward_scales_wp": [getattr(rw, t) * self.step_dt for t in rewards.REWARD_TERMS],
             "reward_params_wp": [rw.base_height_target, rw.air_time_target, cfg.termination.contact_force,
-                                 self.step_dt, 1.0 if rw.only_positive_rewards else 0.0],
+                                 self.step_dt, 1.0 if rw.only_positive_rewards else 0.0, rw.clearance_target],
         }
 
     def _sync_runtime_flags(self) -> None:
@@ -385,6 +385,7 @@ class BipedEnv(VecEnv):
             ],
         )
         self.heights.base_height(self.base_pos_wp)
+        self.heights.feet_height(self.foot_pos_wp, robot.FOOT_RADIUS)  # for the feet_clearance reward
         # ground height below the base, for the AMP state
         self._launch(
             _ground_from_base, self.num_envs, [self.base_pos_wp, self.heights.base_height_out], [self.ground_h_wp]
@@ -455,6 +456,8 @@ class BipedEnv(VecEnv):
                 contacts,
                 self.first_air_wp,
                 self.terminated_wp,
+                self.heights.feet_height_out,
+                self.foot_vel_wp,
                 self.reward_scales_wp,
                 self.reward_params_wp,
             ],
