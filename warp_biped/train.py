@@ -660,6 +660,13 @@ def build(args: argparse.Namespace):
             teacher_env = EnvCfg.from_dict(tck["warp_biped"]["env_cfg"])
             env_cfg.terrain = teacher_env.terrain
             if args.stage == "finetune":
+                missing = [k for k in ("critic_state_dict", "discriminator_state_dict") if k not in tck]
+                if missing:  # before the env is built: fail fast
+                    raise ValueError(
+                        f"--teacher {args.teacher!r} has no {' or '.join(missing)}: it is a policy-only checkpoint "
+                        "(a shipped or slim --policy one); finetune needs the teacher's training checkpoint "
+                        "(model_<it>.pt, or tools/slim_checkpoint.py without --policy)"
+                    )
                 sck = read_student_checkpoint(args.student, "--student")
                 tc.memory_encoder_dims = tuple(sck["warp_biped"]["train_cfg"]["memory_encoder_dims"])
         else:
