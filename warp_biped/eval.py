@@ -33,6 +33,7 @@ import dataclasses
 import json
 import math
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -318,13 +319,10 @@ def run(policy, cfg: EvalCfg, out: str | Path | None = None, parts=("table", "pu
                 + f" ({time.time() - t0:.0f} s)")
             falls = {k: sum(c["falls_by"][k] for c in cells[terrain].values()) for k in metrics.CAUSE_NAMES.values()}
             log(f"[eval] {terrain}: falls by cause " + ", ".join(f"{k} {v}" for k, v in falls.items()))
-            bodies: dict[str, int] = {}
-            for c in cells[terrain].values():
-                for k, v in c["falls_by_body"].items():
-                    bodies[k] = bodies.get(k, 0) + v
+            bodies = sum((Counter(c["falls_by_body"]) for c in cells[terrain].values()), Counter())
             if bodies:
-                log(f"[eval] {terrain}: contact falls by body " + ", ".join(
-                    f"{k} {v}" for k, v in sorted(bodies.items(), key=lambda kv: -kv[1])))
+                by_body = ", ".join(f"{k} {v}" for k, v in bodies.most_common())
+                log(f"[eval] {terrain}: contact falls by body {by_body}")
         table = metrics.markdown_table(cells)
         log(table)
         res["table"] = {t: {str(s): c for s, c in row.items()} for t, row in cells.items()}

@@ -76,12 +76,7 @@ def load_policy(path: str | Path, device: str = "cpu") -> Policy:
     tc = _from_plain(TrainCfg, meta["train_cfg"], "TrainCfg")
     cfg = runner_cfg(tc, env_cfg) if stage == "student" or not tc.amp_enabled else _teacher_cfg_without_clips(tc)
     obs = dummy_obs(1, device)
-    if stage == "finetune":  # a student trained further by PPO: its weights are the RL actor's
-        groups = {"actor": cfg["obs_groups"]["actor"]}
-        cls, kw = resolve_class(dict(cfg["actor"]))
-        model = cls(obs, groups, "actor", 12, **kw).to(device)
-        state = ck.get("actor_state_dict")
-    elif stage == "teacher":
+    if stage in ("teacher", "finetune"):  # RL checkpoints; a finetune's actor is a student model
         groups = {"actor": cfg["obs_groups"]["actor"]}
         cls, kw = resolve_class(dict(cfg["actor"]))
         model = cls(obs, groups, "actor", 12, **kw).to(device)
