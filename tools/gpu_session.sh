@@ -15,7 +15,9 @@
 #   tf32           training env-steps/s at 16,384 with FP32 matmuls, then with TF32 (same call, ~3 min warm)
 #   rough:S,N      rough teacher for S seconds with N envs: resumed from this machine's last one, else from a carried
 #                  ckpt/teacher_rough_gpu.pt (slim resume checkpoint), else started from ckpt/teacher_rough_cpu.pt; slim resume + policy + the run folder (tensorboard events) into $OUT;
-#                  TRAIN_SET="env.collide_interval=2 ..." passes --set overrides (also on resume)
+#                  TRAIN_SET="env.collide_interval=2 ..." passes --set overrides (also on resume; to finetune and
+#                  student too), and names the stage's outputs (train_rough_env_collide_interval_2.log ...), so an
+#                  A/B of two stages in one call keeps both logs
 #   student:S,N    student distilled for S seconds with N envs from the newest rough teacher of this machine
 #   finetune:S,N   the carried student (FT_STUDENT, default ckpt/student_gpu.pt) trained further by PPO + AMP with the
 #                  critic and discriminator of its teacher (FT_TEACHER, default ckpt/teacher_rough_gpu.pt); resumes
@@ -113,7 +115,6 @@ for stage in "$@"; do
       elif [ -f ckpt/teacher_rough_gpu.pt ]; then src=(--resume --checkpoint ckpt/teacher_rough_gpu.pt)  # new run folder
       else src=(--init_from ckpt/teacher_rough_cpu.pt); fi
       args=(--terrain rough --run_name teacher_rough "${src[@]}")
-      for kv in ${TRAIN_SET:-}; do args+=(--set "$kv"); done  # e.g. TRAIN_SET="env.collide_interval=2"
     elif [ "$name" = finetune ]; then  # the carried pair (FT_TEACHER, FT_STUDENT), or this machine's finetune run
       ftprev=$(ls -d "$fg"/logs/a1_biped/*_finetune 2>/dev/null | tail -1)
       if [ -n "$ftprev" ]; then args=(--stage finetune --resume --load_run "$ftprev")
@@ -122,19 +123,21 @@ for stage in "$@"; do
     else
       args=(--terrain rough --stage student --run_name student --teacher "$(newest "$prev")")
     fi
+    for kv in ${TRAIN_SET:-}; do args+=(--set "$kv"); done  # e.g. TRAIN_SET="env.collide_interval=2"
+    tag=$name${TRAIN_SET:+_${TRAIN_SET//[^a-z0-9]/_}}  # outputs named by stage and overrides: A/B runs in one call
     echo "train ${args[*]}"
     timeout -s INT "$secs" python3 -m warp_biped.train --device cuda --num_envs "$envs" --max_iterations 100000 \
       --save_interval 20 --log_root "$fg/logs" "${args[@]}" 2>&1 \
-      | grep -E "Learning iteration|Steps per second|Collection time|Learning time|Mean reward|Mean episode length|style_reward|amp_acc|tracking_lin|terrain_level|imitation|reconstruction|value_function|interrupted|Error|Traceback|File " \
-      > "$out/train_$name.log"
-    tail -n 24 "$out/train_$name.log"
+      | grep -E "Learning iteration|Steps per second|Collection time|Learning time|Mean reward|Mean episode length|style_reward|amp_acc|tracking_lin|feet_clearance|terrain_level|imitation|reconstruction|value_function|interrupted|Error|Traceback|File " \
+      > "$out/train_$tag.log"
+    tail -n 24 "$out/train_$tag.log"
     run=$(ls -d "$fg"/logs/a1_biped/*_teacher_rough | tail -1)
     [ "$name" = student ] && run=$(ls -d "$fg"/logs/a1_biped/*_student | tail -1)
     [ "$name" = finetune ] && run=$(ls -d "$fg"/logs/a1_biped/*_finetune | tail -1)
     ck=$(newest "$run"); echo "newest: $ck"
-    python3 tools/slim_checkpoint.py --policy "$ck" "$out/${name}_policy.pt"
+    python3 tools/slim_checkpoint.py --policy "$ck" "$out/${tag}_policy.pt"
     [ "$name" = rough ] && python3 tools/slim_checkpoint.py "$ck" "$out/teacher_rough_resume.pt"
-    tar czf "$out/${name}_run.tgz" -C "$run" --exclude='*.pt' . ;;
+    tar czf "$out/${tag}_run.tgz" -C "$run" --exclude='*.pt' . ;;
   bench)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \
       --env_terrains plane --seconds 2 --repeat 2 --out "$out/bench_gpu.json" 2>&1 | quiet | tee "$out/bench.log"
