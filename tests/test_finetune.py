@@ -100,13 +100,13 @@ def test_finetune_flags_are_checked(pair, capsys):
     with pytest.raises(SystemExit):
         train.parse_args(["--stage", "finetune", "--teacher", str(teacher), "--student", str(student), "--no-amp"])
     assert "drop --no-amp" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="--student .* is a teacher checkpoint, not a distilled student's"):
+    with pytest.raises(ValueError, match="--student .* is a teacher checkpoint, not a student's"):
         train.build(_args(root / "bad", "--stage", "finetune", "--teacher", str(teacher), "--student", str(teacher)))
     with pytest.raises(ValueError, match="--teacher .* is a student checkpoint"):
         train.build(_args(root / "bad", "--stage", "finetune", "--teacher", str(student), "--student", str(student)))
     from warp_biped.paths import POLICIES_DIR
 
-    with pytest.raises(ValueError, match="has no critic_state_dict or discriminator_state_dict: it is a policy-only"):
+    with pytest.raises(ValueError, match="has no critic_state_dict or discriminator_state_dict.*: it is a policy-only"):
         train.build(_args(root / "bad", "--stage", "finetune", "--teacher", str(POLICIES_DIR / "teacher_policy.pt"),
                           "--student", str(student)))
     assert not (root / "bad").exists(), "nothing written for a refused start"

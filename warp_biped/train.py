@@ -335,21 +335,24 @@ def read_checkpoint(path: str | Path, map_location="cpu", resume_state: bool = F
     return ck
 
 
-def read_teacher_checkpoint(path: str | Path, flag: str) -> dict:
-    """read_checkpoint, refusing a student's: `flag` names the CLI option in the error."""
+def read_stage_checkpoint(path: str | Path, flag: str, stage: str = "teacher", needs: tuple[str, ...] = ()) -> dict:
+    """read_checkpoint of a `stage` checkpoint holding the entries `needs`; `flag` names the CLI option in errors."""
     ck = read_checkpoint(path)
-    if ck["warp_biped"].get("stage") != "teacher":
-        raise ValueError(f"{flag} {str(path)!r} is a {ck['warp_biped'].get('stage')} checkpoint, not a teacher's")
+    got = ck["warp_biped"].get("stage")
+    if got != stage:
+        raise ValueError(f"{flag} {str(path)!r} is a {got} checkpoint, not a {stage}'s")
+    missing = [k for k in needs if k not in ck]
+    if missing:
+        raise ValueError(
+            f"{flag} {str(path)!r} has no {' or '.join(missing)}: it is a policy-only checkpoint (a shipped or "
+            "slim --policy one); this needs the training checkpoint (model_<it>.pt, or tools/slim_checkpoint.py "
+            "without --policy)"
+        )
     return ck
 
 
-def read_student_checkpoint(path: str | Path, flag: str) -> dict:
-    """read_checkpoint of a distilled student (the DistillationRunner's, or slimmed to its policy)."""
-    ck = read_checkpoint(path)
-    stage = ck["warp_biped"].get("stage")
-    if stage != "student" or "student_state_dict" not in ck:
-        raise ValueError(f"{flag} {str(path)!r} is a {stage} checkpoint, not a distilled student's")
-    return ck
+#: what --stage finetune takes from its teacher's checkpoint (a policy-only one lacks them)
+FINETUNE_TEACHER_NEEDS = ("critic_state_dict", "discriminator_state_dict", "discriminator_optimizer_state_dict")
 
 
 def load_finetune(alg, teacher_ck: dict, student_ck: dict, teacher_path, student_path, device) -> None:
@@ -370,12 +373,11 @@ def load_finetune(alg, teacher_ck: dict, student_ck: dict, teacher_path, student
     if key in teacher_actor and key in alg.actor.state_dict():
         with torch.no_grad():
             alg.actor.distribution.std_param.copy_(teacher_actor[key].to(device))
-    try:
+    try:  # (read_stage_checkpoint made sure they are there; finetune always runs AMPPPO)
         alg.critic.load_state_dict(to(teacher_ck["critic_state_dict"]), strict=True)
-        if hasattr(alg, "discriminator") and "discriminator_state_dict" in teacher_ck:
-            alg.discriminator.load_state_dict(to(teacher_ck["discriminator_state_dict"]), strict=True)
-            alg.disc_optimizer.load_state_dict(teacher_ck["discriminator_optimizer_state_dict"])
-    except (RuntimeError, KeyError, ValueError) as e:
+        alg.discriminator.load_state_dict(to(teacher_ck["discriminator_state_dict"]), strict=True)
+        alg.disc_optimizer.load_state_dict(teacher_ck["discriminator_optimizer_state_dict"])
+    except (RuntimeError, ValueError) as e:
         raise ValueError(f"--teacher {str(teacher_path)!r} does not fit the finetune critic/discriminator: {e}") from e
 
 
@@ -652,22 +654,16 @@ def build(args: argparse.Namespace):
         if args.kd is not None:
             env_cfg.kd = args.kd
         if getattr(args, "init_from", None):
-            read_teacher_checkpoint(args.init_from, "--init_from")  # before the env is built: fail fast
+            read_stage_checkpoint(args.init_from, "--init_from")  # before the env is built: fail fast
         if args.stage in ("student", "finetune"):
-            tck = read_teacher_checkpoint(args.teacher, "--teacher")
+            ft = args.stage == "finetune"  # finetune continues the teacher's critic and discriminator
+            tck = read_stage_checkpoint(args.teacher, "--teacher", needs=FINETUNE_TEACHER_NEEDS if ft else ())
             tc = _from_plain(TrainCfg, tck["warp_biped"]["train_cfg"], "TrainCfg")
             tc.stage = args.stage
             teacher_env = EnvCfg.from_dict(tck["warp_biped"]["env_cfg"])
             env_cfg.terrain = teacher_env.terrain
-            if args.stage == "finetune":
-                missing = [k for k in ("critic_state_dict", "discriminator_state_dict") if k not in tck]
-                if missing:  # before the env is built: fail fast
-                    raise ValueError(
-                        f"--teacher {args.teacher!r} has no {' or '.join(missing)}: it is a policy-only checkpoint "
-                        "(a shipped or slim --policy one); finetune needs the teacher's training checkpoint "
-                        "(model_<it>.pt, or tools/slim_checkpoint.py without --policy)"
-                    )
-                sck = read_student_checkpoint(args.student, "--student")
+            if ft:  # before the env is built: fail fast
+                sck = read_stage_checkpoint(args.student, "--student", "student", needs=("student_state_dict",))
                 tc.memory_encoder_dims = tuple(sck["warp_biped"]["train_cfg"]["memory_encoder_dims"])
         else:
             tc = TrainCfg()
