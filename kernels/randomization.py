@@ -231,6 +231,10 @@ def kicks_and_pushes(
     kick_enabled: int,
     kick_interval: wp.vec2,  # policy steps, lo/hi
     kick_vel: float,
+    force_range: wp.vec2,  # random force pushes: magnitude lo/hi [N]; hi = 0: none
+    force_fraction: float,  # share of the kick events that are force pushes
+    force_steps: wp.vec2,  # their duration, policy steps lo/hi
+    force_point: float,  # their point U(-r, r) per axis, trunk frame [m]
     next_kick: wp.array[int],
     push_force: wp.array[wp.vec3],
     push_point: wp.array[wp.vec3],  # trunk frame
@@ -240,14 +244,31 @@ def kicks_and_pushes(
     ext_wrench: wp.array2d[float],
     ext_point: wp.array[wp.vec3],
 ):
-    """Random base-velocity kicks (training) and scheduled force pushes (evaluation API), before physics.
-    A push applies force F at point r of the trunk as the COM wrench (F, (R r - R c) x F); here r is measured
-    from the trunk origin and the small COM offset is neglected in the torque."""
+    """Random disturbances (training) and scheduled force pushes (evaluation API), before physics.
+    At each kick event a world gets either a base-velocity kick or, with probability force_fraction, a horizontal
+    force push of random size, heading, point and duration, through the same state as the evaluation API, so the
+    privileged observation's external force and point are seen in training too. A push running (an API push)
+    is never replaced. A push applies force F at point r of the trunk as the COM wrench (F, (R r - R c) x F);
+    here r is measured from the trunk origin and the small COM offset is neglected in the torque."""
     w = wp.tid()
     if kick_enabled != 0 and episode_length[w] >= next_kick[w]:
         rng = wp.rand_init(seed, (step[0] * next_kick.shape[0] + w) * 8 + _RNG_KICK)
-        joint_qd[w, 0] = joint_qd[w, 0] + wp.randf(rng, -kick_vel, kick_vel)
-        joint_qd[w, 1] = joint_qd[w, 1] + wp.randf(rng, -kick_vel, kick_vel)
+        force = False
+        if force_range[1] > 0.0:  # no extra draw without force pushes: the kick stream stays as it was
+            force = wp.randf(rng) < force_fraction and push_steps_left[w] == 0
+        if force:
+            mag = wp.randf(rng, force_range[0], force_range[1])
+            heading = wp.randf(rng, 0.0, 2.0 * wp.pi)
+            push_force[w] = wp.vec3(mag * wp.cos(heading), mag * wp.sin(heading), 0.0)
+            push_point[w] = wp.vec3(
+                wp.randf(rng, -force_point, force_point),
+                wp.randf(rng, -force_point, force_point),
+                wp.randf(rng, -force_point, force_point),
+            )
+            push_steps_left[w] = wp.max(1, int(wp.round(wp.randf(rng, force_steps[0], force_steps[1]))))
+        else:
+            joint_qd[w, 0] = joint_qd[w, 0] + wp.randf(rng, -kick_vel, kick_vel)
+            joint_qd[w, 1] = joint_qd[w, 1] + wp.randf(rng, -kick_vel, kick_vel)
         next_kick[w] = episode_length[w] + int(wp.randf(rng, kick_interval[0], kick_interval[1]))
     if push_steps_left[w] > 0:
         f = push_force[w]

@@ -569,6 +569,11 @@ def _write(tmp_path, d, name="c.yaml"):
         (lambda d: d.update(merge_mesh_contacts="sometimes"), "merge_mesh_contacts"),
         (lambda d: d.update(collide_interval=0), "collide_interval"),
         (lambda d: d.update(contact_gap=-0.01), "contact_gap"),
+        (lambda d: d["randomization"].update(push_force=[-10.0, 50.0]), "push_force"),
+        (lambda d: d["randomization"].update(push_force=[80.0, 40.0]), "push_force"),
+        (lambda d: d["randomization"].update(push_force_fraction=1.5), "push_force_fraction"),
+        (lambda d: d["randomization"].update(push_force_duration=[0.0, 0.1]), "push_force_duration"),
+        (lambda d: d["randomization"].update(push_force_point=-0.1), "push_force_point"),
     ],
 )
 def test_bad_config_values_raise_naming_the_field(tmp_path, mutate, field):

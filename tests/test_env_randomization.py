@@ -241,3 +241,38 @@ def test_high_friction_does_not_soften_the_ground(renv):
     assert foot_z.min() > 0.014, f"feet sank: lowest foot centre {foot_z.min():.4f} m"
     settled = foot_z[-10:].mean((0, 2))
     assert abs(settled[G1].mean() - settled[G0].mean()) < 0.002, settled
+
+
+def _force_push_run(fraction, steps=100):
+    """External force (N) and point (trunk frame, m) the privileged observation reports per step, (steps, N, 3)
+    each, under random force pushes every 0.1-0.3 s (no velocity kicks), zero actions on the plane."""
+    r = RandomizationCfg(push_interval=(0.1, 0.3), push_vel_xy=0.0, push_force=(40.0, 80.0),
+                         push_force_fraction=fraction, push_force_duration=(0.04, 0.1), push_force_point=0.05)
+    env = BipedEnv(EnvCfg(num_envs=N, seed=5, noise=NoiseCfg(enabled=False), randomization=r))
+    env.reset()
+    force, point = [], []
+    for _ in range(steps):
+        obs, _, _, _ = env.step(torch.zeros(N, 12))
+        priv = obs["privileged"]
+        force.append(100.0 * priv[:, 14:17].numpy().copy())  # the layout scales it by 0.01
+        point.append(priv[:, 17:20].numpy().copy())
+    return np.array(force), np.array(point)
+
+
+def test_random_force_pushes_reach_the_privileged_observation():
+    """Training's force pushes: horizontal, their size in push_force, their point in the box, seen by the
+    privileged observation (before, its external-force entries were zero all through training); none when
+    push_force_fraction is 0 (velocity kicks only)."""
+    force, point = _force_push_run(1.0)
+    mag = np.linalg.norm(force, axis=-1)
+    on = mag > 0
+    # events every 5-15 steps lasting 2-5 steps: a fifth to a half of the world-steps carry a push
+    assert 0.15 < on.mean() < 0.6, on.mean()
+    assert np.all((mag[on] > 40.0 - 1e-3) & (mag[on] < 80.0 + 1e-3)), (mag[on].min(), mag[on].max())
+    np.testing.assert_allclose(force[..., 2], 0.0, atol=1e-6)
+    assert np.abs(point).max() <= 0.05 + 1e-6 and np.abs(point[on]).max() > 0.01
+    np.testing.assert_allclose(point[~on], 0.0, atol=1e-7)
+    heading = np.arctan2(force[on][:, 1], force[on][:, 0])
+    assert np.histogram(heading, bins=4, range=(-np.pi, np.pi))[0].min() > 0  # every quadrant of directions
+    force, _ = _force_push_run(0.0, steps=40)
+    assert np.all(force == 0.0)

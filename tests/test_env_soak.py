@@ -31,7 +31,8 @@ def env():
         terrain_rows=2,
         terrain_cols=8,
         terrain_tile_size=3.0,
-        randomization=RandomizationCfg(push_interval=(1.0, 2.0)),  # kicks every 1-2 s
+        # kicks or force pushes (up to 150 N) every 1-2 s
+        randomization=RandomizationCfg(push_interval=(1.0, 2.0), push_force=(20.0, 150.0)),
     )
     return BipedEnv(cfg)
 

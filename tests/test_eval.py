@@ -74,6 +74,8 @@ def test_recorder_keeps_the_bodies_touching_at_each_fall():
     assert rec.summary(slice(0, 3), 1.0, DT)["falls_by_body"] == {"trunk": 1, "RR_calf": 1, "RL_calf": 1}
     assert rec.summary(slice(1, 2), 1.0, DT)["falls_by_body"] == {"RR_calf": 1, "RL_calf": 1}
     assert rec.summary(slice(0, 1), 1.0, DT)["falls_by_body"] == {}
+    only_1 = rec.fall_counts(slice(None), torch.tensor([False, True, False]))  # e.g. the falls after a push
+    assert only_1["falls_by_body"] == {"RR_calf": 1, "RL_calf": 1} and only_1["falls_by"]["contact"] == 1
     with pytest.raises(ValueError, match=r"touching must be \(3, 3\)"):
         rec.update(cmd, cmd, torch.zeros(3), None, torch.zeros(3, 2, dtype=torch.bool))
 
@@ -172,6 +174,14 @@ def test_eval_envs_find_contacts_every_substep_whatever_the_training_used():
     assert env.sim.cfg.collide_interval == 1
     kept = ev.make_eval_env("flat", 2, 1.0, 1.0, ev.EvalCfg(num_envs=2, collide_interval=None), trained)
     assert kept.sim.cfg.collide_interval == 2
+    # training's random disturbances stay off in eval (the push test is the scheduled one): kicks and force pushes
+    r = env.cfg.randomization
+    assert r.push_vel_xy == 0.0 and r.push_force == (0.0, 0.0)
+    pushed = dataclasses.replace(EnvCfg(), randomization=dataclasses.replace(EnvCfg().randomization,
+                                                                             push_force=(50.0, 100.0)))
+    assert ev.make_eval_env("flat", 2, 1.0, 1.0, ev.EvalCfg(num_envs=2), pushed).cfg.randomization.push_force == (0, 0)
+    kicked = ev.make_eval_env("flat", 2, 1.0, 1.0, ev.EvalCfg(num_envs=2, kicks=True), pushed)
+    assert kicked.cfg.randomization.push_force == (50.0, 100.0)
 
 
 def test_heading_hold_steers_back_and_eval_grid_has_room_to_the_sides():
@@ -286,3 +296,42 @@ def test_shipped_policies_load_by_name_and_act():
         resolve_checkpoint("nosuchpolicy")
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_policy("runs/missing/model_1.pt")
+
+
+def test_push_falls_name_their_cause_and_body():
+    """The shipped student walking on the plane, pushed far beyond the protocol (60 N s instead of 10): every fall
+    after the push is counted under a cause, its contact falls under the bodies that touched, never a rear foot."""
+    from warp_biped.policies import load_policy
+
+    cfg = ev.EvalCfg(num_envs=4, push_terrains=("plane",), push_force=600.0, push_time=1.0, recover_s=1.5)
+    lines = []
+    policy = load_policy("student")
+    p = ev.run(policy, cfg, parts=("push",), base=policy.env_cfg, log=lines.append)["push"]["plane"]
+    fell = p["num_pushed"] - p["num_recovered"]
+    assert p["num_pushed"] == 4 and fell >= 1, p
+    assert sum(p["falls_by"].values()) >= fell  # one fall can have several causes; none has no cause
+    assert sum(p["falls_by_body"].values()) >= p["falls_by"]["contact"]
+    assert not {"RR_foot", "RL_foot"} & set(p["falls_by_body"])
+    assert any(ln.startswith("[push] plane: falls after the push by cause") for ln in lines)
+
+
+class PrivilegedSpy(RandomPolicy):
+    """Stands still (zero actions) and keeps the largest external force its privileged observation reported."""
+
+    def __init__(self):
+        super().__init__(scale=0.0)
+        self.seen = 0.0
+
+    def __call__(self, obs):
+        self.seen = max(self.seen, float(obs["privileged"][:, 14:20].abs().max()))
+        return super().__call__(obs)
+
+
+@pytest.mark.parametrize("shown", [True, False])
+def test_push_in_privileged_shows_or_hides_the_test_push(shown):
+    """The teacher's privileged observation reports the 100 N push (0.01 x 100 = 1.0), or, with
+    push_in_privileged False, zeros there as in a training without force pushes."""
+    cfg = ev.EvalCfg(num_envs=2, push_terrains=("plane",), push_time=0.1, recover_s=0.1, push_in_privileged=shown)
+    spy = PrivilegedSpy()
+    ev.run(spy, cfg, parts=("push",), log=lambda _: None)
+    assert spy.seen == (pytest.approx(1.0, abs=1e-4) if shown else 0.0)

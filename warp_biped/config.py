@@ -70,8 +70,14 @@ class RandomizationCfg:
     restitution: tuple[float, float] = (0.0, 1.0)  #: mapped to contact damping (SolverMuJoCo ignores restitution)
     kp_factor: tuple[float, float] = (0.8, 1.2)  #: times EnvCfg.kp
     kd_factor: tuple[float, float] = (0.8, 1.2)  #: times EnvCfg.kd
-    push_interval: tuple[float, float] = (8.0, 15.0)  #: seconds between random base-velocity kicks
+    push_interval: tuple[float, float] = (8.0, 15.0)  #: seconds between random kick events
     push_vel_xy: float = 0.5  #: kick U(-v, v) added to the base xy velocity [m/s]
+    #: force pushes at kick events: horizontal, random heading, magnitude U(lo, hi) [N]; (0, 0) = none (the shipped
+    #: pair trained with kicks only, so the privileged external force was always 0 in training)
+    push_force: tuple[float, float] = (0.0, 0.0)
+    push_force_fraction: float = 0.5  #: share of the kick events that are force pushes (the rest: velocity kicks)
+    push_force_duration: tuple[float, float] = (0.05, 0.2)  #: [s], rounded to policy steps (at least one)
+    push_force_point: float = 0.1  #: application point U(-r, r) per axis in the trunk frame [m]
     #: policy steps between hand-overs of randomized masses/inertia to MuJoCo (an all-world constant update)
     inertia_update_interval: int = 25
 
@@ -194,6 +200,17 @@ class EnvCfg:
                 if isinstance(v, tuple) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v):
                     if v[0] > v[1]:
                         raise ValueError(f"EnvCfg.{cfg_name}.{f.name} range must be (low, high), got {v!r}")
+        r = self.randomization
+        if r.push_force[0] < 0:
+            raise ValueError(f"EnvCfg.randomization.push_force must be >= 0 N, got {r.push_force!r}")
+        if not 0.0 <= r.push_force_fraction <= 1.0:
+            raise ValueError(
+                f"EnvCfg.randomization.push_force_fraction must be in [0, 1], got {r.push_force_fraction!r}"
+            )
+        if not r.push_force_duration[0] > 0:
+            raise ValueError(f"EnvCfg.randomization.push_force_duration must be > 0 s, got {r.push_force_duration!r}")
+        if not r.push_force_point >= 0:
+            raise ValueError(f"EnvCfg.randomization.push_force_point must be >= 0 m, got {r.push_force_point!r}")
         if self.commands.resampling_time <= 0:
             raise ValueError(f"EnvCfg.commands.resampling_time must be > 0, got {self.commands.resampling_time!r}")
         if not 0.0 <= self.init.reference_state_init <= 1.0:

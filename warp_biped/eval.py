@@ -74,6 +74,10 @@ class EvalCfg:
     push_time: float = 2.0
     recover_s: float = 5.0
     pre_push_window_s: float = 0.5  #: v_x before the push = its mean over this window
+    #: the teacher's privileged observation reports the test push (external force and point), as the env does.
+    #: False shows it zeros there instead: what a teacher trained without force pushes
+    #: (EnvCfg.randomization.push_force) saw all through training, where a push of 100 N reads as an input never seen
+    push_in_privileged: bool = True
     # plots (Fig. 3 / Fig. 4)
     plot_terrains: tuple[str, ...] = ("uniform", "obstacles")
     plot_envs: int = 4
@@ -119,6 +123,7 @@ def make_eval_env(terrain: str, num_envs: int, horizon_s: float, max_speed: floa
             base.randomization,
             enabled=cfg.randomization,
             push_vel_xy=base.randomization.push_vel_xy if cfg.kicks else 0.0,
+            push_force=base.randomization.push_force if cfg.kicks else (0.0, 0.0),
         ),
         # every robot starts from the biped pose (no reference-state init), facing +x
         init=dataclasses.replace(base.init, random_yaw=False, reference_state_init=0.0),
@@ -191,6 +196,22 @@ def forbidden_contacts(env):
     return tuple(ROBOT_BODIES[i] for i in keep), lambda: forces.index_select(1, idx).norm(dim=-1) > thr
 
 
+def _push_hidden(obs, cfg: EvalCfg):
+    """obs for the policy: as is, or with the privileged external force and its point zeroed
+    (cfg.push_in_privileged False); the env's buffers are not touched."""
+    if cfg.push_in_privileged or "privileged" not in obs.keys():
+        return obs
+    from warp_biped.kernels.observations import PRIVILEGED_LAYOUT
+
+    lay = {name: (i, k) for name, i, k in PRIVILEGED_LAYOUT}
+    lo, hi = lay["external_force"][0], sum(lay["external_force_point"])
+    priv = obs["privileged"].clone()
+    priv[:, lo:hi] = 0.0
+    obs = obs.copy()  # shallow: only the privileged group is replaced
+    obs["privileged"] = priv
+    return obs
+
+
 # ---------------------------------------------------------------------------------------------------- parts
 @torch.inference_mode()
 def evaluate_terrain(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None) -> dict[float, dict]:
@@ -223,7 +244,9 @@ def push_test(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None, nu
     push_step = int(round(cfg.push_time / dt))
     pre = max(1, int(round(cfg.pre_push_window_s / dt)))
     total = int(round(horizon / dt))
-    alive = torch.ones(n, dtype=torch.bool, device=env.device)
+    names, touching = forbidden_contacts(env)
+    rec = metrics.TrackingRecorder(n, env.device, names)  # who falls, why and on which body
+    alive = rec.alive
     vx_sum = torch.zeros(n, device=env.device)
     peak = torch.zeros(n, device=env.device)
     alive_at_push = None
@@ -233,14 +256,17 @@ def push_test(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None, nu
             v_before = vx_sum / pre
             env.push(torch.arange(n, device=env.device), (cfg.push_force, 0.0, 0.0), cfg.push_duration)
         hold_heading(env, cmd, cfg)
-        obs, _, _, _ = env.step(policy(obs))
-        alive &= ~env.terminated_buf.bool()
+        obs, _, _, _ = env.step(policy(_push_hidden(obs, cfg)))
         vx = env.base_lin_vel[:, 0]
+        rec.update(vx, cmd[:, 0], env.terminated_buf, env.termination_cause, touching())
+        alive = rec.alive
         if push_step - pre <= k < push_step:
             vx_sum += torch.where(alive, vx, torch.zeros_like(vx))
         if k >= push_step:
             peak = torch.where(alive, torch.maximum(peak, (vx - v_before).abs()), peak)
-    out = metrics.push_summary(alive_at_push, alive_at_push & ~alive, peak)
+    fell = alive_at_push & ~alive
+    out = metrics.push_summary(alive_at_push, fell, peak)
+    out.update(rec.fall_counts(slice(None), fell))  # the falls after the push: tripped or tipped over
     out.update(terrain=terrain, speed=cfg.push_speed, force_n=cfg.push_force, duration_s=cfg.push_duration,
                impulse_ns=cfg.push_force * max(1, round(cfg.push_duration / dt)) * dt, push_time_s=push_step * dt,
                recover_s=cfg.recover_s)
@@ -264,7 +290,7 @@ def record_traces(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None
         if k == push_step:
             env.push(torch.arange(n, device=env.device), (cfg.push_force, 0.0, 0.0), cfg.push_duration)
         hold_heading(env, cmd, cfg)
-        obs, _, _, _ = env.step(policy(obs))
+        obs, _, _, _ = env.step(policy(_push_hidden(obs, cfg)))
         alive &= ~env.terminated_buf.bool()
         f = env.sim.contact_forces
         for name, v in (("vx", env.base_lin_vel[:, 0]), ("vx_cmd", env.commands[:, 0]),
@@ -338,6 +364,11 @@ def run(policy, cfg: EvalCfg, out: str | Path | None = None, parts=("table", "pu
             log(f"[push] {terrain}: recovered {p['num_recovered']}/{p['num_pushed']} standing ({rate}; "
                 f"{p['recovered_of_all']:.1f} % of all {p['num_robots']}), "
                 f"peak |dv_x| mean {metrics._fmt(p['peak_dev_mean'])} m/s max {metrics._fmt(p['peak_dev_max'])} m/s")
+            if p["num_pushed"] > p["num_recovered"]:
+                why = ", ".join(f"{k} {v}" for k, v in p["falls_by"].items())
+                by_body = ", ".join(f"{k} {v}" for k, v in Counter(p["falls_by_body"]).most_common())
+                log(f"[push] {terrain}: falls after the push by cause {why}"
+                    + (f"; by body {by_body}" if by_body else ""))
     if "plots" in parts and out is not None:
         from warp_biped import plots
 
@@ -378,6 +409,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--noise", action=argparse.BooleanOptionalAction, default=EvalCfg.noise)
     ap.add_argument("--randomization", action=argparse.BooleanOptionalAction, default=EvalCfg.randomization)
     ap.add_argument("--env_cfg", default=None, help="EnvCfg YAML to start from (default: the checkpoint's)")
+    ap.add_argument("--push_in_privileged", action=argparse.BooleanOptionalAction, default=EvalCfg.push_in_privileged,
+                    help="the teacher's privileged observation reports the test push (default); "
+                         "--no-push_in_privileged shows zeros there, as training without force pushes did")
     ap.add_argument("--collide_interval", type=int, default=EvalCfg.collide_interval,
                     help="substeps between contact passes (default 1, whatever the training used; 0 keeps the "
                          "checkpoint's)")
@@ -397,7 +431,7 @@ def main(argv=None) -> dict:
         raise SystemExit(f"eval: cannot use {a.checkpoint}: {e}") from e
     cfg = EvalCfg(device=a.device, num_envs=a.num_envs, seconds=a.seconds, terrains=a.terrains, speeds=a.speeds,
                   difficulty=a.difficulty, seed=a.seed, noise=a.noise, randomization=a.randomization,
-                  collide_interval=a.collide_interval or None)
+                  collide_interval=a.collide_interval or None, push_in_privileged=a.push_in_privileged)
     if a.collide_interval is not None and a.collide_interval < 0:
         ap.error(f"--collide_interval must be >= 0, got {a.collide_interval}")
     base = EnvCfg.from_yaml(a.env_cfg) if a.env_cfg else None

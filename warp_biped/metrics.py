@@ -112,7 +112,6 @@ class TrackingRecorder:
         per_robot = self.err_sum[ids][lived] / steps[lived].double()
         e = float(per_robot.mean()) if per_robot.numel() else float("nan")
         falls = self.fall_step[ids][~alive].double() * dt
-        causes = self.fall_cause[ids][~alive]
         return {
             "speed": float(v_cmd),
             "num_robots": n,
@@ -123,13 +122,20 @@ class TrackingRecorder:
             "num_with_alive_time": int(lived.sum()),
             "mean_alive_s": float(steps.double().mean()) * dt if n else 0.0,
             "mean_fall_time_s": float(falls.mean()) if falls.numel() else None,
-            #: falls per termination cause; one fall can count under several causes
-            "falls_by": {name: int(((causes & bit) != 0).sum()) for bit, name in CAUSE_NAMES.items()},
-            #: contact falls per body that touched (only bodies that did; empty without body_names)
-            "falls_by_body": {
-                name: k for name, k in zip(self.body_names, self.fall_touch[ids][~alive].sum(0).tolist()) if k
-            },
+            **self.fall_counts(ids, ~alive),
             "horizon_s": self.steps * dt,
+        }
+
+    def fall_counts(self, ids: torch.Tensor | slice, fell: torch.Tensor) -> dict:
+        """Among the robots `ids`, those with `fell` (bool, same length): falls per termination cause ("falls_by";
+        one fall can count under several causes) and contact falls per body that touched ("falls_by_body"; only
+        bodies that did; empty without body_names)."""
+        causes = self.fall_cause[ids][fell]
+        return {
+            "falls_by": {name: int(((causes & bit) != 0).sum()) for bit, name in CAUSE_NAMES.items()},
+            "falls_by_body": {
+                name: k for name, k in zip(self.body_names, self.fall_touch[ids][fell].sum(0).tolist()) if k
+            },
         }
 
 
