@@ -583,6 +583,22 @@ def test_bad_config_values_raise_naming_the_field(tmp_path, mutate, field):
         EnvCfg.from_yaml(_write(tmp_path, d))
 
 
+def test_saved_configs_keep_the_behaviour_of_fields_added_later():
+    """Training applies force pushes by default now; a config saved before the field existed (the shipped pair's)
+    loads without them, so a resumed or evaluated old run behaves as it did. A config that has the field keeps it."""
+    assert EnvCfg().randomization.push_force == (0.0, 120.0)
+    old = EnvCfg().to_dict()
+    del old["randomization"]["push_force"]
+    assert EnvCfg.from_saved(old).randomization.push_force == (0.0, 0.0)
+    assert EnvCfg.from_dict(old).randomization.push_force == (0.0, 120.0)  # a hand-written partial config: defaults
+    new = EnvCfg().to_dict()
+    new["randomization"]["push_force"] = [10.0, 50.0]
+    assert EnvCfg.from_saved(new).randomization.push_force == (10.0, 50.0)
+    from warp_biped.policies import load_policy
+
+    assert load_policy("teacher").env_cfg.randomization.push_force == (0.0, 0.0)
+
+
 def test_physics_fields_reach_the_simulator():
     """EnvCfg's contact settings arrive in the Simulator and in Newton's model (the shapes' detection gap)."""
     env = BipedEnv(EnvCfg(num_envs=1, contact_gap=0.012, collide_interval=2, use_graph=False))

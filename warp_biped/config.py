@@ -7,6 +7,7 @@ the field.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import types
@@ -72,9 +73,10 @@ class RandomizationCfg:
     kd_factor: tuple[float, float] = (0.8, 1.2)  #: times EnvCfg.kd
     push_interval: tuple[float, float] = (8.0, 15.0)  #: seconds between random kick events
     push_vel_xy: float = 0.5  #: kick U(-v, v) added to the base xy velocity [m/s]
-    #: force pushes at kick events: horizontal, random heading, magnitude U(lo, hi) [N]; (0, 0) = none (the shipped
-    #: pair trained with kicks only, so the privileged external force was always 0 in training)
-    push_force: tuple[float, float] = (0.0, 0.0)
+    #: force pushes at kick events: horizontal, random heading, magnitude U(lo, hi) [N]; (0, 0) = none. Without
+    #: them the privileged external force is 0 all through training and a push is an input the teacher never saw
+    #: (the shipped pair trained so; configs saved before this field load with (0, 0): EnvCfg.from_saved)
+    push_force: tuple[float, float] = (0.0, 120.0)
     push_force_fraction: float = 0.5  #: share of the kick events that are force pushes (the rest: velocity kicks)
     push_force_duration: tuple[float, float] = (0.05, 0.2)  #: [s], rounded to policy steps (at least one)
     push_force_point: float = 0.1  #: application point U(-r, r) per axis in the trunk frame [m]
@@ -228,6 +230,16 @@ class EnvCfg:
         cfg.validate()
         return cfg
 
+    @classmethod
+    def from_saved(cls, d: dict) -> EnvCfg:
+        """A config saved whole by `to_dict` (checkpoint meta): a field it lacks was added after it was saved, and
+        takes the value that reproduces how that run behaved, where that differs from today's default."""
+        d = copy.deepcopy(d)
+        for (group, name), value in _BEHAVIOUR_BEFORE_FIELD.items():
+            if isinstance(d.get(group), dict) and name not in d[group]:
+                d[group][name] = value
+        return cls.from_dict(d)
+
     def to_yaml(self, path: str | Path) -> None:
         Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
 
@@ -237,6 +249,10 @@ class EnvCfg:
         if not isinstance(data, dict):
             raise ValueError(f"{path}: expected a mapping of EnvCfg fields, got {type(data).__name__}")
         return cls.from_dict(data)
+
+
+#: (group, field) -> the value meaning "as before the field existed", for EnvCfg.from_saved
+_BEHAVIOUR_BEFORE_FIELD = {("randomization", "push_force"): [0.0, 0.0]}
 
 
 def _to_plain(obj):

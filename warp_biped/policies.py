@@ -72,7 +72,7 @@ def load_policy(path: str | Path, device: str = "cpu") -> Policy:
     stage = meta.get("stage")
     if stage not in ("teacher", "student", "finetune"):
         raise ValueError(f"checkpoint {str(path)!r}: unknown stage {stage!r}")
-    env_cfg = EnvCfg.from_dict(meta["env_cfg"])
+    env_cfg = EnvCfg.from_saved(meta["env_cfg"])
     tc = _from_plain(TrainCfg, meta["train_cfg"], "TrainCfg")
     cfg = runner_cfg(tc, env_cfg) if stage == "student" or not tc.amp_enabled else _teacher_cfg_without_clips(tc)
     obs = dummy_obs(1, device)
