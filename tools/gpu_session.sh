@@ -18,7 +18,8 @@
 #                  TRAIN_SET="env.collide_interval=2 ..." passes --set overrides (also on resume; to finetune and
 #                  student too), and names the stage's outputs (train_rough_env_collide_interval_2.log ...), so an
 #                  A/B of two stages in one call keeps both logs
-#   student:S,N    student distilled for S seconds with N envs from the newest rough teacher of this machine
+#   student:S,N    student distilled for S seconds with N envs from ST_TEACHER, else the newest rough teacher of this
+#                  machine, else the carried ckpt/teacher_rough_gpu.pt
 #   finetune:S,N   the carried student (FT_STUDENT, default ckpt/student_gpu.pt) trained further by PPO + AMP with the
 #                  critic and discriminator of its teacher (FT_TEACHER, default ckpt/teacher_rough_gpu.pt); resumes
 #                  this machine's finetune run when there is one
@@ -121,7 +122,10 @@ for stage in "$@"; do
       else args=(--stage finetune --run_name finetune --teacher "${FT_TEACHER:-ckpt/teacher_rough_gpu.pt}"
                  --student "${FT_STUDENT:-ckpt/student_gpu.pt}"); fi
     else
-      args=(--terrain rough --stage student --run_name student --teacher "$(newest "$prev")")
+      # the teacher: ST_TEACHER if set, else this machine's newest rough teacher, else the carried one
+      if [ -n "${ST_TEACHER:-}" ]; then t=$ST_TEACHER; elif [ -n "$prev" ]; then t=$(newest "$prev")
+      else t=ckpt/teacher_rough_gpu.pt; fi
+      args=(--terrain rough --stage student --run_name student --teacher "$t")
     fi
     for kv in ${TRAIN_SET:-}; do args+=(--set "$kv"); done  # e.g. TRAIN_SET="env.collide_interval=2"
     tag=$name${TRAIN_SET:+_${TRAIN_SET//[^a-z0-9]/_}}  # outputs named by stage and overrides: A/B runs in one call
