@@ -14,13 +14,16 @@ Protocol (fixed, written into results.json):
   * the env config is the checkpoint's training one (Policy.env_cfg; EnvCfg() if it has none) with these changes:
   * observation noise OFF (NoiseCfg: "enabled=False for evaluation"); property randomization ON with the
     training ranges (the paper's Table I: masses, payload, friction, restitution, gains); the random velocity
-    kicks of training OFF (the push test is the scheduled disturbance); initial-state noise as in training;
+    kicks and force pushes of training OFF (the push test is the scheduled disturbance); initial-state noise as in
+    training;
   * the episode limit is set past the horizon, so only terminations end a robot's run;
   * Newton's contacts are found every substep (`collide_interval` 1), whatever the training used: reusing them
     (`--set env.collide_interval=2`) is a training speed knob, not the physics a policy is judged on.
   Metric definitions: `warp_biped.metrics`.
 Push test: 100 N along world +x for 0.1 s at t = 2 s, at 1.0 m/s, on flat ground (the MuJoCo plane,
 terrain "plane") and uniform terrain (the mesh); a robot recovers if it is not terminated within the following 5 s.
+A teacher's privileged observation reports the push as the env does (`push_in_privileged`); its falls after the push
+are counted by cause and body.
 Terrain "flat" is a flat tile of the terrain mesh instead; both grounds' contacts come from Newton's collision
 pipeline (SimCfg.plane_contacts).
 Plots: see `warp_biped.plots`.
