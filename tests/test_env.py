@@ -589,7 +589,9 @@ def test_saved_configs_keep_the_behaviour_of_fields_added_later():
     assert EnvCfg().randomization.push_force == (0.0, 120.0)
     old = EnvCfg().to_dict()
     del old["randomization"]["push_force"]
-    assert EnvCfg.from_saved(old).randomization.push_force == (0.0, 0.0)
+    said = []
+    assert EnvCfg.from_saved(old, log=said.append).randomization.push_force == (0.0, 0.0)
+    assert len(said) == 1 and "env.randomization.push_force: [0.0, 0.0]" in said[0] and "[0.0, 120.0]" in said[0]
     assert EnvCfg.from_dict(old).randomization.push_force == (0.0, 120.0)  # a hand-written partial config: defaults
     new = EnvCfg().to_dict()
     new["randomization"]["push_force"] = [10.0, 50.0]

@@ -231,13 +231,18 @@ class EnvCfg:
         return cfg
 
     @classmethod
-    def from_saved(cls, d: dict) -> EnvCfg:
+    def from_saved(cls, d: dict, log=None) -> EnvCfg:
         """A config saved whole by `to_dict` (checkpoint meta): a field it lacks was added after it was saved, and
-        takes the value that reproduces how that run behaved, where that differs from today's default."""
+        takes the value that reproduces how that run behaved, where that differs from today's default; `log`, if
+        given, is told of each such field."""
         d = copy.deepcopy(d)
         for (group, name), value in _BEHAVIOUR_BEFORE_FIELD.items():
             if isinstance(d.get(group), dict) and name not in d[group]:
                 d[group][name] = value
+                if log is not None:
+                    log(f"saved config predates env.{group}.{name}: {value} (as that run trained; the default for new "
+                        f"runs is {_to_plain(getattr(getattr(cls(), group), name))}, --set env.{group}.{name}=... "
+                        "changes it)")
         return cls.from_dict(d)
 
     def to_yaml(self, path: str | Path) -> None:

@@ -624,7 +624,7 @@ def build(args: argparse.Namespace):
         ck = read_checkpoint(resume_path, resume_state=True)  # read once: config here, state after the env is built
         distributed.check_world_size(ck, resume_path, info)
         meta = ck["warp_biped"]
-        env_cfg = EnvCfg.from_saved(meta["env_cfg"])
+        env_cfg = EnvCfg.from_saved(meta["env_cfg"], log=lambda m: print(f"[warp_biped] {resume_path}: {m}"))
         tc = _from_plain(TrainCfg, meta["train_cfg"], "TrainCfg")
         env_cfg.device = args.device
         check_resume_flags(args, env_cfg, tc, resume_path)
