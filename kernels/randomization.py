@@ -223,18 +223,19 @@ def sample_initial_states(
         joint_vel[w, j] = 0.0
 
 
+#: the `disturb` array of kicks_and_pushes and resets.clear_env_buffers, in order (intervals and durations in policy
+#: steps): on (1/0), kick interval lo/hi, kick velocity, force lo/hi [N], force fraction, force duration lo/hi,
+#: force point radius [m]
+DISTURBANCE_PARAMS = ("on", "interval_lo", "interval_hi", "kick_vel", "force_lo", "force_hi", "force_fraction",
+                      "duration_lo", "duration_hi", "point")
+
+
 @wp.kernel
 def kicks_and_pushes(
     seed: int,
     step: wp.array[int],
     episode_length: wp.array[int],
-    kick_enabled: int,
-    kick_interval: wp.vec2,  # policy steps, lo/hi
-    kick_vel: float,
-    force_range: wp.vec2,  # random force pushes: magnitude lo/hi [N]; hi = 0: none
-    force_fraction: float,  # share of the kick events that are force pushes
-    force_steps: wp.vec2,  # their duration, policy steps lo/hi
-    force_point: float,  # their point U(-r, r) per axis, trunk frame [m]
+    disturb: wp.array[float],  # DISTURBANCE_PARAMS, from the config (a device array: captured graphs follow edits)
     next_kick: wp.array[int],
     push_force: wp.array[wp.vec3],
     push_point: wp.array[wp.vec3],  # trunk frame
@@ -251,25 +252,23 @@ def kicks_and_pushes(
     is never replaced. A push applies force F at point r of the trunk as the COM wrench (F, (R r - R c) x F);
     here r is measured from the trunk origin and the small COM offset is neglected in the torque."""
     w = wp.tid()
-    if kick_enabled != 0 and episode_length[w] >= next_kick[w]:
+    if disturb[0] != 0.0 and episode_length[w] >= next_kick[w]:
         rng = wp.rand_init(seed, (step[0] * next_kick.shape[0] + w) * 8 + _RNG_KICK)
+        kick_vel = disturb[3]
         force = False
-        if force_range[1] > 0.0:  # no extra draw without force pushes: the kick stream stays as it was
-            force = wp.randf(rng) < force_fraction and push_steps_left[w] == 0
+        if disturb[5] > 0.0:  # no extra draw without force pushes: the kick stream stays as it was
+            force = wp.randf(rng) < disturb[6] and push_steps_left[w] == 0
         if force:
-            mag = wp.randf(rng, force_range[0], force_range[1])
+            mag = wp.randf(rng, disturb[4], disturb[5])
             heading = wp.randf(rng, 0.0, 2.0 * wp.pi)
             push_force[w] = wp.vec3(mag * wp.cos(heading), mag * wp.sin(heading), 0.0)
-            push_point[w] = wp.vec3(
-                wp.randf(rng, -force_point, force_point),
-                wp.randf(rng, -force_point, force_point),
-                wp.randf(rng, -force_point, force_point),
-            )
-            push_steps_left[w] = wp.max(1, int(wp.round(wp.randf(rng, force_steps[0], force_steps[1]))))
+            r = disturb[9]
+            push_point[w] = wp.vec3(wp.randf(rng, -r, r), wp.randf(rng, -r, r), wp.randf(rng, -r, r))
+            push_steps_left[w] = wp.max(1, int(wp.round(wp.randf(rng, disturb[7], disturb[8]))))
         else:
             joint_qd[w, 0] = joint_qd[w, 0] + wp.randf(rng, -kick_vel, kick_vel)
             joint_qd[w, 1] = joint_qd[w, 1] + wp.randf(rng, -kick_vel, kick_vel)
-        next_kick[w] = episode_length[w] + int(wp.randf(rng, kick_interval[0], kick_interval[1]))
+        next_kick[w] = episode_length[w] + int(wp.randf(rng, disturb[1], disturb[2]))
     if push_steps_left[w] > 0:
         f = push_force[w]
         rot = wp.quat(joint_q[w, 3], joint_q[w, 4], joint_q[w, 5], joint_q[w, 6])

@@ -8,7 +8,7 @@ def clear_env_buffers(
     mask: wp.array[wp.bool],
     seed: int,
     step: wp.array[int],
-    kick_interval: wp.vec2,
+    disturb: wp.array[float],  # randomization.DISTURBANCE_PARAMS: [1], [2] the kick interval in policy steps
     episode_length: wp.array[int],
     episode_sums: wp.array2d[float],
     last_actions: wp.array2d[float],
@@ -31,7 +31,7 @@ def clear_env_buffers(
         air_time[w, f] = 0.0
         last_contact[w, f] = 1
     rng = wp.rand_init(seed, (step[0] * mask.shape[0] + w) * 8 + 5)
-    next_kick[w] = int(kick_interval[0] + (kick_interval[1] - kick_interval[0]) * wp.randf(rng))
+    next_kick[w] = int(disturb[1] + (disturb[2] - disturb[1]) * wp.randf(rng))
     push_steps_left[w] = 0
 
 

@@ -5,6 +5,7 @@ and those worlds are made to time out."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -243,13 +244,19 @@ def test_high_friction_does_not_soften_the_ground(renv):
     assert abs(settled[G1].mean() - settled[G0].mean()) < 0.002, settled
 
 
-def _force_push_run(fraction, steps=100):
+def _force_push_run(fraction, steps=100, edit_after_construction=False):
     """External force (N) and point (trunk frame, m) the privileged observation reports per step, (steps, N, 3)
-    each, under random force pushes every 0.1-0.3 s (no velocity kicks), zero actions on the plane."""
+    each, under random force pushes every 0.1-0.3 s (no velocity kicks), zero actions on the plane. With
+    edit_after_construction the env is built without disturbances and the config edited before the first reset."""
     r = RandomizationCfg(push_interval=(0.1, 0.3), push_vel_xy=0.0, push_force=(40.0, 80.0),
                          push_force_fraction=fraction, push_force_duration=(0.04, 0.1), push_force_point=0.05)
-    env = BipedEnv(EnvCfg(num_envs=N, seed=5, noise=NoiseCfg(enabled=False), randomization=r))
+    built = dataclasses.replace(r, push_force=(0.0, 0.0), push_interval=(8.0, 15.0)) if edit_after_construction else r
+    env = BipedEnv(EnvCfg(num_envs=N, seed=5, noise=NoiseCfg(enabled=False), randomization=built))
+    env.cfg.randomization = r  # a no-op unless edit_after_construction: the kernels read the values from the device
     env.reset()
+    from warp_biped.kernels.randomization import DISTURBANCE_PARAMS
+
+    assert env.disturb_wp.shape[0] == len(DISTURBANCE_PARAMS)
     force, point = [], []
     for _ in range(steps):
         obs, _, _, _ = env.step(torch.zeros(N, 12))
@@ -263,7 +270,7 @@ def test_random_force_pushes_reach_the_privileged_observation():
     """Training's force pushes: horizontal, their size in push_force, their point in the box, seen by the
     privileged observation (before, its external-force entries were zero all through training); none when
     push_force_fraction is 0 (velocity kicks only)."""
-    force, point = _force_push_run(1.0)
+    force, point = _force_push_run(1.0, edit_after_construction=True)
     mag = np.linalg.norm(force, axis=-1)
     on = mag > 0
     # events every 5-15 steps lasting 2-5 steps: a fifth to a half of the world-steps carry a push

@@ -274,6 +274,11 @@ class BipedEnv(VecEnv):
             "reward_scales_wp": [getattr(rw, t) * self.step_dt for t in rewards.REWARD_TERMS],
             "reward_params_wp": [rw.base_height_target, rw.air_time_target, cfg.termination.contact_force,
                                  self.step_dt, 1.0 if rw.only_positive_rewards else 0.0, rw.clearance_target],
+            # randomization.DISTURBANCE_PARAMS; seconds -> policy steps
+            "disturb_wp": [1.0 if r.enabled and (r.push_vel_xy > 0 or r.push_force[1] > 0) else 0.0,
+                           r.push_interval[0] / self.step_dt, r.push_interval[1] / self.step_dt, r.push_vel_xy,
+                           *r.push_force, r.push_force_fraction, r.push_force_duration[0] / self.step_dt,
+                           r.push_force_duration[1] / self.step_dt, r.push_force_point],
         }
 
     def _sync_runtime_flags(self) -> None:
@@ -345,8 +350,6 @@ class BipedEnv(VecEnv):
             [self.actions_raw_wp, self.default_q_wp, cfg.action_scale, cfg.clip_actions, self.lower_wp, self.upper_wp],
             [self.actions_wp, sim.joint_targets_wp],
         )
-        r = cfg.randomization
-        kick_iv = wp.vec2(r.push_interval[0] / self.step_dt, r.push_interval[1] / self.step_dt)
         self._launch(
             randomization.kicks_and_pushes,
             n,
@@ -354,13 +357,7 @@ class BipedEnv(VecEnv):
                 self._seed,
                 self.step_wp,
                 self.episode_length_wp,
-                int(r.enabled and (r.push_vel_xy > 0 or r.push_force[1] > 0)),
-                kick_iv,
-                r.push_vel_xy,
-                wp.vec2(*r.push_force),
-                r.push_force_fraction,
-                wp.vec2(r.push_force_duration[0] / self.step_dt, r.push_force_duration[1] / self.step_dt),
-                r.push_force_point,
+                self.disturb_wp,
                 self.next_kick_wp,
                 self.push_force_wp,
                 self.push_point_wp,
@@ -581,11 +578,10 @@ class BipedEnv(VecEnv):
             [root_pose, root_vel, joint_pos, joint_vel],
         )
         sim.apply_reset()
-        r_iv = wp.vec2(r.push_interval[0] / self.step_dt, r.push_interval[1] / self.step_dt)
         self._launch(
             resets.clear_env_buffers,
             n,
-            [self._reset_mask, self._seed, self.step_wp, r_iv],
+            [self._reset_mask, self._seed, self.step_wp, self.disturb_wp],
             [
                 self.episode_length_wp,
                 self.episode_sums_wp,
