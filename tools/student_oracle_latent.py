@@ -29,8 +29,6 @@ class OraclePolicy:
         self.env_cfg = student.env_cfg
 
     def __call__(self, obs):
-        import torch
-
         s = self.student.model
         z = s.latent(obs).clone()
         if self.replace != "none":
@@ -38,8 +36,7 @@ class OraclePolicy:
             nt = self.teacher.model.terrain_latent_dim  # the latent is [z_terrain, z_privileged]
             sl = {"terrain": slice(0, nt), "privileged": slice(nt, None), "both": slice(None)}[self.replace]
             z[:, sl] = zt[:, sl]
-        out = s.mlp(torch.cat([s.obs_normalizer(obs[s.proprio_group]), z], dim=-1))
-        return s.distribution.deterministic_output(out) if s.distribution is not None else out
+        return s.act_on_latent(obs, z)
 
 
 def main() -> None:

@@ -199,20 +199,27 @@ def forbidden_contacts(env):
     return tuple(ROBOT_BODIES[i] for i in keep), lambda: forces.index_select(1, idx).norm(dim=-1) > thr
 
 
+def _push_entries() -> slice:
+    """The privileged observation's external force and its point (adjacent in PRIVILEGED_LAYOUT)."""
+    from warp_biped.kernels.observations import PRIVILEGED_LAYOUT
+
+    lay = {name: (i, k) for name, i, k in PRIVILEGED_LAYOUT}
+    return slice(lay["external_force"][0], sum(lay["external_force_point"]))
+
+
 def _push_hidden(obs, cfg: EvalCfg):
     """obs for the policy: as is, or with the privileged external force and its point zeroed
     (cfg.push_in_privileged False); the env's buffers are not touched."""
     if cfg.push_in_privileged or "privileged" not in obs.keys():
         return obs
-    from warp_biped.kernels.observations import PRIVILEGED_LAYOUT
-
-    lay = {name: (i, k) for name, i, k in PRIVILEGED_LAYOUT}
-    lo, hi = lay["external_force"][0], sum(lay["external_force_point"])
     priv = obs["privileged"].clone()
-    priv[:, lo:hi] = 0.0
+    priv[:, _PUSH_ENTRIES] = 0.0
     obs = obs.copy()  # shallow: only the privileged group is replaced
     obs["privileged"] = priv
     return obs
+
+
+_PUSH_ENTRIES = _push_entries()
 
 
 # ---------------------------------------------------------------------------------------------------- parts
@@ -248,14 +255,13 @@ def push_test(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None, nu
     pre = max(1, int(round(cfg.pre_push_window_s / dt)))
     total = int(round(horizon / dt))
     names, touching = forbidden_contacts(env)
-    rec = metrics.TrackingRecorder(n, env.device, names)  # who falls, why and on which body
-    alive = rec.alive
+    rec = metrics.TrackingRecorder(n, env.device, names)  # who is alive, who fell, why and on which body
     vx_sum = torch.zeros(n, device=env.device)
     peak = torch.zeros(n, device=env.device)
     alive_at_push = None
     for k in range(total):
         if k == push_step:
-            alive_at_push = alive.clone()
+            alive_at_push = rec.alive.clone()
             v_before = vx_sum / pre
             env.push(torch.arange(n, device=env.device), (cfg.push_force, 0.0, 0.0), cfg.push_duration)
         hold_heading(env, cmd, cfg)

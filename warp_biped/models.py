@@ -245,10 +245,14 @@ class StudentModel(MLPModel):
     def forward_with_latent(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
         """Deterministic action and estimated latent in one pass (for the distillation losses)."""
         z = self.latent(obs)
+        return self.act_on_latent(obs, z), z
+
+    def act_on_latent(self, obs: TensorDict, z: torch.Tensor) -> torch.Tensor:
+        """Deterministic action of the low-level network on the proprioception and a given latent (N, 24)."""
         out = self.mlp(torch.cat([self.obs_normalizer(obs[self.proprio_group]), z], dim=-1))
         if self.distribution is not None:
             out = self.distribution.deterministic_output(out)
-        return out, z
+        return out
 
     def update_normalization(self, obs: TensorDict) -> None:
         # History frames are past proprio observations: the current ones carry the same statistics
