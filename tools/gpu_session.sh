@@ -14,7 +14,7 @@
 #   measure3       eval/play on CUDA with the shipped student, then the env profile at 16,384 (~5-8 min fresh)
 #   tf32           training env-steps/s at 16,384 with FP32 matmuls, then with TF32 (same call, ~3 min warm)
 #   rough:S,N      rough teacher for S seconds with N envs: resumed from this machine's last one, else from a carried
-#                  ckpt/teacher_rough_gpu.pt (slim resume checkpoint), else started from ckpt/teacher_rough_cpu.pt; slim resume + policy + the run folder (tensorboard events) into $OUT;
+#                  RO_TEACHER (default ckpt/teacher_rough_gpu.pt, a slim resume checkpoint), else started from ckpt/teacher_rough_cpu.pt; slim resume + policy + the run folder (tensorboard events) into $OUT;
 #                  TRAIN_SET="env.collide_interval=2 ..." passes --set overrides (also on resume; to finetune and
 #                  student too), and names the stage's outputs (train_rough_env_collide_interval_2.log ...), so an
 #                  A/B of two stages in one call keeps both logs
@@ -113,7 +113,8 @@ for stage in "$@"; do
     prev=$(ls -d "$fg"/logs/a1_biped/*_teacher_rough 2>/dev/null | tail -1)
     if [ "$name" = rough ]; then
       if [ -n "$prev" ]; then src=(--resume --load_run "$prev")
-      elif [ -f ckpt/teacher_rough_gpu.pt ]; then src=(--resume --checkpoint ckpt/teacher_rough_gpu.pt)  # new run folder
+      elif [ -f "${RO_TEACHER:-ckpt/teacher_rough_gpu.pt}" ]; then  # new run folder
+        src=(--resume --checkpoint "${RO_TEACHER:-ckpt/teacher_rough_gpu.pt}")
       else src=(--init_from ckpt/teacher_rough_cpu.pt); fi
       args=(--terrain rough --run_name teacher_rough "${src[@]}")
     elif [ "$name" = finetune ]; then  # the carried pair (FT_TEACHER, FT_STUDENT), or this machine's finetune run
