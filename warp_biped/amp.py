@@ -25,6 +25,8 @@ from rsl_rl.modules import MLP, EmpiricalNormalization
 from rsl_rl.utils import reduce_gradients_in_buckets, resolve_obs_groups
 from tensordict import TensorDict
 
+from warp_biped.adaptation import LatentAdaptation
+
 
 class Discriminator(nn.Module):
     """Least-squares AMP discriminator D(s_t, s_t+1).
@@ -239,6 +241,10 @@ class AMPPPO(PPO):
         learning_rate (1e-4), weight_decay (0.0), num_mini_batches (4), mini_batch_size (1024),
         replay_buffer_size (100000), max_grad_norm (None).
 
+    ``adaptation_cfg`` (None): keyword arguments of :class:`warp_biped.adaptation.LatentAdaptation` (regularized
+    online adaptation of the teacher latent); the rollout storage then keeps the history group too, and the module
+    trains after each PPO update on the same rollout.
+
     ``critic_warmup_updates`` (0): for that many first updates the actor is frozen (no gradient; the KL is then 0,
     which leaves the adaptive learning rate alone) while the critic and discriminator learn. The finetune stage uses
     it: the teacher's critic first learns the student's values, so the first policy steps follow right advantages.
@@ -249,9 +255,19 @@ class AMPPPO(PPO):
     """
 
     def __init__(
-        self, actor, critic, storage, amp_cfg: dict | None = None, critic_warmup_updates: int = 0, **kwargs
+        self,
+        actor,
+        critic,
+        storage,
+        amp_cfg: dict | None = None,
+        critic_warmup_updates: int = 0,
+        adaptation_cfg: dict | None = None,
+        **kwargs,
     ) -> None:
         super().__init__(actor, critic, storage, **kwargs)
+        self.adaptation: LatentAdaptation | None = None
+        if adaptation_cfg:
+            self.adaptation = LatentAdaptation(self._raw_actor, device=self.device, **adaptation_cfg)
         if not isinstance(critic_warmup_updates, int) or critic_warmup_updates < 0:
             raise ValueError(f"critic_warmup_updates must be an integer >= 0, got {critic_warmup_updates!r}")
         self.critic_warmup_updates = critic_warmup_updates
@@ -337,6 +353,12 @@ class AMPPPO(PPO):
         if self.critic_warmup_updates:
             loss_dict["actor_frozen"] = float(frozen)
         loss_dict.update(self.update_discriminator())
+        if self.adaptation is not None:  # PPO's clear() only rewound the storage: the rollout is still there
+            reduce = None
+            if self.is_multi_gpu:
+                def reduce(params):
+                    reduce_gradients_in_buckets(params, self.gpu_world_size, self.grad_reduce_bucket_mb)
+            loss_dict.update(self.adaptation.update(self.storage.observations.flatten(0, 1), reduce))
         loss_dict["style_reward"] = float(self._style_sum) / max(self._style_count, 1)
         self._style_sum, self._style_count = 0.0, 0
         return loss_dict
@@ -384,6 +406,8 @@ class AMPPPO(PPO):
         # the replay buffer too, so a resumed run trains the discriminator on the same samples
         saved["amp_replay_buffer"] = self.replay_buffer.state_dict()
         saved["ppo_updates_done"] = self.updates_done
+        if self.adaptation is not None:
+            saved["adaptation_state_dict"] = self.adaptation.state_dict()
         return saved
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
@@ -399,12 +423,22 @@ class AMPPPO(PPO):
                     self.replay_buffer.load_state_dict(loaded_dict["amp_replay_buffer"])
             else:
                 warnings.warn("Checkpoint has no discriminator; it starts from scratch.", stacklevel=2)
+        if self.adaptation is not None and (load_cfg is None or load_cfg.get("actor")):
+            if "adaptation_state_dict" in loaded_dict:
+                optim = load_cfg is None or bool(load_cfg.get("optimizer"))
+                self.adaptation.load_state_dict(loaded_dict["adaptation_state_dict"], optimizers=optim)
+            else:  # e.g. latent adaptation switched on when resuming a teacher trained without it
+                print("[warp_biped] checkpoint has no latent-adaptation module: it starts from scratch "
+                      "(the regularization ramps up from 0)", flush=True)
         return load_iteration
 
     def broadcast_parameters(self) -> None:
         super().broadcast_parameters()
         for tensor in self.discriminator.state_dict().values():
             torch.distributed.broadcast(tensor, src=0)
+        if self.adaptation is not None:
+            for tensor in self.adaptation.module.state_dict().values():
+                torch.distributed.broadcast(tensor, src=0)
 
     @staticmethod
     def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> AMPPPO:
@@ -417,10 +451,20 @@ class AMPPPO(PPO):
         amp_cfg["obs_dim"] = obs[amp_cfg.get("obs_group", "amp")].shape[-1]
         amp_cfg.setdefault("dt", float(getattr(env, "step_dt", 0.02)))
         alg_cfg["amp_cfg"] = amp_cfg
+        if alg_cfg.get("adaptation_cfg"):
+            ad = dict(alg_cfg["adaptation_cfg"])
+            group = ad.get("history_group", "history")
+            if group not in obs.keys():
+                raise ValueError(f"latent adaptation: the env has no observation group {group!r}")
+            ad["history_shape"] = tuple(obs[group].shape[1:])
+            alg_cfg["adaptation_cfg"] = ad
         default_sets = ["actor", "critic"] + (["rnd_state"] if alg_cfg.get("rnd_cfg") else [])
         cfg["obs_groups"] = resolve_obs_groups(obs, cfg["obs_groups"], default_sets)
         groups = _stored_obs_groups(cfg["obs_groups"])
-        # The storage holds every group it is built with; PPO needs neither the AMP state nor the 45x48 history
+        if alg_cfg.get("adaptation_cfg"):  # the adaptation module learns from the stored histories
+            groups.append(alg_cfg["adaptation_cfg"].get("history_group", "history"))
+        # The storage holds every group it is built with; PPO needs neither the AMP state nor (without latent
+        # adaptation) the 45x48 history
         alg: AMPPPO = PPO.construct_algorithm(obs.select(*groups), env, dict(cfg, algorithm=alg_cfg), device)
         alg._stored_groups = groups
         return alg

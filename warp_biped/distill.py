@@ -7,7 +7,8 @@ Select with ``"class_name": "warp_biped.distill:StudentDistillation"``. Rollouts
 
 with rsl-rl's ``loss_type`` ("mse" or "huber") for both. Loading an RL checkpoint (one with ``actor_state_dict``,
 e.g. from AMPPPO) fills the teacher and, with ``init_student_from_teacher``, copies the teacher's low-level network
-and proprio normalizer into the student.
+and proprio normalizer into the student, and its latent-adaptation module (if it trained one) into the memory
+encoder.
 """
 
 from __future__ import annotations
@@ -90,7 +91,11 @@ class StudentDistillation(Distillation):
         from_rl = load_cfg is None and "actor_state_dict" in loaded_dict
         load_iteration = super().load(loaded_dict, load_cfg, strict)
         if from_rl and self.init_student_from_teacher:
-            self._raw_student.init_from_teacher(self._raw_teacher)
+            adaptation = loaded_dict.get("adaptation_state_dict")  # a teacher trained with latent adaptation
+            self._raw_student.init_from_teacher(self._raw_teacher, adaptation["module"] if adaptation else None)
+            if adaptation:
+                print("[warp_biped] student memory encoder starts from the teacher's latent-adaptation module",
+                      flush=True)
         return load_iteration
 
     @staticmethod

@@ -74,6 +74,8 @@ class TeacherModel(MLPModel):
         self.terrain_group = terrain_group
         self.terrain_latent_dim = terrain_latent_dim
         self.privileged_latent_dim = privileged_latent_dim
+        #: set by warp_biped.adaptation.LatentAdaptation: pulls the latent toward the history's estimate in training
+        self.latent_regularizer = None
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg
         )
@@ -123,7 +125,10 @@ class TeacherModel(MLPModel):
     ) -> torch.Tensor:
         """Input of the low-level network (rsl-rl's name): [normalized o^p, l]."""
         parts = self._split(obs)
-        return torch.cat([parts[self.proprio_group], self._encode(parts)], dim=-1)
+        z = self._encode(parts)
+        if self.latent_regularizer is not None and z.requires_grad:  # PPO's update, not the rollout
+            self.latent_regularizer.regularize(z, obs)
+        return torch.cat([parts[self.proprio_group], z], dim=-1)
 
     def as_jit(self) -> nn.Module:
         return TeacherPolicyExport(self)
@@ -260,10 +265,18 @@ class StudentModel(MLPModel):
             self.obs_normalizer.update(obs[self.proprio_group])  # type: ignore
 
     @torch.no_grad()
-    def init_from_teacher(self, teacher: TeacherModel) -> None:
-        """Copy the teacher's low-level network and the proprio slice of its normalizer."""
+    def init_from_teacher(self, teacher: TeacherModel, adaptation: dict | None = None) -> None:
+        """Copy the teacher's low-level network and the proprio slice of its normalizer; with ``adaptation`` (the
+        state dict of a latent-adaptation module trained beside the teacher, `warp_biped/adaptation.py`), start the
+        memory encoder from it too: same shape, same normalized input."""
         if teacher.latent_dim != self.latent_dim:
             raise ValueError(f"Teacher latent {teacher.latent_dim} != student latent {self.latent_dim}.")
+        if adaptation is not None:
+            try:
+                self.memory_encoder.load_state_dict(adaptation)
+            except RuntimeError as e:
+                raise ValueError(f"the teacher's latent-adaptation module does not fit the student's memory encoder "
+                                 f"(TrainCfg.memory_encoder_dims): {e}") from e
         self.mlp.load_state_dict(teacher.mlp.state_dict())
         if self.obs_normalization and teacher.obs_normalization:
             a, b = teacher.group_slices[teacher.proprio_group]

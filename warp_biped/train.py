@@ -61,6 +61,20 @@ class AMPCfg:
     motion_files: tuple[str, ...] = ()  #: default: the shipped clips walk, run, fast_run
 
 
+@dataclass
+class AdaptationCfg:
+    """Regularized online adaptation of the teacher latent (`warp_biped/adaptation.py`), teacher stage only: an
+    adaptation module learns the latent from the 45-step history during RL, and the teacher's latent is pulled toward
+    its estimate, so the student (which starts from the module) can follow it."""
+
+    enabled: bool = False
+    coef: float = 0.5  #: weight of |l - sg(l_hat)|^2 in PPO's loss once ramped up
+    ramp_iterations: int = 300  #: iterations (counted from the switch-on) over which coef rises from 0
+    learning_rate: float = 1e-3
+    num_epochs: int = 1
+    num_mini_batches: int = 4
+
+
 STAGES = ("teacher", "student", "finetune")
 
 
@@ -81,6 +95,7 @@ class TrainCfg:
     ppo: PPOCfg = field(default_factory=PPOCfg)
     amp: AMPCfg = field(default_factory=AMPCfg)
     amp_enabled: bool = True
+    adaptation: AdaptationCfg = field(default_factory=AdaptationCfg)
     # student
     student_learning_rate: float = 1e-3
     reconstruction_coef: float = 1.0
@@ -115,6 +130,17 @@ class TrainCfg:
         if self.cuda_matmul_precision not in ("highest", "high", "medium"):
             raise ValueError("TrainCfg.cuda_matmul_precision must be 'highest', 'high' or 'medium', "
                              f"got {self.cuda_matmul_precision!r}")
+        ad = self.adaptation
+        if ad.coef < 0 or ad.learning_rate <= 0:
+            raise ValueError(f"TrainCfg.adaptation: coef must be >= 0 and learning_rate > 0, got {ad.coef!r}, "
+                             f"{ad.learning_rate!r}")
+        for name in ("ramp_iterations", "num_epochs", "num_mini_batches"):
+            v = getattr(ad, name)
+            if not isinstance(v, int) or v < (0 if name == "ramp_iterations" else 1):
+                raise ValueError(f"TrainCfg.adaptation.{name} must be an integer >= "
+                                 f"{0 if name == 'ramp_iterations' else 1}, got {v!r}")
+        if ad.enabled and self.stage == "teacher" and not self.amp_enabled:
+            raise ValueError("TrainCfg.adaptation.enabled needs the AMP teacher (amp_enabled): it lives in AMPPPO")
         if self.logger not in ("tensorboard", "wandb"):
             raise ValueError(f"TrainCfg.logger must be 'tensorboard' or 'wandb', got {self.logger!r}")
 
@@ -167,6 +193,16 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
             amp["hidden_dims"] = list(tc.amp.hidden_dims)
             amp["dt"] = env_cfg.step_dt
             alg["amp_cfg"] = amp
+        if tc.stage == "teacher" and tc.adaptation.enabled:
+            ad = tc.adaptation
+            alg["adaptation_cfg"] = {
+                "coef": ad.coef,
+                "ramp_updates": ad.ramp_iterations,
+                "learning_rate": ad.learning_rate,
+                "num_epochs": ad.num_epochs,
+                "num_mini_batches": ad.num_mini_batches,
+                "hidden_dims": list(tc.memory_encoder_dims),  # the student's memory encoder: it starts from this
+            }
         student = tc.stage == "finetune"  # the student acts; the critic keeps the teacher's inputs
         return {
             **common,

@@ -1,0 +1,151 @@
+"""Regularized online adaptation (ROA) of the teacher latent, trained beside the teacher's PPO.
+
+The blind student estimates the teacher latent l = [z_terrain, z_privileged] from its 45-step history. A teacher
+trained without regard for that can put into l what no history tells (the stairs ahead), and the student then
+fails where the teacher relied on it (measured: `tools/student_oracle_latent.py`). ROA (Fu et al., "Deep
+Whole-Body Control", 2022) trains, during the teacher's RL, an adaptation module h(history) -> l_hat and pulls the
+teacher's latent toward it:
+
+    adaptation loss     |l_hat - sg(l)|^2                  (trains h, its own optimizer, after each PPO update)
+    regularization      coef * |l - sg(l_hat)|^2           (added to PPO's loss: trains the teacher's encoders)
+
+with coef ramped linearly from 0 over ``ramp_updates`` updates, so the teacher first keeps the latent it has and
+then keeps only what the history can follow. rsl-rl's PPO builds its loss itself, so the regularization enters
+through a gradient hook on the latent (``TeacherModel.latent_regularizer``): PPO's backward gets
+d(coef |l - sg(l_hat)|^2)/dl added, exactly as if the term were in its loss, under its clipping and optimizer.
+
+h has the student's memory-encoder shape and reads the history through the teacher normalizer's proprio slice,
+exactly as the student will: the student stage starts its memory encoder from h
+(``StudentModel.init_from_teacher(..., adaptation=...)``).
+
+h trains in one pass per PPO update over the stored rollout (``num_epochs`` x ``num_mini_batches`` steps).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn as nn
+from rsl_rl.modules import MLP
+
+from warp_biped.models import TeacherModel
+
+
+class LatentAdaptation:
+    """Adaptation module h and the teacher-latent regularization; see the module docstring."""
+
+    def __init__(
+        self,
+        teacher: TeacherModel,
+        history_shape: Sequence[int],
+        device: str | torch.device,
+        coef: float = 0.1,
+        ramp_updates: int = 200,
+        learning_rate: float = 1e-3,
+        num_epochs: int = 1,
+        num_mini_batches: int = 4,
+        hidden_dims: Sequence[int] = (512, 256),
+        activation: str = "elu",
+        history_group: str = "history",
+        max_grad_norm: float | None = 1.0,
+    ) -> None:
+        if not isinstance(teacher, TeacherModel):
+            raise TypeError(f"latent adaptation needs a TeacherModel actor, got {type(teacher).__name__}")
+        checks = {
+            "coef": (coef, coef >= 0),
+            "ramp_updates": (ramp_updates, isinstance(ramp_updates, int) and ramp_updates >= 0),
+            "learning_rate": (learning_rate, learning_rate > 0),
+            "num_epochs": (num_epochs, isinstance(num_epochs, int) and num_epochs > 0),
+            "num_mini_batches": (num_mini_batches, isinstance(num_mini_batches, int) and num_mini_batches > 0),
+        }
+        for name, (value, ok) in checks.items():
+            if not ok:
+                raise ValueError(f"latent adaptation: bad {name} {value!r}")
+        if len(history_shape) != 2 or history_shape[1] != teacher.group_dims[teacher.proprio_group]:
+            raise ValueError(f"latent adaptation: history must be (H, {teacher.group_dims[teacher.proprio_group]}), "
+                             f"got {tuple(history_shape)}")
+        self.teacher = teacher
+        self.history_group = history_group
+        self.coef, self.ramp_updates = float(coef), ramp_updates
+        self.num_epochs, self.num_mini_batches = num_epochs, num_mini_batches
+        self.max_grad_norm = max_grad_norm
+        self.module = MLP(history_shape[0] * history_shape[1], teacher.latent_dim, list(hidden_dims), activation)
+        self.module.to(device)
+        self.optimizer = torch.optim.Adam(self.module.parameters(), lr=learning_rate)
+        self.updates_done = 0
+        teacher.latent_regularizer = self  # a plain attribute (not a submodule): the teacher's state dict is unchanged
+
+    def current_coef(self) -> float:
+        if self.ramp_updates == 0:
+            return self.coef
+        return self.coef * min(1.0, self.updates_done / self.ramp_updates)
+
+    def estimate(self, history: torch.Tensor) -> torch.Tensor:
+        """l_hat from a raw history (N, H, D), normalized with the teacher's proprio statistics."""
+        t = self.teacher
+        a, b = t.group_slices[t.proprio_group]
+        if t.obs_normalization:
+            norm = t.obs_normalizer
+            history = (history - norm._mean[:, a:b]) / (norm._std[:, a:b] + norm.eps)
+        return self.module(history.flatten(-2))
+
+    def regularize(self, z: torch.Tensor, obs) -> None:
+        """Called by the teacher on its latent z (N, 24) when it carries gradients (PPO's update): adds
+        d(coef mean|z - sg(l_hat)|^2)/dz to z's gradient in PPO's backward."""
+        coef = self.current_coef()
+        if coef == 0.0 or self.history_group not in obs.keys():
+            return
+        with torch.no_grad():
+            target = self.estimate(obs[self.history_group])
+            scale = 2.0 * coef / z.numel()
+            extra = scale * (z.detach() - target)
+        z.register_hook(lambda g: g + extra)
+
+    def update(self, observations, reduce_gradients=None) -> dict[str, float]:
+        """One pass over a flat TensorDict of stored observations (T*N entries)."""
+        n = observations.batch_size[0]
+        size = n // self.num_mini_batches
+        coef = self.current_coef()  # the weight PPO's update of this iteration used
+        sums = {"latent_mse": 0.0, "terrain_mse": 0.0, "terrain_unexplained": 0.0}
+        d_terrain = self.teacher.terrain_latent_dim
+        steps = 0
+        for _ in range(self.num_epochs):
+            order = torch.randperm(n, device=observations.device)
+            for i in range(self.num_mini_batches):
+                batch = observations[order[i * size:(i + 1) * size]]
+                with torch.no_grad():
+                    z = self.teacher.latent(batch)
+                z_hat = self.estimate(batch[self.history_group])
+                loss = (z_hat - z).pow(2).mean()
+                self.optimizer.zero_grad()
+                loss.backward()
+                if reduce_gradients is not None:
+                    reduce_gradients(list(self.module.parameters()))
+                if self.max_grad_norm:
+                    nn.utils.clip_grad_norm_(self.module.parameters(), self.max_grad_norm)
+                self.optimizer.step()
+                with torch.no_grad():
+                    sums["latent_mse"] += float(loss)
+                    t_mse = (z_hat - z)[:, :d_terrain].pow(2).mean()
+                    sums["terrain_mse"] += float(t_mse)
+                    # the share of the terrain latent's variance the history does not explain (1 - R^2)
+                    sums["terrain_unexplained"] += float(t_mse / z[:, :d_terrain].var(dim=0).mean().clamp_min(1e-8))
+                steps += 1
+        self.updates_done += 1
+        out = {f"roa_{k}": v / steps for k, v in sums.items()}
+        out["roa_coef"] = coef
+        return out
+
+    def state_dict(self) -> dict:
+        return {
+            "module": self.module.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates_done": self.updates_done,
+        }
+
+    def load_state_dict(self, state: dict, optimizers: bool = True) -> None:
+        self.module.load_state_dict(state["module"])
+        if optimizers:
+            self.optimizer.load_state_dict(state["optimizer"])
+        self.updates_done = int(state["updates_done"])
