@@ -77,6 +77,7 @@ def test_adaptation_module_learns_the_latent_and_the_student_starts_from_it():
         last = ad.update(obs)
     assert last["roa_latent_mse"] < 0.2 * first["roa_latent_mse"], (first, last)
     assert 0.0 <= last["roa_terrain_unexplained"] < first["roa_terrain_unexplained"]
+    assert last["roa_action_gap"] < first["roa_action_gap"]
     assert ad.updates_done == 151 and last["roa_coef"] == 0.0
     student = make_student(obs)
     student.init_from_teacher(teacher, ad.module.state_dict())

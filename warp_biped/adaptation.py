@@ -102,12 +102,17 @@ class LatentAdaptation:
             extra = scale * (z.detach() - target)
         z.register_hook(lambda g: g + extra)
 
+    def _act(self, obs, z: torch.Tensor) -> torch.Tensor:
+        """The teacher's mean action (its low-level network) on its proprioception and the latent z."""
+        t = self.teacher
+        return t.mlp(torch.cat([t._split(obs)[t.proprio_group], z], dim=-1))
+
     def update(self, observations, reduce_gradients=None) -> dict[str, float]:
         """One pass over a flat TensorDict of stored observations (T*N entries)."""
         n = observations.batch_size[0]
         size = n // self.num_mini_batches
         coef = self.current_coef()  # the weight PPO's update of this iteration used
-        sums = {"latent_mse": 0.0, "terrain_mse": 0.0, "terrain_unexplained": 0.0}
+        sums = {"latent_mse": 0.0, "terrain_mse": 0.0, "terrain_unexplained": 0.0, "action_gap": 0.0}
         d_terrain = self.teacher.terrain_latent_dim
         steps = 0
         for _ in range(self.num_epochs):
@@ -131,6 +136,9 @@ class LatentAdaptation:
                     sums["terrain_mse"] += float(t_mse)
                     # the share of the terrain latent's variance the history does not explain (1 - R^2)
                     sums["terrain_unexplained"] += float(t_mse / z[:, :d_terrain].var(dim=0).mean().clamp_min(1e-8))
+                    # what the student would lose: the teacher's mean action on l_hat against on l (scale-free,
+                    # unlike the latent errors, which shrink with the latent itself)
+                    sums["action_gap"] += float((self._act(batch, z_hat) - self._act(batch, z)).pow(2).mean())
                 steps += 1
         self.updates_done += 1
         out = {f"roa_{k}": v / steps for k, v in sums.items()}
