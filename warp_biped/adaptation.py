@@ -105,7 +105,8 @@ class LatentAdaptation:
     def _act(self, obs, z: torch.Tensor) -> torch.Tensor:
         """The teacher's mean action (its low-level network) on its proprioception and the latent z."""
         t = self.teacher
-        return t.mlp(torch.cat([t._split(obs)[t.proprio_group], z], dim=-1))
+        out = t.mlp(torch.cat([t._split(obs)[t.proprio_group], z], dim=-1))
+        return t.distribution.deterministic_output(out) if t.distribution is not None else out
 
     def update(self, observations, reduce_gradients=None) -> dict[str, float]:
         """One pass over a flat TensorDict of stored observations (T*N entries)."""
