@@ -133,7 +133,7 @@ for stage in "$@"; do
     echo "train ${args[*]}"
     timeout -s INT "$secs" python3 -m warp_biped.train --device cuda --num_envs "$envs" --max_iterations 100000 \
       --save_interval 20 --log_root "$fg/logs" "${args[@]}" 2>&1 \
-      | grep -E "Learning iteration|Steps per second|Collection time|Learning time|Mean reward|Mean episode length|style_reward|amp_acc|tracking_lin|feet_clearance|terrain_level|roa_|imitation|reconstruction|value_function|interrupted|Error|Traceback|File " \
+      | grep -E "Learning iteration|Steps per second|Collection time|Learning time|Mean reward|Mean episode length|style_reward|amp_acc|tracking_lin|feet_clearance|terrain_level|roa_|latent-adaptation|imitation|reconstruction|value_function|interrupted|Error|Traceback|File " \
       > "$out/train_$tag.log"
     tail -n 24 "$out/train_$tag.log"
     run=$(ls -d "$fg"/logs/a1_biped/*_teacher_rough | tail -1)
