@@ -25,6 +25,7 @@ _RNG_PROPS = 1
 _RNG_STATE = 2
 _RNG_CMD = 3
 _RNG_KICK = 4
+_RNG_FORCE = 6  # (5: resets.clear_env_buffers)
 
 
 @wp.func
@@ -225,9 +226,28 @@ def sample_initial_states(
 
 #: the `disturb` array of kicks_and_pushes and resets.clear_env_buffers, in order (intervals and durations in policy
 #: steps): on (1/0), kick interval lo/hi, kick velocity, force lo/hi [N], force fraction, force duration lo/hi,
-#: force point radius [m]
+#: force point radius [m], force-push interval lo/hi (0, 0: force pushes share the kick events)
 DISTURBANCE_PARAMS = ("on", "interval_lo", "interval_hi", "kick_vel", "force_lo", "force_hi", "force_fraction",
-                      "duration_lo", "duration_hi", "point")
+                      "duration_lo", "duration_hi", "point", "force_interval_lo", "force_interval_hi")
+
+
+@wp.func
+def _start_force_push(
+    rng: wp.uint32,
+    w: int,
+    disturb: wp.array[float],
+    push_force: wp.array[wp.vec3],
+    push_point: wp.array[wp.vec3],
+    push_steps_left: wp.array[int],
+) -> wp.uint32:
+    """A horizontal force push of random size, heading, point and duration; returns the advanced RNG state."""
+    mag = wp.randf(rng, disturb[4], disturb[5])
+    heading = wp.randf(rng, 0.0, 2.0 * wp.pi)
+    push_force[w] = wp.vec3(mag * wp.cos(heading), mag * wp.sin(heading), 0.0)
+    r = disturb[9]
+    push_point[w] = wp.vec3(wp.randf(rng, -r, r), wp.randf(rng, -r, r), wp.randf(rng, -r, r))
+    push_steps_left[w] = wp.max(1, int(wp.round(wp.randf(rng, disturb[7], disturb[8]))))
+    return rng
 
 
 @wp.kernel
@@ -237,6 +257,7 @@ def kicks_and_pushes(
     episode_length: wp.array[int],
     disturb: wp.array[float],  # DISTURBANCE_PARAMS, from the config (a device array: captured graphs follow edits)
     next_kick: wp.array[int],
+    next_force: wp.array[int],
     push_force: wp.array[wp.vec3],
     push_point: wp.array[wp.vec3],  # trunk frame
     push_steps_left: wp.array[int],
@@ -248,27 +269,30 @@ def kicks_and_pushes(
     """Random disturbances (training) and scheduled force pushes (evaluation API), before physics.
     At each kick event a world gets either a base-velocity kick or, with probability force_fraction, a horizontal
     force push of random size, heading, point and duration, through the same state as the evaluation API, so the
-    privileged observation's external force and point are seen in training too. A push running (an API push)
-    is never replaced. A push applies force F at point r of the trunk as the COM wrench (F, (R r - R c) x F);
+    privileged observation's external force and point are seen in training too. With a force-push interval
+    (disturb[10] > 0) force pushes have a timer of their own (next_force) and kick events are velocity kicks only,
+    so pushes can be frequent without frequent kicks. A push running (an API push) is never replaced.
+    A push applies force F at point r of the trunk as the COM wrench (F, (R r - R c) x F);
     here r is measured from the trunk origin and the small COM offset is neglected in the torque."""
     w = wp.tid()
+    own_timer = disturb[10] > 0.0
     if disturb[0] != 0.0 and episode_length[w] >= next_kick[w]:
         rng = wp.rand_init(seed, (step[0] * next_kick.shape[0] + w) * 8 + _RNG_KICK)
         kick_vel = disturb[3]
         force = False
-        if disturb[5] > 0.0:  # no extra draw without force pushes: the kick stream stays as it was
+        if disturb[5] > 0.0 and not own_timer:  # no extra draw without force pushes: the kick stream stays
             force = wp.randf(rng) < disturb[6] and push_steps_left[w] == 0
         if force:
-            mag = wp.randf(rng, disturb[4], disturb[5])
-            heading = wp.randf(rng, 0.0, 2.0 * wp.pi)
-            push_force[w] = wp.vec3(mag * wp.cos(heading), mag * wp.sin(heading), 0.0)
-            r = disturb[9]
-            push_point[w] = wp.vec3(wp.randf(rng, -r, r), wp.randf(rng, -r, r), wp.randf(rng, -r, r))
-            push_steps_left[w] = wp.max(1, int(wp.round(wp.randf(rng, disturb[7], disturb[8]))))
+            rng = _start_force_push(rng, w, disturb, push_force, push_point, push_steps_left)
         else:
             joint_qd[w, 0] = joint_qd[w, 0] + wp.randf(rng, -kick_vel, kick_vel)
             joint_qd[w, 1] = joint_qd[w, 1] + wp.randf(rng, -kick_vel, kick_vel)
         next_kick[w] = episode_length[w] + int(wp.randf(rng, disturb[1], disturb[2]))
+    if disturb[0] != 0.0 and own_timer and disturb[5] > 0.0 and episode_length[w] >= next_force[w]:
+        rng = wp.rand_init(seed, (step[0] * next_force.shape[0] + w) * 8 + _RNG_FORCE)
+        if push_steps_left[w] == 0:
+            rng = _start_force_push(rng, w, disturb, push_force, push_point, push_steps_left)
+        next_force[w] = episode_length[w] + int(wp.randf(rng, disturb[10], disturb[11]))
     if push_steps_left[w] > 0:
         f = push_force[w]
         rot = wp.quat(joint_q[w, 3], joint_q[w, 4], joint_q[w, 5], joint_q[w, 6])

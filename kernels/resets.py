@@ -8,7 +8,8 @@ def clear_env_buffers(
     mask: wp.array[wp.bool],
     seed: int,
     step: wp.array[int],
-    disturb: wp.array[float],  # randomization.DISTURBANCE_PARAMS: [1], [2] the kick interval in policy steps
+    disturb: wp.array[float],  # randomization.DISTURBANCE_PARAMS: [1], [2] the kick interval, [10], [11] the force
+    # pushes' own interval (policy steps)
     episode_length: wp.array[int],
     episode_sums: wp.array2d[float],
     last_actions: wp.array2d[float],
@@ -16,6 +17,7 @@ def clear_env_buffers(
     air_time: wp.array2d[float],
     last_contact: wp.array2d[int],
     next_kick: wp.array[int],
+    next_force: wp.array[int],
     push_steps_left: wp.array[int],
 ):
     w = wp.tid()
@@ -32,6 +34,7 @@ def clear_env_buffers(
         last_contact[w, f] = 1
     rng = wp.rand_init(seed, (step[0] * mask.shape[0] + w) * 8 + 5)
     next_kick[w] = int(disturb[1] + (disturb[2] - disturb[1]) * wp.randf(rng))
+    next_force[w] = int(disturb[10] + (disturb[11] - disturb[10]) * wp.randf(rng))  # after next_kick's draw
     push_steps_left[w] = 0
 
 

@@ -449,6 +449,20 @@ def test_termination_cause_is_not_checkpoint_state(env):
     env.load_state_dict(state)
 
 
+def test_state_saved_before_the_force_push_timer_resumes(env):
+    """A resume state from before env.next_force_wp loads (the timer keeps its value); other arrays stay required."""
+    env.reset()
+    env.step(torch.zeros(N, 12))
+    state = env.state_dict()
+    assert "env.next_force_wp" in state
+    kept = env.next_force_wp.numpy().copy()
+    old = {k: v for k, v in state.items() if k != "env.next_force_wp"}
+    env.load_state_dict(old)
+    np.testing.assert_array_equal(env.next_force_wp.numpy(), kept)
+    with pytest.raises(ValueError, match="next_kick"):
+        env.load_state_dict({k: v for k, v in old.items() if k != "env.next_kick_wp"})
+
+
 def test_timeout_is_time_out_not_terminated(env):
     env.reset()
     env.step(torch.zeros(N, 12))

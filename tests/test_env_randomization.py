@@ -244,12 +244,13 @@ def test_high_friction_does_not_soften_the_ground(renv):
     assert abs(settled[G1].mean() - settled[G0].mean()) < 0.002, settled
 
 
-def _force_push_run(fraction, steps=100, edit_after_construction=False):
+def _force_push_run(fraction, steps=100, edit_after_construction=False, **overrides):
     """External force (N) and point (trunk frame, m) the privileged observation reports per step, (steps, N, 3)
     each, under random force pushes every 0.1-0.3 s (no velocity kicks), zero actions on the plane. With
     edit_after_construction the env is built without disturbances and the config edited before the first reset."""
     r = RandomizationCfg(push_interval=(0.1, 0.3), push_vel_xy=0.0, push_force=(40.0, 80.0),
                          push_force_fraction=fraction, push_force_duration=(0.04, 0.1), push_force_point=0.05)
+    r = dataclasses.replace(r, **overrides)
     built = dataclasses.replace(r, push_force=(0.0, 0.0), push_interval=(8.0, 15.0)) if edit_after_construction else r
     env = BipedEnv(EnvCfg(num_envs=N, seed=5, noise=NoiseCfg(enabled=False), randomization=built))
     env.cfg.randomization = r  # a no-op unless edit_after_construction: the kernels read the values from the device
@@ -283,3 +284,16 @@ def test_random_force_pushes_reach_the_privileged_observation():
     assert np.histogram(heading, bins=4, range=(-np.pi, np.pi))[0].min() > 0  # every quadrant of directions
     force, _ = _force_push_run(0.0, steps=40)
     assert np.all(force == 0.0)
+
+
+def test_force_pushes_on_their_own_timer():
+    """push_force_interval gives force pushes a timer of their own: they come at that rate although no kick event
+    would make one (fraction 0), and kick events stay velocity kicks (fraction 1 with a far force timer: none)."""
+    force, point = _force_push_run(0.0, push_interval=(50.0, 60.0), push_force_interval=(0.1, 0.3))
+    on = np.linalg.norm(force, axis=-1) > 0
+    assert 0.15 < on.mean() < 0.6, on.mean()
+    assert np.abs(point[on]).max() > 0.01
+    force, _ = _force_push_run(1.0, steps=60, push_force_interval=(50.0, 60.0))
+    assert np.all(force == 0.0)
+    with pytest.raises(ValueError, match="push_force_interval"):
+        EnvCfg(randomization=RandomizationCfg(push_force_interval=(0.0, 3.0))).validate()

@@ -80,6 +80,9 @@ class RandomizationCfg:
     push_force_fraction: float = 0.5  #: share of the kick events that are force pushes (the rest: velocity kicks)
     push_force_duration: tuple[float, float] = (0.05, 0.2)  #: [s], rounded to policy steps (at least one)
     push_force_point: float = 0.1  #: application point U(-r, r) per axis in the trunk frame [m]
+    #: seconds between force pushes on a timer of their own; then kick events are velocity kicks only and
+    #: push_force_fraction is unused. (0, 0): force pushes are push_force_fraction of the kick events
+    push_force_interval: tuple[float, float] = (0.0, 0.0)
     #: policy steps between hand-overs of randomized masses/inertia to MuJoCo (an all-world constant update)
     inertia_update_interval: int = 25
 
@@ -211,6 +214,10 @@ class EnvCfg:
             )
         if not r.push_force_duration[0] > 0:
             raise ValueError(f"EnvCfg.randomization.push_force_duration must be > 0 s, got {r.push_force_duration!r}")
+        fi = r.push_force_interval
+        if fi != (0.0, 0.0) and not 0 < fi[0] <= fi[1]:
+            raise ValueError("EnvCfg.randomization.push_force_interval must be (0, 0) (force pushes at kick events) "
+                             f"or 0 < lo <= hi seconds, got {fi!r}")
         if not r.push_force_point >= 0:
             raise ValueError(f"EnvCfg.randomization.push_force_point must be >= 0 m, got {r.push_force_point!r}")
         if self.commands.resampling_time <= 0:

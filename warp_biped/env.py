@@ -159,6 +159,7 @@ class BipedEnv(VecEnv):
             self.gain_factors_wp = z(n, 2)
             # kicks and pushes
             self.next_kick_wp = z(n, dtype=int)
+            self.next_force_wp = z(n, dtype=int)  # force pushes' own timer (RandomizationCfg.push_force_interval)
             self.push_force_wp = z(n, dtype=wp.vec3)
             self.push_point_wp = z(n, dtype=wp.vec3)
             self.push_steps_left_wp = z(n, dtype=int)
@@ -278,7 +279,8 @@ class BipedEnv(VecEnv):
             "disturb_wp": [1.0 if r.enabled and (r.push_vel_xy > 0 or r.push_force[1] > 0) else 0.0,
                            r.push_interval[0] / self.step_dt, r.push_interval[1] / self.step_dt, r.push_vel_xy,
                            *r.push_force, r.push_force_fraction, r.push_force_duration[0] / self.step_dt,
-                           r.push_force_duration[1] / self.step_dt, r.push_force_point],
+                           r.push_force_duration[1] / self.step_dt, r.push_force_point,
+                           r.push_force_interval[0] / self.step_dt, r.push_force_interval[1] / self.step_dt],
         }
 
     def _sync_runtime_flags(self) -> None:
@@ -359,6 +361,7 @@ class BipedEnv(VecEnv):
                 self.episode_length_wp,
                 self.disturb_wp,
                 self.next_kick_wp,
+                self.next_force_wp,
                 self.push_force_wp,
                 self.push_point_wp,
                 self.push_steps_left_wp,
@@ -590,6 +593,7 @@ class BipedEnv(VecEnv):
                 self.air_time_wp,
                 self.last_contact_wp,
                 self.next_kick_wp,
+                self.next_force_wp,
                 self.push_steps_left_wp,
             ],
         )
@@ -698,6 +702,9 @@ class BipedEnv(VecEnv):
     _MJW_DATA_FIELDS = ("qpos", "qvel", "qacc_warmstart", "ctrl", "act", "qfrc_applied", "xfrc_applied", "time")
     _MODEL_FIELDS = ("body_mass", "body_inv_mass", "body_com", "body_inertia", "body_inv_inertia", "shape_material_mu")
 
+    #: state arrays newer than some saved states (resume checkpoints of earlier versions), restored when present
+    _STATE_ADDED_LATER = ("env.next_force_wp",)
+
     def _state_arrays(self) -> dict:
         """Every device array that carries state from one step to the next (env, simulator, solver)."""
         sim = self.sim
@@ -731,6 +738,9 @@ class BipedEnv(VecEnv):
 
     def load_state_dict(self, state: dict) -> None:
         arrays = self._state_arrays()
+        for k in self._STATE_ADDED_LATER:  # a state saved before the array existed: it keeps its reset value
+            if k not in state:
+                arrays.pop(k)
         missing = [k for k in arrays if k not in state]
         if missing:
             raise ValueError(f"env state is missing {missing[:5]}{'...' if len(missing) > 5 else ''}")
