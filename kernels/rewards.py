@@ -83,7 +83,7 @@ def reward_terms(
     foot_vel: wp.array2d[float],  # (N, 6) rear foot centre velocities, world
     scales: wp.array[float],  # NUM_TERMS, each already x dt
     params: wp.array[float],  # base_height_target, air_time_target, contact_threshold, dt, only_positive,
-    # clearance_target
+    # clearance_target, clearance_speed_scale
     terms: wp.array2d[float],
     total: wp.array[float],
 ):
@@ -148,7 +148,10 @@ def reward_terms(
             gap = wp.max(params[5] - feet_height[w, f], 0.0)
             vx = foot_vel[w, 3 * f]
             vy = foot_vel[w, 3 * f + 1]
-            low += gap * gap * wp.sqrt(vx * vx + vy * vy + 1.0e-12)  # (epsilon: a finite gradient at rest)
+            speed = wp.sqrt(vx * vx + vy * vy + 1.0e-12)  # (epsilon: a finite gradient at rest)
+            if params[6] > 0.0:  # saturating: a faster swing pays no more than a brisk one
+                speed = wp.tanh(speed / params[6])
+            low += gap * gap * speed
     r[14] = low
     s = 0.0
     for k in range(NUM_TERMS):

@@ -101,7 +101,7 @@ def _run(s: dict, grad: bool):
     scales[rewards.REWARD_TERMS.index("dof_acc")] = 1e-4  # terms of order one
     scales[rewards.REWARD_TERMS.index("torques")] = 1e-2
     scales_wp = wp.array(scales.astype(np.float32), dtype=float, device=dev)
-    params = wp.array([0.47, 0.3, 1.0, DT, 0.0, 0.08], dtype=float, device=dev)
+    params = wp.array([0.47, 0.3, 1.0, DT, 0.0, 0.08, 0.0], dtype=float, device=dev)
     obs_scales = wp.array([2.0, 0.25, 1.0, 0.05, 100.0], dtype=float, device=dev)
     noise = wp.zeros(5, dtype=float, device=dev)
     step = wp.zeros(1, dtype=int, device=dev)

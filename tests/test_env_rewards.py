@@ -13,7 +13,7 @@ from test_env import BIPED_R, CALVES, HIPS, THIGHS, np_state, pose, random_actio
 from warp_biped.kernels.rewards import REWARD_TERMS
 
 from warp_biped import robot
-from warp_biped.config import EnvCfg, NoiseCfg, RandomizationCfg
+from warp_biped.config import EnvCfg, NoiseCfg, RandomizationCfg, RewardsCfg
 from warp_biped.env import BipedEnv
 
 torch.set_num_threads(1)
@@ -141,9 +141,19 @@ def test_every_term_matches_numpy_over_a_rollout(env):
     assert seen_nonzero[T["feet_clearance"]], "some swing foot moved low over the ground"
 
 
-def test_feet_clearance_pays_for_a_low_moving_swing_foot_only(env):
+@pytest.mark.parametrize("speed_scale", [0.0, 0.5])
+def test_feet_clearance_pays_for_a_low_moving_swing_foot_only(env, speed_scale):
     """In flight (both feet in swing) moving at 0.7 m/s: each rear sole below clearance_target pays
-    (target - height)^2 x speed; high enough, it pays nothing; standing feet pay nothing."""
+    (target - height)^2 x speed (x tanh(speed / s) with clearance_speed_scale s); high enough, it pays nothing;
+    standing feet pay nothing."""
+    env.cfg.rewards.clearance_speed_scale = speed_scale
+    try:
+        _check_feet_clearance(env, speed_scale)
+    finally:
+        env.cfg.rewards.clearance_speed_scale = 0.0
+
+
+def _check_feet_clearance(env, speed_scale):
     rw, dt = env.cfg.rewards, env.step_dt
     biped_q = np.tile(robot.default_joint_pos("biped"), (N, 1))
     sole0 = robot.BIPED_BASE_HEIGHT - robot.FOOT_RADIUS  # base height minus the sole height at rest is constant
@@ -155,7 +165,8 @@ def test_feet_clearance_pays_for_a_low_moving_swing_foot_only(env):
         st = np_state(env)
         sole = st["body_pos"][:, [12, 16], 2] - robot.FOOT_RADIUS
         speed = np.linalg.norm(st["body_vel"][:, [12, 16], :2], axis=-1)
-        ref = (np.maximum(rw.clearance_target - sole, 0.0) ** 2 * speed).sum(1) * rw.feet_clearance * dt
+        weight = np.tanh(speed / speed_scale) if speed_scale > 0 else speed
+        ref = (np.maximum(rw.clearance_target - sole, 0.0) ** 2 * weight).sum(1) * rw.feet_clearance * dt
         got = env.reward_terms.numpy()[:, T["feet_clearance"]]
         np.testing.assert_allclose(got, ref, rtol=1e-3, atol=1e-9)
         assert (got == 0).all() == expect_zero, (lift, got, sole0)
@@ -264,3 +275,8 @@ def test_episode_log_is_the_mean_of_finished_episodes(env):
     _, _, done, extras = env.step(torch.zeros(N, 12))
     if not done.any():
         np.testing.assert_allclose([float(extras["episode"][n]) for n in REWARD_TERMS], expected, rtol=1e-4, atol=1e-9)
+
+
+def test_clearance_speed_scale_must_not_be_negative():
+    with pytest.raises(ValueError, match="clearance_speed_scale"):
+        EnvCfg(rewards=RewardsCfg(clearance_speed_scale=-0.5)).validate()

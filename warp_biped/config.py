@@ -56,6 +56,10 @@ class RewardsCfg:
     soft_joint_limit: float = 0.9  #: fraction of the joint range inside which joint_limits is zero
     air_time_target: float = 0.3  #: [s]
     clearance_target: float = 0.08  #: swing sole height for feet_clearance [m] (stairs rise 0.02-0.12 m)
+    #: feet_clearance's speed weight: 0 = the foot speed in m/s (linear: a faster gait pays more at the same height,
+    #: and the one teacher trained with the term walked slowly, README); s > 0 = tanh(speed / s), which saturates
+    #: above ~s m/s
+    clearance_speed_scale: float = 0.0
     only_positive_rewards: bool = False  #: clip the total at 0 (legged_gym's option)
 
 
@@ -214,6 +218,9 @@ class EnvCfg:
             )
         if not r.push_force_duration[0] > 0:
             raise ValueError(f"EnvCfg.randomization.push_force_duration must be > 0 s, got {r.push_force_duration!r}")
+        if not self.rewards.clearance_speed_scale >= 0:
+            raise ValueError("EnvCfg.rewards.clearance_speed_scale must be >= 0 m/s (0: linear in the foot speed), "
+                             f"got {self.rewards.clearance_speed_scale!r}")
         fi = r.push_force_interval
         if fi != (0.0, 0.0) and not 0 < fi[0] <= fi[1]:
             raise ValueError("EnvCfg.randomization.push_force_interval must be (0, 0) (force pushes at kick events) "

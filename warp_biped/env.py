@@ -274,7 +274,8 @@ class BipedEnv(VecEnv):
             "noise_wp": [nz.lin_vel, nz.ang_vel, nz.gravity, nz.joint_pos, nz.joint_vel],
             "reward_scales_wp": [getattr(rw, t) * self.step_dt for t in rewards.REWARD_TERMS],
             "reward_params_wp": [rw.base_height_target, rw.air_time_target, cfg.termination.contact_force,
-                                 self.step_dt, 1.0 if rw.only_positive_rewards else 0.0, rw.clearance_target],
+                                 self.step_dt, 1.0 if rw.only_positive_rewards else 0.0, rw.clearance_target,
+                                 rw.clearance_speed_scale],
             # randomization.DISTURBANCE_PARAMS; seconds -> policy steps
             "disturb_wp": [1.0 if r.enabled and (r.push_vel_xy > 0 or r.push_force[1] > 0) else 0.0,
                            r.push_interval[0] / self.step_dt, r.push_interval[1] / self.step_dt, r.push_vel_xy,
