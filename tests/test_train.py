@@ -306,3 +306,24 @@ def test_resume_rejects_flags_that_would_redefine_the_run(tmp_path):
     assert "collide_interval: 2" in (tmp_path / "a1_biped" / run / "env.yaml").read_text()
     with pytest.raises(ValueError, match="no field 'colide_interval'"):
         train.train(train.parse_args(base + ["--max_iterations", "4", "--set", "env.colide_interval=2"]))
+
+
+def test_latent_adaptation_through_the_cli_and_into_the_student(tmp_path, capsys):
+    """`--set train.adaptation.enabled=true` trains the module beside the teacher (its losses logged, its state in
+    the checkpoint, the rollout storage holding the history); `--stage student --teacher` starts the student's
+    memory encoder from it."""
+    a = _args(tmp_path / "t", max_iterations=2, save_interval=1, run_name="roa")
+    a.overrides = ["train.adaptation.enabled=true", "train.adaptation.ramp_iterations=1"]
+    teacher = train.train(a)
+    assert "history" in teacher.alg.storage.observations.keys() and teacher.alg.adaptation.updates_done == 2
+    ck_path = next((tmp_path / "t" / "a1_biped").iterdir()) / "model_1.pt"
+    ck = torch.load(ck_path, weights_only=False)
+    assert ck["warp_biped"]["train_cfg"]["adaptation"]["enabled"] is True
+    module = ck["adaptation_state_dict"]["module"]
+    s = _args(tmp_path / "s", max_iterations=1, stage="student", teacher=str(ck_path))
+    env, runner, tc, _ = train.build(s)
+    assert tc.stage == "student" and "starts from the teacher's latent-adaptation module" in capsys.readouterr().out
+    for k, v in runner.alg.student.memory_encoder.state_dict().items():
+        assert torch.equal(v, module[k]), k
+    plain = train.train(_args(tmp_path / "p", max_iterations=1))  # off by default: no module, no stored history
+    assert plain.alg.adaptation is None and "history" not in plain.alg.storage.observations.keys()
