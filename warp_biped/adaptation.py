@@ -43,8 +43,8 @@ class LatentAdaptation:
         teacher: TeacherModel,
         history_shape: Sequence[int],
         device: str | torch.device,
-        coef: float = 0.1,
-        ramp_updates: int = 200,
+        coef: float = 0.5,
+        ramp_updates: int = 300,
         learning_rate: float = 1e-3,
         num_epochs: int = 1,
         num_mini_batches: int = 4,
@@ -97,7 +97,8 @@ class LatentAdaptation:
 
     def regularize(self, z: torch.Tensor, obs) -> None:
         """Called by the teacher on its latent z (N, 24) when it carries gradients (PPO's update): adds
-        d(coef mean|z - sg(l_hat)|^2)/dz to z's gradient in PPO's backward."""
+        d(coef mean|z - sg(l_hat)|^2)/dz to z's gradient in PPO's backward (scale_free: each dimension's squared
+        error divided by its variance over the batch, which is held constant)."""
         coef = self.current_coef()
         if coef == 0.0 or self.history_group not in obs.keys():
             return
