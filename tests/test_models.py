@@ -115,6 +115,8 @@ def test_student_initialised_from_teacher():
         p = student.obs_normalizer(obs["policy"])
         a_student = student.mlp(torch.cat([p, teacher.latent(obs)], dim=-1))
         assert torch.allclose(a_student, teacher(obs), atol=1e-6)
+        assert torch.allclose(teacher.act_on_latent(obs, teacher.latent(obs)), teacher(obs), atol=1e-6)
+        assert torch.allclose(student.act_on_latent(obs, teacher.latent(obs)), teacher(obs), atol=1e-6)
 
 
 @pytest.mark.parametrize("groups", [TEACHER_GROUPS, ["height_scan", "policy", "privileged"]])

@@ -110,12 +110,6 @@ class LatentAdaptation:
                 extra = extra / z.detach().var(dim=0).clamp_min(1e-6)
         z.register_hook(lambda g: g + extra)
 
-    def _act(self, obs, z: torch.Tensor) -> torch.Tensor:
-        """The teacher's mean action (its low-level network) on its proprioception and the latent z."""
-        t = self.teacher
-        out = t.mlp(torch.cat([t._split(obs)[t.proprio_group], z], dim=-1))
-        return t.distribution.deterministic_output(out) if t.distribution is not None else out
-
     def update(self, observations, reduce_gradients=None) -> dict[str, float]:
         """One pass over a flat TensorDict of stored observations (T*N entries)."""
         n = observations.batch_size[0]
@@ -147,7 +141,8 @@ class LatentAdaptation:
                     sums["terrain_unexplained"] += float(t_mse / z[:, :d_terrain].var(dim=0).mean().clamp_min(1e-8))
                     # what the student would lose: the teacher's mean action on l_hat against on l (scale-free,
                     # unlike the latent errors, which shrink with the latent itself)
-                    sums["action_gap"] += float((self._act(batch, z_hat) - self._act(batch, z)).pow(2).mean())
+                    gap = self.teacher.act_on_latent(batch, z_hat) - self.teacher.act_on_latent(batch, z)
+                    sums["action_gap"] += float(gap.pow(2).mean())
                 steps += 1
         self.updates_done += 1
         out = {f"roa_{k}": v / steps for k, v in sums.items()}

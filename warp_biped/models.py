@@ -130,6 +130,11 @@ class TeacherModel(MLPModel):
             self.latent_regularizer.regularize(z, obs)
         return torch.cat([parts[self.proprio_group], z], dim=-1)
 
+    def act_on_latent(self, obs: TensorDict, z: torch.Tensor) -> torch.Tensor:
+        """Deterministic action of the low-level network on the proprioception and a given latent (N, 24)."""
+        out = self.mlp(torch.cat([self._split(obs)[self.proprio_group], z], dim=-1))
+        return self.distribution.deterministic_output(out) if self.distribution is not None else out
+
     def as_jit(self) -> nn.Module:
         return TeacherPolicyExport(self)
 
