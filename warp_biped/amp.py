@@ -462,7 +462,7 @@ class AMPPPO(PPO):
         cfg["obs_groups"] = resolve_obs_groups(obs, cfg["obs_groups"], default_sets)
         groups = _stored_obs_groups(cfg["obs_groups"])
         if alg_cfg.get("adaptation_cfg"):  # the adaptation module learns from the stored histories
-            groups.append(alg_cfg["adaptation_cfg"].get("history_group", "history"))
+            groups = list(dict.fromkeys([*groups, alg_cfg["adaptation_cfg"].get("history_group", "history")]))
         # The storage holds every group it is built with; PPO needs neither the AMP state nor (without latent
         # adaptation) the 45x48 history
         alg: AMPPPO = PPO.construct_algorithm(obs.select(*groups), env, dict(cfg, algorithm=alg_cfg), device)
