@@ -28,21 +28,17 @@ def _grads(model):
     return {k: p.grad.clone() for k, p in model.named_parameters() if p.grad is not None}
 
 
-@pytest.mark.parametrize("scale_free", [False, True])
-def test_regularization_gradient_is_that_of_the_loss_term(scale_free):
-    """PPO's backward through the hooked latent gets exactly d(coef mean|l - sg(l_hat)|^2)/dl on top (scale_free:
-    each dimension's squared error over its batch variance, held constant)."""
+def test_regularization_gradient_is_that_of_the_loss_term():
+    """PPO's backward through the hooked latent gets exactly d(coef mean|l - sg(l_hat)|^2)/dl on top."""
     teacher, obs = _teacher_and_obs()
-    ad = LatentAdaptation(teacher, obs["history"].shape[1:], "cpu", coef=0.7, ramp_updates=0, scale_free=scale_free)
+    ad = LatentAdaptation(teacher, obs["history"].shape[1:], "cpu", coef=0.7, ramp_updates=0)
     teacher(obs).pow(2).sum().backward()  # the hook adds the regularization
     hooked = _grads(teacher)
     teacher.zero_grad(set_to_none=True)
     teacher.latent_regularizer = None
     with torch.no_grad():
         target = ad.estimate(obs["history"])
-    z = teacher.latent(obs)
-    var = z.detach().var(dim=0) if scale_free else torch.ones(z.shape[1])
-    loss = teacher(obs).pow(2).sum() + 0.7 * ((z - target).pow(2) / var).mean()
+    loss = teacher(obs).pow(2).sum() + 0.7 * (teacher.latent(obs) - target).pow(2).mean()
     loss.backward()
     explicit = _grads(teacher)
     assert hooked.keys() == explicit.keys()

@@ -9,13 +9,12 @@ teacher's latent toward it:
     adaptation loss     |l_hat - sg(l)|^2                  (trains h, its own optimizer, after each PPO update)
     regularization      coef * |l - sg(l_hat)|^2           (added to PPO's loss: trains the teacher's encoders)
 
-with coef ramped linearly from 0 over ``ramp_updates`` updates (``scale_free``: each dimension's squared error
-divided by that dimension's variance over the minibatch, held constant, i.e. coef x (1 - R^2). The plain term can
-also be lowered by shrinking l, with the low-level network scaling up to match, which leaves the student's
-difficulty as it was), so the teacher first keeps the latent it has and
-then keeps only what the history can follow. rsl-rl's PPO builds its loss itself, so the regularization enters
-through a gradient hook on the latent (``TeacherModel.latent_regularizer``): PPO's backward gets
-d(coef |l - sg(l_hat)|^2)/dl added, exactly as if the term were in its loss, under its clipping and optimizer.
+with coef ramped linearly from 0 over ``ramp_updates`` updates, so the teacher first keeps the latent it has and
+then keeps only what the history can follow. The term can also be lowered by shrinking l (the low-level network
+scaling up to match): on the GPU run the latent's scale fell ~16x while the history's R^2 stayed (README).
+rsl-rl's PPO builds its loss itself, so the regularization enters through a gradient hook on the latent
+(``TeacherModel.latent_regularizer``): PPO's backward gets d(coef |l - sg(l_hat)|^2)/dl added, exactly as if the
+term were in its loss, under its clipping and optimizer.
 
 h has the student's memory-encoder shape and reads the history through the teacher normalizer's proprio slice,
 exactly as the student will: the student stage starts its memory encoder from h
@@ -52,7 +51,6 @@ class LatentAdaptation:
         activation: str = "elu",
         history_group: str = "history",
         max_grad_norm: float | None = 1.0,
-        scale_free: bool = False,
     ) -> None:
         if not isinstance(teacher, TeacherModel):
             raise TypeError(f"latent adaptation needs a TeacherModel actor, got {type(teacher).__name__}")
@@ -74,7 +72,6 @@ class LatentAdaptation:
         self.coef, self.ramp_updates = float(coef), ramp_updates
         self.num_epochs, self.num_mini_batches = num_epochs, num_mini_batches
         self.max_grad_norm = max_grad_norm
-        self.scale_free = bool(scale_free)
         self.module = MLP(history_shape[0] * history_shape[1], teacher.latent_dim, list(hidden_dims), activation)
         self.module.to(device)
         self.optimizer = torch.optim.Adam(self.module.parameters(), lr=learning_rate)
@@ -97,8 +94,7 @@ class LatentAdaptation:
 
     def regularize(self, z: torch.Tensor, obs) -> None:
         """Called by the teacher on its latent z (N, 24) when it carries gradients (PPO's update): adds
-        d(coef mean|z - sg(l_hat)|^2)/dz to z's gradient in PPO's backward (scale_free: each dimension's squared
-        error divided by its variance over the batch, which is held constant)."""
+        d(coef mean|z - sg(l_hat)|^2)/dz to z's gradient in PPO's backward."""
         coef = self.current_coef()
         if coef == 0.0 or self.history_group not in obs.keys():
             return
@@ -106,8 +102,6 @@ class LatentAdaptation:
             target = self.estimate(obs[self.history_group])
             scale = 2.0 * coef / z.numel()
             extra = scale * (z.detach() - target)
-            if self.scale_free:  # each dimension's error over its variance in the batch: shrinking l pays nothing
-                extra = extra / z.detach().var(dim=0).clamp_min(1e-6)
         z.register_hook(lambda g: g + extra)
 
     def update(self, observations, reduce_gradients=None) -> dict[str, float]:

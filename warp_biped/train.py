@@ -73,9 +73,6 @@ class AdaptationCfg:
     learning_rate: float = 1e-3
     num_epochs: int = 1
     num_mini_batches: int = 4
-    #: divide each latent dimension's error by its variance (coef x (1 - R^2)): the latent cannot meet the term by
-    #: shrinking (it shrank 8x in 25 iterations of a CPU run with the plain term, while R^2 stayed)
-    scale_free: bool = False
 
 
 STAGES = ("teacher", "student", "finetune")
@@ -204,7 +201,6 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
                 "learning_rate": ad.learning_rate,
                 "num_epochs": ad.num_epochs,
                 "num_mini_batches": ad.num_mini_batches,
-                "scale_free": ad.scale_free,
                 "hidden_dims": list(tc.memory_encoder_dims),  # the student's memory encoder: it starts from this
             }
         student = tc.stage == "finetune"  # the student acts; the critic keeps the teacher's inputs
