@@ -30,7 +30,8 @@
 #   chain:F,R,S[,N] start tools/gpu_train_chain.sh in the background (flat F s, rough R s, student S s, N envs);
 #                  it outlives this call (setsid) and runs on while later calls wait on it
 #   wait:SECONDS   wait for the chain (at most SECONDS), then copy what it has made so far into $OUT
-#   cachein        nothing more than every call does first: restore a carried .warpcache/ (see cacheout)
+#   cachein        nothing more than every call does first: restore a carried .warpcache/ (see cacheout) and
+#                  gather carried checkpoint parts (ckpt/parts/, see below)
 #   cacheout       this machine's Warp kernel cache (CUDA modules compiled so far) into $OUT as xz parts of 15 MB;
 #                  put them in .warpcache/ here and carry that folder (beside the checkpoint, not with p1 or p2):
 #                  every later call restores them first, sparing a fresh machine's minutes of compilation
@@ -55,6 +56,15 @@ cache_dir=${WARP_CACHE_PATH:-$HOME/.cache/warp}
 if ls .warpcache/warpcache.part.* > /dev/null 2>&1 && [ ! -f /tmp/warpcache.restored ]; then
   mkdir -p "$cache_dir" && cat .warpcache/warpcache.part.* | xz -d | tar xf - -C "$cache_dir" \
     && touch /tmp/warpcache.restored && echo "warp cache: $(ls "$cache_dir"/*/ | wc -l) modules restored"
+fi
+# checkpoints too big to travel beside a devpack part: split them into ckpt/parts/NAME.part.NN (split -b 14M -d),
+# carry one part with each setup call and run `bash tools/gpu_session.sh cachein` in each: the parts gather in
+# /tmp/ckparts and /tmp/ckparts/NAME.pt is re-assembled from those present (e.g. RO_TEACHER=/tmp/ckparts/NAME.pt)
+if ls ckpt/parts/*.part.* > /dev/null 2>&1; then
+  mkdir -p /tmp/ckparts && cp ckpt/parts/*.part.* /tmp/ckparts/
+  for name in $(ls /tmp/ckparts/*.part.* | sed 's/\.part\.[0-9]*$//' | sort -u); do
+    cat "$name".part.* > "$name.pt" && echo "checkpoint parts: $name.pt ($(ls "$name".part.* | wc -l) parts)"
+  done
 fi
 newest() { python3 -c 'import sys; from warp_biped.train import newest_checkpoint as n; print(n(sys.argv[1]))' "$1"; }
 profile16k() {  # where the env step's time goes at 16,384 envs (kernels per group, launch/host gap)
