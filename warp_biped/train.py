@@ -130,15 +130,14 @@ class TrainCfg:
         if self.cuda_matmul_precision not in ("highest", "high", "medium"):
             raise ValueError("TrainCfg.cuda_matmul_precision must be 'highest', 'high' or 'medium', "
                              f"got {self.cuda_matmul_precision!r}")
-        ad = self.adaptation
+        ad = self.adaptation  # checked here too (LatentAdaptation checks its arguments): errors before the env builds
         if ad.coef < 0 or ad.learning_rate <= 0:
             raise ValueError(f"TrainCfg.adaptation: coef must be >= 0 and learning_rate > 0, got {ad.coef!r}, "
                              f"{ad.learning_rate!r}")
-        for name in ("ramp_iterations", "num_epochs", "num_mini_batches"):
+        for name, low in (("ramp_iterations", 0), ("num_epochs", 1), ("num_mini_batches", 1)):
             v = getattr(ad, name)
-            if not isinstance(v, int) or v < (0 if name == "ramp_iterations" else 1):
-                raise ValueError(f"TrainCfg.adaptation.{name} must be an integer >= "
-                                 f"{0 if name == 'ramp_iterations' else 1}, got {v!r}")
+            if not isinstance(v, int) or v < low:
+                raise ValueError(f"TrainCfg.adaptation.{name} must be an integer >= {low}, got {v!r}")
         if ad.enabled and self.stage == "teacher" and not self.amp_enabled:
             raise ValueError("TrainCfg.adaptation.enabled needs the AMP teacher (amp_enabled): it lives in AMPPPO")
         if self.logger not in ("tensorboard", "wandb"):
