@@ -239,6 +239,46 @@ def test_init_from_starts_a_new_rough_run_from_flat_weights(tmp_path, capsys):
     assert "--init_from" in capsys.readouterr().err
 
 
+def test_init_from_a_policy_only_checkpoint_warms_up_a_fresh_critic(tmp_path, capsys):
+    """The shipped teacher holds its actor only: --init_from takes it, the critic and discriminator start fresh, and
+    the actor stays frozen for train.critic_warmup iterations (recorded, so a resume keeps it) while the critic
+    learns; an explicit --set value wins."""
+    import sys
+    from pathlib import Path
+
+    import yaml
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from slim_checkpoint import slim
+
+    flat = train.train(_args(tmp_path / "a", max_iterations=1, save_interval=1, run_name="flat"))
+    full = next((tmp_path / "a" / "a1_biped").iterdir()) / "model_0.pt"
+    policy = tmp_path / "teacher_policy.pt"
+    assert "critic_state_dict" not in slim(full, policy, policy_only=True)
+    env, runner, tc, log_dir = train.build(_args(tmp_path / "b", max_iterations=2, init_from=str(policy)))
+    assert tc.critic_warmup == train.POLICY_ONLY_CRITIC_WARMUP == runner.alg.critic_warmup_updates
+    assert yaml.safe_load((log_dir / "train.yaml").read_text())["critic_warmup"] == train.POLICY_ONLY_CRITIC_WARMUP
+    assert "policy-only checkpoint" in capsys.readouterr().out
+    actor0 = _actor_weights(flat)
+    for k, v in _actor_weights(runner).items():
+        torch.testing.assert_close(v, actor0[k], rtol=0, atol=0, msg=f"actor {k} not copied")
+    critic0 = {k: v.clone() for k, v in runner.alg.critic.state_dict().items()}
+    assert any(not torch.equal(v, flat.alg.critic.state_dict()[k]) for k, v in critic0.items()), "critic is fresh"
+    runner.learn(2)
+    for k, v in _actor_weights(runner).items():
+        if "normalizer" not in k:  # the observation normalizer keeps counting; the weights are frozen
+            torch.testing.assert_close(v, actor0[k], rtol=0, atol=0, msg=f"actor {k} moved during the warm-up")
+    learned = runner.alg.critic.state_dict()
+    assert any(not torch.equal(learned[k], v) for k, v in critic0.items() if "normalizer" not in k), "critic learns"
+    del env, runner
+    # an explicit warm-up is kept; a full training checkpoint (with its critic) gets none
+    args = _args(tmp_path / "c", max_iterations=1, init_from=str(policy), overrides=["train.critic_warmup=3"])
+    assert train.build(args)[2].critic_warmup == 3
+    assert train.build(_args(tmp_path / "d", max_iterations=1, init_from=str(full)))[2].critic_warmup == 0
+    with pytest.raises(ValueError, match="critic_warmup"):
+        train.build(_args(tmp_path / "e", max_iterations=1, overrides=["train.critic_warmup=-1"]))
+
+
 def test_cuda_matmul_precision_applies_on_cuda_only_and_is_validated():
     import torch
 

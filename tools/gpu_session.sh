@@ -14,7 +14,9 @@
 #   measure3       eval/play on CUDA with the shipped student, then the env profile at 16,384 (~5-8 min fresh)
 #   tf32           training env-steps/s at 16,384 with FP32 matmuls, then with TF32 (same call, ~3 min warm)
 #   rough:S,N      rough teacher for S seconds with N envs: resumed from this machine's last one, else from a carried
-#                  RO_TEACHER (default ckpt/teacher_rough_gpu.pt, a slim resume checkpoint), else started from ckpt/teacher_rough_cpu.pt; slim resume + policy + the run folder (tensorboard events) into $OUT;
+#                  RO_INIT (a new run --init_from it, e.g. assets/a1/policies/teacher_policy.pt: actor only, fresh
+#                  critic after a warm-up), else a carried RO_TEACHER (default ckpt/teacher_rough_gpu.pt, a slim resume
+#                  checkpoint), else started from ckpt/teacher_rough_cpu.pt; slim resume + policy + the run folder (tensorboard events) into $OUT;
 #                  TRAIN_SET="env.collide_interval=2 ..." passes --set overrides (also on resume; to finetune and
 #                  student too), and names the stage's outputs (train_rough_env_collide_interval_2.log ...), so an
 #                  A/B of two stages in one call keeps both logs
@@ -123,6 +125,7 @@ for stage in "$@"; do
     prev=$(ls -d "$fg"/logs/a1_biped/*_teacher_rough 2>/dev/null | tail -1)
     if [ "$name" = rough ]; then
       if [ -n "$prev" ]; then src=(--resume --load_run "$prev")
+      elif [ -n "${RO_INIT:-}" ]; then src=(--init_from "$RO_INIT")  # e.g. the shipped policy-only teacher
       elif [ -f "${RO_TEACHER:-ckpt/teacher_rough_gpu.pt}" ]; then  # new run folder
         src=(--resume --checkpoint "${RO_TEACHER:-ckpt/teacher_rough_gpu.pt}")
       else src=(--init_from ckpt/teacher_rough_cpu.pt); fi
@@ -151,7 +154,11 @@ for stage in "$@"; do
     [ "$name" = finetune ] && run=$(ls -d "$fg"/logs/a1_biped/*_finetune | tail -1)
     ck=$(newest "$run"); echo "newest: $ck"
     python3 tools/slim_checkpoint.py --policy "$ck" "$out/${tag}_policy.pt"
-    [ "$name" = rough ] && python3 tools/slim_checkpoint.py "$ck" "$out/teacher_rough_resume.pt"
+    if [ "$name" = rough ]; then  # ~28 MB: parts of 12 MB come back (one file over ~16 MB would be left out)
+      python3 tools/slim_checkpoint.py "$ck" /tmp/teacher_rough_resume.pt
+      rm -f "$out"/teacher_rough_resume.pt.part.*
+      split -b 12M -d /tmp/teacher_rough_resume.pt "$out/teacher_rough_resume.pt.part."
+    fi
     tar czf "$out/${tag}_run.tgz" -C "$run" --exclude='*.pt' . ;;
   bench)
     timeout 200 python3 tools/bench_kernels.py --device cuda --num_worlds 4096 16384 --bench sim env_step \

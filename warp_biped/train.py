@@ -106,6 +106,10 @@ class TrainCfg:
     #: finetune: first iterations with the student frozen while the teacher's critic learns the student's values, so
     #: the first policy steps follow the student's advantages, not the teacher's
     finetune_critic_warmup: int = 20
+    #: teacher (AMP): first iterations with the actor frozen while the critic and discriminator learn. 0 (default)
+    #: is none, except when --init_from gives a policy-only checkpoint (no critic, e.g. the shipped teacher): the
+    #: fresh critic then gets POLICY_ONLY_CRITIC_WARMUP iterations, so the first policy steps follow learned values
+    critic_warmup: int = 0
     #: torch.set_float32_matmul_precision on CUDA: "high" lets the MLPs' matmuls use TF32 tensor cores (PPO and
     #: discriminator updates are matmul bound at thousands of envs); "highest" keeps full FP32. CPU runs keep "highest".
     cuda_matmul_precision: str = "high"
@@ -121,10 +125,12 @@ class TrainCfg:
             v = getattr(self, name)
             if not isinstance(v, int) or v <= 0:
                 raise ValueError(f"TrainCfg.{name} must be a positive integer, got {v!r}")
-        if not isinstance(self.finetune_critic_warmup, int) or self.finetune_critic_warmup < 0:
-            raise ValueError(
-                f"TrainCfg.finetune_critic_warmup must be an integer >= 0, got {self.finetune_critic_warmup!r}"
-            )
+        for name in ("finetune_critic_warmup", "critic_warmup"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ValueError(f"TrainCfg.{name} must be an integer >= 0, got {v!r}")
+        if self.critic_warmup and not self.amp_enabled:
+            raise ValueError("TrainCfg.critic_warmup needs the AMP teacher (amp_enabled): the warm-up lives in AMPPPO")
         if not isinstance(self.keep_resume_states, int) or self.keep_resume_states < 0:
             raise ValueError(f"TrainCfg.keep_resume_states must be an integer >= 0, got {self.keep_resume_states!r}")
         if self.cuda_matmul_precision not in ("highest", "high", "medium"):
@@ -181,6 +187,8 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
         if tc.stage == "finetune":
             alg["learning_rate"] = tc.finetune_learning_rate
             alg["critic_warmup_updates"] = tc.finetune_critic_warmup
+        elif tc.critic_warmup:
+            alg["critic_warmup_updates"] = tc.critic_warmup
         if tc.amp_enabled:
             files = list(tc.amp.motion_files) or default_motion_files()
             if not files:
@@ -389,6 +397,10 @@ def read_stage_checkpoint(path: str | Path, flag: str, stage: str = "teacher", n
 #: what --stage finetune takes from its teacher's checkpoint (a policy-only one lacks them)
 FINETUNE_TEACHER_NEEDS = ("critic_state_dict", "discriminator_state_dict", "discriminator_optimizer_state_dict")
 
+#: critic warm-up iterations of a teacher started --init_from a policy-only checkpoint (TrainCfg.critic_warmup 0):
+#: a fresh critic's values are noise at first, and advantages from them would pull a working actor off its gait
+POLICY_ONLY_CRITIC_WARMUP = 50
+
 
 def load_finetune(alg, teacher_ck: dict, student_ck: dict, teacher_path, student_path, device) -> None:
     """The finetune stage's start: the student's weights act, with the teacher's action noise (the level its critic
@@ -447,7 +459,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=None,
         metavar="PATH",
         help="new teacher run that starts from this teacher checkpoint's weights, normalizers, discriminator and"
-        " optimizers, at iteration 0 (e.g. a flat-ground teacher continued on --terrain rough)",
+        " optimizers, at iteration 0 (e.g. a flat-ground teacher continued on --terrain rough). A policy-only"
+        " checkpoint (the shipped assets/a1/policies/teacher_policy.pt, slim --policy) gives the actor alone: the"
+        f" critic and discriminator start fresh, with the actor frozen for train.critic_warmup iterations"
+        f" (default {POLICY_ONLY_CRITIC_WARMUP} then)",
     )
     p.add_argument("--logger", default="tensorboard", choices=["tensorboard", "wandb"])
     p.add_argument("--save_interval", type=int, default=None)
@@ -689,7 +704,7 @@ def build(args: argparse.Namespace):
         if args.kd is not None:
             env_cfg.kd = args.kd
         if getattr(args, "init_from", None):
-            read_stage_checkpoint(args.init_from, "--init_from")  # before the env is built: fail fast
+            init_ck = read_stage_checkpoint(args.init_from, "--init_from")  # before the env is built: fail fast
         if args.stage in ("student", "finetune"):
             ft = args.stage == "finetune"  # finetune continues the teacher's critic and discriminator
             tck = read_stage_checkpoint(args.teacher, "--teacher", needs=FINETUNE_TEACHER_NEEDS if ft else ())
@@ -715,6 +730,8 @@ def build(args: argparse.Namespace):
         if args.num_steps_per_env:
             tc.num_steps_per_env = args.num_steps_per_env
         apply_overrides(env_cfg, tc, getattr(args, "overrides", []))
+        if getattr(args, "init_from", None) and "critic_state_dict" not in init_ck and tc.critic_warmup == 0:
+            tc.critic_warmup = POLICY_ONLY_CRITIC_WARMUP  # recorded in train.yaml, so a resume keeps the warm-up
         log_dir = _new_run_dir(log_root, tc)
     tc.validate()
     env_cfg.validate()
@@ -755,10 +772,15 @@ def build(args: argparse.Namespace):
             if "amp_replay_buffer" in ck and getattr(runner.alg, "replay_buffer", None) is not None:
                 runner.alg.replay_buffer.load_state_dict(ck["amp_replay_buffer"])  # (restore_rank_state does its own)
     elif getattr(args, "init_from", None):
-        try:
-            runner.load(args.init_from, map_location=env.device)
+        policy_only = "critic_state_dict" not in init_ck
+        try:  # a policy-only checkpoint: the actor (normalizer and action noise included); the rest starts fresh
+            runner.alg.load(init_ck, {"actor": True} if policy_only else None, strict=True)
         except (RuntimeError, KeyError) as e:
             raise ValueError(f"--init_from {args.init_from!r} does not fit this teacher: {e}") from e
+        if policy_only:
+            print(f"[warp_biped] --init_from {args.init_from}: policy-only checkpoint, so the critic, discriminator "
+                  f"and optimizers start fresh; the actor is frozen for the first {tc.critic_warmup} iterations "
+                  "(train.critic_warmup)", flush=True)
         runner.current_learning_iteration = 0
         runner.meta["init_from"] = str(args.init_from)
     elif tc.stage == "student":
