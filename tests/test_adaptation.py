@@ -139,6 +139,42 @@ def test_ampppo_trains_saves_and_resumes_the_module_and_a_student_starts_from_it
         assert torch.equal(v, ck["adaptation_state_dict"]["module"][k]), k
 
 
+def test_cached_targets_give_the_update_of_per_mini_batch_estimates(monkeypatch):
+    """PPO's mini-batches carry l_hat computed once per stored sample instead of the histories: the same update as
+    estimating it in every mini-batch from the histories, and no history gathered into them."""
+    clips, fps = synthetic_clips()
+
+    def run(cached):
+        torch.manual_seed(0)
+        cfg = teacher_train_cfg(MotionLibrary(clips, fps, dt=0.02))
+        cfg["algorithm"]["adaptation_cfg"] = {"coef": 0.5, "ramp_updates": 1}
+        runner = OnPolicyRunner(ToyBipedEnv(num_envs=16), cfg, log_dir=None, device="cpu")
+        runner.alg.roa_cached_targets = cached
+        seen = []
+        ad = runner.alg.adaptation
+        regularize = ad.regularize
+
+        def spy(z, obs):  # the mini-batches of updates with the term on (the first one has coef 0: no cache)
+            if ad.current_coef() > 0:
+                seen.append(sorted(obs.keys()))
+            return regularize(z, obs)
+
+        monkeypatch.setattr(ad, "regularize", spy)
+        runner.learn(3)
+        return runner.alg, seen
+
+    cached, seen_cached = run(True)
+    plain, seen_plain = run(False)
+    assert seen_cached and all("roa_target" in k and "history" not in k for k in seen_cached)
+    assert seen_plain and all("history" in k and "roa_target" not in k for k in seen_plain)
+    assert "history" in cached.storage.observations.keys()  # restored for the adaptation module's own pass
+    assert cached.adaptation.updates_done == 3
+    for k, v in plain.actor.state_dict().items():
+        torch.testing.assert_close(cached.actor.state_dict()[k], v, rtol=1e-5, atol=1e-6, msg=k)
+    for k, v in plain.adaptation.module.state_dict().items():
+        torch.testing.assert_close(cached.adaptation.module.state_dict()[k], v, rtol=1e-5, atol=1e-6, msg=k)
+
+
 def test_runner_cfg_passes_adaptation_to_the_teacher_stage_only():
     tc = train.TrainCfg()
     from warp_biped.config import EnvCfg

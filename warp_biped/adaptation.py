@@ -21,6 +21,9 @@ exactly as the student will: the student stage starts its memory encoder from h
 (``StudentModel.init_from_teacher(..., adaptation=...)``).
 
 h trains in one pass per PPO update over the stored rollout (``num_epochs`` x ``num_mini_batches`` steps).
+h is fixed during PPO's update, so AMPPPO computes l_hat once per stored sample before it (``targets``) and hands
+PPO's mini-batches the estimates (key ``TARGET_KEY``) instead of the 45 x 48 histories: gathering those 20 times an
+update moved ~8x more data than all the other groups together.
 """
 
 from __future__ import annotations
@@ -36,6 +39,9 @@ from warp_biped.models import TeacherModel
 
 class LatentAdaptation:
     """Adaptation module h and the teacher-latent regularization; see the module docstring."""
+
+    #: observation key of precomputed l_hat (``targets``) in PPO's mini-batches; used instead of the history
+    TARGET_KEY = "roa_target"
 
     def __init__(
         self,
@@ -96,13 +102,25 @@ class LatentAdaptation:
         """Called by the teacher on its latent z (N, 24) when it carries gradients (PPO's update): adds
         d(coef mean|z - sg(l_hat)|^2)/dz to z's gradient in PPO's backward."""
         coef = self.current_coef()
-        if coef == 0.0 or self.history_group not in obs.keys():
+        keys = obs.keys()
+        if coef == 0.0 or (self.TARGET_KEY not in keys and self.history_group not in keys):
             return
         with torch.no_grad():
-            target = self.estimate(obs[self.history_group])
+            target = obs[self.TARGET_KEY] if self.TARGET_KEY in keys else self.estimate(obs[self.history_group])
             scale = 2.0 * coef / z.numel()
             extra = scale * (z.detach() - target)
         z.register_hook(lambda g: g + extra)
+
+    @torch.no_grad()
+    def targets(self, history: torch.Tensor, out: torch.Tensor | None = None, chunk: int = 65536) -> torch.Tensor:
+        """l_hat of every row of a raw history (..., H, D), in chunks (bounded activation memory), into `out`."""
+        flat = history.reshape(-1, *history.shape[-2:])
+        if out is None:
+            out = torch.empty(*history.shape[:-2], self.teacher.latent_dim, device=history.device)
+        dst = out.view(-1, out.shape[-1])
+        for i in range(0, flat.shape[0], chunk):
+            dst[i:i + chunk] = self.estimate(flat[i:i + chunk])
+        return out
 
     def update(self, observations, reduce_gradients=None) -> dict[str, float]:
         """One pass over a flat TensorDict of stored observations (T*N entries)."""

@@ -227,6 +227,10 @@ def _stored_obs_groups(obs_groups: dict[str, list[str]]) -> list[str]:
 
 
 class AMPPPO(PPO):
+    #: latent adaptation: PPO's mini-batches get l_hat computed once per stored sample (False: each mini-batch
+    #: estimates it from its histories, the slower path the cached one is tested against)
+    roa_cached_targets = True
+
     """PPO with an AMP style reward.
 
     At ``act`` the AMP state s_t is kept from ``obs[amp_cfg["obs_group"]]``; at ``process_env_step`` s_t+1 is taken
@@ -266,6 +270,7 @@ class AMPPPO(PPO):
     ) -> None:
         super().__init__(actor, critic, storage, **kwargs)
         self.adaptation: LatentAdaptation | None = None
+        self._roa_targets: torch.Tensor | None = None  # l_hat per stored sample, refilled before each PPO update
         if adaptation_cfg:
             self.adaptation = LatentAdaptation(self._raw_actor, device=self.device, **adaptation_cfg)
         if not isinstance(critic_warmup_updates, int) or critic_warmup_updates < 0:
@@ -343,9 +348,17 @@ class AMPPPO(PPO):
             grads = [p.requires_grad for p in self.actor.parameters()]
             for p in self.actor.parameters():
                 p.requires_grad_(False)
+        stored = self.storage.observations
+        if self.adaptation is not None and self.roa_cached_targets and self.adaptation.current_coef() > 0.0:
+            # PPO's mini-batches carry l_hat (24 numbers a sample), not the history (2,160): see adaptation.py
+            ad = self.adaptation
+            self._roa_targets = ad.targets(stored[ad.history_group], self._roa_targets)
+            self.storage.observations = stored.exclude(ad.history_group)
+            self.storage.observations[ad.TARGET_KEY] = self._roa_targets
         try:
             loss_dict = super().update()
         finally:
+            self.storage.observations = stored
             if frozen:
                 for p, g in zip(self.actor.parameters(), grads):
                     p.requires_grad_(g)
