@@ -277,6 +277,9 @@ def test_init_from_a_policy_only_checkpoint_warms_up_a_fresh_critic(tmp_path, ca
     assert train.build(_args(tmp_path / "d", max_iterations=1, init_from=str(full)))[2].critic_warmup == 0
     with pytest.raises(ValueError, match="critic_warmup"):
         train.build(_args(tmp_path / "e", max_iterations=1, overrides=["train.critic_warmup=-1"]))
+    with pytest.raises(ValueError, match="critic_warmup needs the AMP teacher"):
+        train.TrainCfg(amp_enabled=False, critic_warmup=5).validate()
+    train.TrainCfg(stage="student", amp_enabled=False, critic_warmup=5).validate()  # a student ignores it
 
 
 def test_cuda_matmul_precision_applies_on_cuda_only_and_is_validated():

@@ -129,7 +129,7 @@ class TrainCfg:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ValueError(f"TrainCfg.{name} must be an integer >= 0, got {v!r}")
-        if self.critic_warmup and not self.amp_enabled:
+        if self.critic_warmup and self.stage == "teacher" and not self.amp_enabled:  # (other stages ignore it)
             raise ValueError("TrainCfg.critic_warmup needs the AMP teacher (amp_enabled): the warm-up lives in AMPPPO")
         if not isinstance(self.keep_resume_states, int) or self.keep_resume_states < 0:
             raise ValueError(f"TrainCfg.keep_resume_states must be an integer >= 0, got {self.keep_resume_states!r}")
