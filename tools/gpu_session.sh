@@ -37,6 +37,7 @@
 #   cacheout       this machine's Warp kernel cache (CUDA modules compiled so far) into $OUT as xz parts of 15 MB;
 #                  put them in .warpcache/ here and carry that folder (beside the checkpoint, not with p1 or p2):
 #                  every later call restores them first, sparing a fresh machine's minutes of compilation
+#                  (tools/warp_cache_aot.py makes such parts on a CPU machine: the env's modules compiled for sm_90)
 #
 # Start-up with a kernel cache (tools/devpack_split.sh 3 makes three ~38 MB parts, so the cache and the checkpoint fit
 # beside them): 1. carry .devpack/p1: `bash .devpack/p1/setup.sh`; 2. carry .devpack/p2 and .warpcache:

@@ -1,0 +1,93 @@
+"""Compiles the env's CUDA kernels ahead of time on a machine without a GPU, into a kernel cache for the GPU machine.
+
+A fresh GPU machine spends ~170 s of its first env build compiling CUDA modules (README, 2026-12-13 21:20): device
+time that a session pays every time the machine is new. Warp's NVRTC runs without a GPU, so this builds the env
+(and steps it) on the CPU, which creates every module the env uses (mujoco_warp's specialised closures included),
+then compiles each of them for the GPU's architecture with `warp.compile_aot_module` into a fresh cache folder,
+packed as `gpu_session.sh cacheout` packs a machine's cache: carry the parts as `.warpcache/` and every call
+restores them before anything compiles.
+
+Both outputs Warp may pick are written (it chooses PTX when the driver is at least as new as its NVRTC, else
+CUBIN), for the modules' default block size. Modules that exist only on CUDA, or launches with another block size
+(tile kernels), still compile on the machine.
+
+python tools/warp_cache_aot.py --out .warpcache [--arch 90] [--terrains rough plane]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+
+def loaded_modules():
+    import warp._src.context as context
+
+    return [m for m in context.user_modules.values() if m.execs]
+
+
+def build_envs(terrains: list[str]) -> None:
+    import torch
+
+    from warp_biped import BipedEnv, EnvCfg
+
+    for terrain in terrains:
+        env = BipedEnv(EnvCfg(num_envs=4, device="cpu", terrain=terrain))
+        env.get_observations()
+        for _ in range(3):  # resets and every kernel of a step
+            env.step(torch.zeros(env.num_envs, env.num_actions))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, help="folder for warpcache.part.NN (e.g. .warpcache)")
+    ap.add_argument("--arch", type=int, default=90, help="CUDA compute capability x 10 (H100/H200: 90)")
+    ap.add_argument("--terrains", nargs="+", default=["rough"], choices=["rough", "plane"])
+    ap.add_argument("--formats", nargs="+", default=["cubin", "ptx"], choices=["cubin", "ptx"])
+    a = ap.parse_args(argv)
+
+    import torch
+    import warp as wp
+
+    torch.set_num_threads(1)
+    wp.config.log_level = wp.LOG_WARNING
+    wp.init()
+    t0 = time.perf_counter()
+    build_envs(a.terrains)
+    mods = loaded_modules()
+    print(f"{len(mods)} modules loaded by the env on the CPU ({time.perf_counter() - t0:.0f} s)", flush=True)
+    root = Path(tempfile.mkdtemp(prefix="warpcache_"))
+    cache = root / Path(wp.config.kernel_cache_dir).name  # the version folder (1.19.0), as under ~/.cache/warp
+    wp.config.kernel_cache_dir = str(cache)
+    failed = []
+    t1 = time.perf_counter()
+    for i, m in enumerate(mods):
+        for fmt in a.formats:
+            try:
+                wp.compile_aot_module(m, arch=a.arch, use_ptx=fmt == "ptx")
+            except Exception as e:  # one module that does not compile here still compiles on the machine
+                failed.append(f"{m.name} ({fmt}): {type(e).__name__}: {e}"[:200])
+        if (i + 1) % 10 == 0:
+            print(f"  {i + 1}/{len(mods)} modules, {time.perf_counter() - t1:.0f} s", flush=True)
+    for f in cache.rglob("*"):  # the CPU's own artifacts are not needed there
+        if f.is_file() and f.suffix not in (".cubin", ".ptx", ".meta"):
+            f.unlink()
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("warpcache.part.*"):
+        old.unlink()
+    subprocess.run(f"tar cf - -C {root} . | xz -T0 -6 | split -b 15M -d - {out}/warpcache.part.", shell=True,
+                   check=True)
+    n = sum(1 for _ in cache.rglob("*.cubin")) + sum(1 for _ in cache.rglob("*.ptx"))
+    size = sum(p.stat().st_size for p in out.glob("warpcache.part.*")) / 1e6
+    print(f"{n} binaries for sm_{a.arch} in {time.perf_counter() - t1:.0f} s; {size:.1f} MB in {out}/warpcache.part.*")
+    for f in failed:
+        print("not compiled:", f)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
