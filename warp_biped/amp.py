@@ -227,10 +227,6 @@ def _stored_obs_groups(obs_groups: dict[str, list[str]]) -> list[str]:
 
 
 class AMPPPO(PPO):
-    #: latent adaptation: PPO's mini-batches get l_hat computed once per stored sample (False: each mini-batch
-    #: estimates it from its histories, the slower path the cached one is tested against)
-    roa_cached_targets = True
-
     """PPO with an AMP style reward.
 
     At ``act`` the AMP state s_t is kept from ``obs[amp_cfg["obs_group"]]``; at ``process_env_step`` s_t+1 is taken
@@ -257,6 +253,10 @@ class AMPPPO(PPO):
     and ``discriminator_optimizer_state_dict``. With an explicit ``load_cfg``, set ``"discriminator": True`` to load
     them (and ``"optimizer": True`` for its optimizer); with ``load_cfg=None`` everything is loaded.
     """
+
+    #: latent adaptation: PPO's mini-batches get l_hat computed once per stored sample (False: each mini-batch
+    #: estimates it from its histories, the slower path the cached one is tested against)
+    roa_cached_targets = True
 
     def __init__(
         self,

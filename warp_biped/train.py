@@ -461,7 +461,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="new teacher run that starts from this teacher checkpoint's weights, normalizers, discriminator and"
         " optimizers, at iteration 0 (e.g. a flat-ground teacher continued on --terrain rough). A policy-only"
         " checkpoint (the shipped assets/a1/policies/teacher_policy.pt, slim --policy) gives the actor alone: the"
-        f" critic and discriminator start fresh, with the actor frozen for train.critic_warmup iterations"
+        " critic and discriminator start fresh, with the actor frozen for train.critic_warmup iterations"
         f" (default {POLICY_ONLY_CRITIC_WARMUP} then)",
     )
     p.add_argument("--logger", default="tensorboard", choices=["tensorboard", "wandb"])
