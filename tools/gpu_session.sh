@@ -34,6 +34,8 @@
 #   wait:SECONDS   wait for the chain (at most SECONDS), then copy what it has made so far into $OUT
 #   cachein        nothing more than every call does first: restore a carried .warpcache/ (see cacheout) and
 #                  gather carried checkpoint parts (ckpt/parts/, see below)
+#   bundle         last: every output but the checkpoint and cache parts into $OUT/bundle.tgz (at most 8 files
+#                  come back from a call)
 #   cacheout       this machine's Warp kernel cache (CUDA modules compiled so far) into $OUT as xz parts of 15 MB;
 #                  put them in .warpcache/ here and carry that folder (beside the checkpoint, not with p1 or p2):
 #                  every later call restores them first, sparing a fresh machine's minutes of compilation
@@ -210,6 +212,9 @@ for stage in "$@"; do
       [ -n "$latest" ] && cp "$latest" "$out/"
     fi ;;
   cachein) ;;  # the restore above is all
+  bundle)  # at most 8 files come back: everything but the 12-15 MB parts into one bundle.tgz (policies, logs, runs)
+    (cd "$out" && ls | grep -v -E '\.part\.[0-9]+$|^bundle\.tgz$' | tar czf bundle.tgz --remove-files -T -)
+    ls -la "$out" ;;
   cacheout)
     tar cf - -C "$cache_dir" . | xz -T0 -3 | split -b 15M -d - "$out/warpcache.part."
     ls -la "$out"/warpcache.part.* ;;
