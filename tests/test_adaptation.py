@@ -50,6 +50,33 @@ def test_regularization_gradient_is_that_of_the_loss_term():
     assert any(not torch.allclose(_grads(teacher)[k], explicit[k]) for k in enc)
 
 
+def test_match_scale_pulls_toward_the_estimate_rescaled_to_the_latent():
+    """match_scale: the hooked gradient is that of coef |l - sg(r(l_hat))|^2, where r moves l_hat to l's per-dimension
+    batch mean and spread; r's output has exactly those statistics."""
+    teacher, obs = _teacher_and_obs()
+    ad = LatentAdaptation(teacher, obs["history"].shape[1:], "cpu", coef=0.7, ramp_updates=0, match_scale=True)
+    teacher(obs).pow(2).sum().backward()
+    hooked = _grads(teacher)
+    teacher.zero_grad(set_to_none=True)
+    teacher.latent_regularizer = None
+    with torch.no_grad():
+        z0 = teacher.latent(obs)
+        raw = ad.estimate(obs["history"])
+        target = 2.0 * raw + 3.0  # r forgets any affine change of the estimate
+        r = LatentAdaptation.rescaled(target, z0)
+        torch.testing.assert_close(r, LatentAdaptation.rescaled(raw, z0), rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(r.mean(0), z0.mean(0), rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(r.std(0), z0.std(0), rtol=1e-4, atol=1e-5)
+    loss = teacher(obs).pow(2).sum() + 0.7 * (teacher.latent(obs) - r).pow(2).mean()
+    loss.backward()
+    explicit = _grads(teacher)
+    for k in explicit:
+        torch.testing.assert_close(hooked[k], explicit[k], rtol=1e-5, atol=1e-7, msg=k)
+    teacher.zero_grad(set_to_none=True)
+    (teacher(obs).pow(2).sum() + 0.7 * (teacher.latent(obs) - raw).pow(2).mean()).backward()
+    assert any(not torch.allclose(_grads(teacher)[k], explicit[k]) for k in explicit), "differs from the plain pull"
+
+
 def test_no_regularization_before_the_ramp_or_outside_training():
     teacher, obs = _teacher_and_obs()
     teacher(obs).pow(2).sum().backward()

@@ -10,8 +10,11 @@ teacher's latent toward it:
     regularization      coef * |l - sg(l_hat)|^2           (added to PPO's loss: trains the teacher's encoders)
 
 with coef ramped linearly from 0 over ``ramp_updates`` updates, so the teacher first keeps the latent it has and
-then keeps only what the history can follow. The term can also be lowered by shrinking l (the low-level network
-scaling up to match): on the GPU run the latent's scale fell ~16x while the history's R^2 stayed (README).
+then keeps only what the history can follow. ``match_scale`` pulls l toward l_hat rescaled to l's own per-dimension
+batch mean and spread instead (see ``rescaled``): a regression estimate spreads less than what it estimates, so the
+plain pull keeps shrinking the latent (measured: its variance ~140x smaller after 300 CPU iterations). The term
+can also be lowered by shrinking l (the low-level network scaling up to match): on the GPU run the latent's scale
+fell ~16x while the history's R^2 stayed (README).
 rsl-rl's PPO builds its loss itself, so the regularization enters through a gradient hook on the latent
 (``TeacherModel.latent_regularizer``): PPO's backward gets d(coef |l - sg(l_hat)|^2)/dl added, exactly as if the
 term were in its loss, under its clipping and optimizer.
@@ -57,6 +60,7 @@ class LatentAdaptation:
         activation: str = "elu",
         history_group: str = "history",
         max_grad_norm: float | None = 1.0,
+        match_scale: bool = False,
     ) -> None:
         if not isinstance(teacher, TeacherModel):
             raise TypeError(f"latent adaptation needs a TeacherModel actor, got {type(teacher).__name__}")
@@ -78,6 +82,7 @@ class LatentAdaptation:
         self.coef, self.ramp_updates = float(coef), ramp_updates
         self.num_epochs, self.num_mini_batches = num_epochs, num_mini_batches
         self.max_grad_norm = max_grad_norm
+        self.match_scale = bool(match_scale)
         self.module = MLP(history_shape[0] * history_shape[1], teacher.latent_dim, list(hidden_dims), activation)
         self.module.to(device)
         self.optimizer = torch.optim.Adam(self.module.parameters(), lr=learning_rate)
@@ -107,9 +112,17 @@ class LatentAdaptation:
             return
         with torch.no_grad():
             target = obs[self.TARGET_KEY] if self.TARGET_KEY in keys else self.estimate(obs[self.history_group])
+            if self.match_scale:
+                target = self.rescaled(target, z.detach())
             scale = 2.0 * coef / z.numel()
             extra = scale * (z.detach() - target)
         z.register_hook(lambda g: g + extra)
+
+    @staticmethod
+    def rescaled(target: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """`target` (N, D) moved and scaled, per dimension, to z's batch mean and standard deviation."""
+        spread = z.std(dim=0) / target.std(dim=0).clamp_min(1e-6)
+        return z.mean(dim=0) + (target - target.mean(dim=0)) * spread
 
     @torch.no_grad()
     def targets(self, history: torch.Tensor, out: torch.Tensor | None = None, chunk: int = 65536) -> torch.Tensor:

@@ -73,6 +73,9 @@ class AdaptationCfg:
     learning_rate: float = 1e-3
     num_epochs: int = 1
     num_mini_batches: int = 4
+    #: pull the latent toward l_hat rescaled, per dimension and mini-batch, to the latent's own mean and spread: a
+    #: regression estimate spreads less than its target, so the plain pull shrinks the latent run after run
+    match_scale: bool = False
 
 
 STAGES = ("teacher", "student", "finetune")
@@ -208,6 +211,7 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
                 "learning_rate": ad.learning_rate,
                 "num_epochs": ad.num_epochs,
                 "num_mini_batches": ad.num_mini_batches,
+                "match_scale": ad.match_scale,
                 "hidden_dims": list(tc.memory_encoder_dims),  # the student's memory encoder: it starts from this
             }
         student = tc.stage == "finetune"  # the student acts; the critic keeps the teacher's inputs
