@@ -17,6 +17,7 @@ python tools/warp_cache_aot.py --out .warpcache [--arch 90] [--terrains rough pl
 from __future__ import annotations
 
 import argparse
+import shutil
 import subprocess
 import tempfile
 import time
@@ -82,6 +83,7 @@ def main(argv=None) -> int:
     subprocess.run(f"tar cf - -C {root} . | xz -T0 -6 | split -b 15M -d - {out}/warpcache.part.", shell=True,
                    check=True)
     n = sum(1 for _ in cache.rglob("*.cubin")) + sum(1 for _ in cache.rglob("*.ptx"))
+    shutil.rmtree(root)  # packed: the folder itself is not needed
     size = sum(p.stat().st_size for p in out.glob("warpcache.part.*")) / 1e6
     print(f"{n} binaries for sm_{a.arch} in {time.perf_counter() - t1:.0f} s; {size:.1f} MB in {out}/warpcache.part.*")
     for f in failed:

@@ -709,6 +709,7 @@ def build(args: argparse.Namespace):
             env_cfg.kd = args.kd
         if getattr(args, "init_from", None):
             init_ck = read_stage_checkpoint(args.init_from, "--init_from")  # before the env is built: fail fast
+            init_policy_only = "critic_state_dict" not in init_ck  # e.g. the shipped teacher: actor only
         if args.stage in ("student", "finetune"):
             ft = args.stage == "finetune"  # finetune continues the teacher's critic and discriminator
             tck = read_stage_checkpoint(args.teacher, "--teacher", needs=FINETUNE_TEACHER_NEEDS if ft else ())
@@ -734,7 +735,7 @@ def build(args: argparse.Namespace):
         if args.num_steps_per_env:
             tc.num_steps_per_env = args.num_steps_per_env
         apply_overrides(env_cfg, tc, getattr(args, "overrides", []))
-        if getattr(args, "init_from", None) and "critic_state_dict" not in init_ck and tc.critic_warmup == 0:
+        if getattr(args, "init_from", None) and init_policy_only and tc.critic_warmup == 0:
             tc.critic_warmup = POLICY_ONLY_CRITIC_WARMUP  # recorded in train.yaml, so a resume keeps the warm-up
         log_dir = _new_run_dir(log_root, tc)
     tc.validate()
@@ -776,12 +777,11 @@ def build(args: argparse.Namespace):
             if "amp_replay_buffer" in ck and getattr(runner.alg, "replay_buffer", None) is not None:
                 runner.alg.replay_buffer.load_state_dict(ck["amp_replay_buffer"])  # (restore_rank_state does its own)
     elif getattr(args, "init_from", None):
-        policy_only = "critic_state_dict" not in init_ck
         try:  # a policy-only checkpoint: the actor (normalizer and action noise included); the rest starts fresh
-            runner.alg.load(init_ck, {"actor": True} if policy_only else None, strict=True)
+            runner.alg.load(init_ck, {"actor": True} if init_policy_only else None, strict=True)
         except (RuntimeError, KeyError) as e:
             raise ValueError(f"--init_from {args.init_from!r} does not fit this teacher: {e}") from e
-        if policy_only:
+        if init_policy_only:
             print(f"[warp_biped] --init_from {args.init_from}: policy-only checkpoint, so the critic, discriminator "
                   f"and optimizers start fresh; the actor is frozen for the first {tc.critic_warmup} iterations "
                   "(train.critic_warmup)", flush=True)
