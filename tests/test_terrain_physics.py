@@ -266,14 +266,18 @@ def test_a1_stands_on_stairs_and_slope_mesh():
     _check_stance(grid, sim, feet, records)
 
 
-def test_a1_stands_on_stairs_and_slope_heightfield():
-    """`SimCfg.terrain_heightfield`: MuJoCo hfield contacts give the same stance (feet mid-tread, so the
-    hfield's one-cell ramps at the risers are not touched). Also fails if x/y of the grid were swapped."""
+@pytest.mark.parametrize("contacts", ["mujoco", "newton"])
+def test_a1_stands_on_stairs_and_slope_heightfield(contacts):
+    """`SimCfg.terrain_heightfield`: MuJoCo hfield contacts, and Newton's heightfield contacts
+    (`heightfield_contacts="newton"`), give the same stance (feet mid-tread, so the hfield's one-cell ramps at the
+    risers are not touched). Also fails if x/y of the grid were swapped."""
     grid = _stance_grid()
     assert grid.heights.shape[0] != grid.heights.shape[1]  # non-square: a transposed hfield would misplace tiles
+    hf = (grid.heights, grid.origin, grid.horizontal_scale)
     sim, feet, records = _run_stance(
-        {"terrain_heightfield": (grid.heights, grid.origin, grid.horizontal_scale)}, grid, seconds=2.0
+        {"terrain_heightfield": hf, "heightfield_contacts": contacts, "njmax": 128}, grid, seconds=2.0
     )
+    assert (sim._pipeline is not None) == (contacts == "newton")
     _check_stance(grid, sim, feet, records)
 
 
@@ -285,3 +289,5 @@ def test_terrain_heightfield_arguments():
         SimCfg(terrain_mesh=grid.mesh_arrays(), terrain_heightfield=(grid.heights, grid.origin, 0.1)).validate()
     with pytest.raises(ValueError, match="terrain_heightfield"):
         SimCfg(terrain_heightfield=(np.zeros(5), grid.origin, 0.1)).validate()
+    with pytest.raises(ValueError, match="heightfield_contacts.*'bullet'"):
+        SimCfg(heightfield_contacts="bullet").validate()

@@ -203,7 +203,8 @@ def _spread_on_terrain(sim, grid, pose: str, seed: int = 0) -> None:
 def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
     """Simulator.step() at N worlds on the plane (Newton's contacts, the default, and MuJoCo's own), on the terrain
     grid as a trimesh through Newton's CollisionPipeline (SimCfg.terrain_mesh, the BipedEnv path) and as a
-    newton.Heightfield through MuJoCo's hfield contacts (SimCfg.terrain_heightfield). Terrain worlds start at random
+    newton.Heightfield through MuJoCo's hfield contacts (SimCfg.terrain_heightfield) or through Newton's
+    (heightfield_newton, SimCfg.heightfield_contacts). Terrain worlds start at random
     places of the grid (not the flat spawn squares). Reports physics steps/s per mode, the ratio to the plane, `low`:
     worlds whose trunk ended less than 0.1 m above the ground under it (fallen, e.g. into a stepping-stone pit) and
     `sunk`: trunk below the surface."""
@@ -222,8 +223,9 @@ def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
             kw.update(terrain_mesh=grid.mesh_arrays(), njmax=opts.terrain_njmax)
         elif mode == "plane_mujoco":  # the plane through MuJoCo's own collision (SimCfg.plane_contacts)
             kw.update(plane_contacts="mujoco")
-        elif mode == "heightfield":
-            kw.update(terrain_heightfield=(grid.heights, grid.origin, grid.horizontal_scale), njmax=opts.terrain_njmax)
+        elif mode.startswith("heightfield"):  # heightfield_newton: the same field through Newton's CollisionPipeline
+            kw.update(terrain_heightfield=(grid.heights, grid.origin, grid.horizontal_scale), njmax=opts.terrain_njmax,
+                      heightfield_contacts="newton" if mode == "heightfield_newton" else "mujoco")
         t0 = time.perf_counter()
         sim = Simulator(SimCfg(num_worlds=n, device=opts.device, pose=opts.pose, decimation=DECIMATION,
                                use_graph=not opts.no_graph, **kw))
@@ -440,8 +442,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="initial pose (quadruped: stands still under Kp 20; the biped falls, adding contacts)")
     p.add_argument("--no_graph", action="store_true", help="step the Simulator eagerly (no graph capture)")
     p.add_argument("--quick", action="store_true", help="N = 16 64 (~30 s warm)")
-    p.add_argument("--terrain_modes", nargs="+", default=["plane", "plane_mujoco", "mesh", "heightfield"],
-                   choices=["plane", "plane_mujoco", "mesh", "heightfield"],
+    p.add_argument("--terrain_modes", nargs="+",
+                   default=["plane", "plane_mujoco", "mesh", "heightfield", "heightfield_newton"],
+                   choices=["plane", "plane_mujoco", "mesh", "heightfield", "heightfield_newton"],
                    help="terrain_options: ground representations (plane_mujoco: MuJoCo's own plane contacts)")
     p.add_argument("--collide_intervals", nargs="+", type=int, default=[1],
                    help="terrain_options: SimCfg.collide_interval values for the mesh (mesh_collide<k> for k > 1)")

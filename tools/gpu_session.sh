@@ -6,7 +6,8 @@
 #   contacts16k    env step (plane, rough) at 16,384 with the plane's Newton contacts (391 s on a fresh H100, each
 #                  env ~170 s of build and compilation: give it a call of its own with BENCH_LIMIT=540, which also
 #                  warms the kernel cache for training; on a warm machine BENCH_LIMIT=150 is enough)
-#   options16k     the plane's contacts (Newton vs MuJoCo's own) and the mesh in terrain_options at 16,384
+#   options16k     the plane's contacts (Newton vs MuJoCo's own), the mesh and the heightfield through Newton in
+#                  terrain_options at 16,384 (TERRAIN_MODES="..." picks others)
 #   profile        env step broken down into env kernels, physics kernels and launch/host overhead
 #   measure        env profile (plane, rough) at 16,384 + training env-steps/s at 4,096 and 16,384, ~5 min
 #   measure2       eval/play on CUDA with the shipped student, then refgen throughput, 4-9 min
@@ -108,7 +109,7 @@ for stage in "$@"; do
       --out "$out/bench_env16k${ENV_SET:+_${ENV_SET//[^a-z0-9]/_}}.json" 2>&1 | quiet | tee -a "$out/bench.log" ;;
   options16k)
     timeout "${BENCH_LIMIT:-560}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench terrain_options \
-      --terrain_modes plane plane_mujoco mesh --collide_intervals 1 2 --seconds 2 --repeat 1 \
+      --terrain_modes ${TERRAIN_MODES:-plane plane_mujoco mesh heightfield_newton} --collide_intervals 1 2 --seconds 2 --repeat 1 \
       --out "$out/bench_terrain16k.json" 2>&1 \
       | quiet | tee -a "$out/bench.log" ;;
   measure)  # what the open issues still lack (~4-6 min): env profile at 16,384, training env-steps/s at 4,096/16,384

@@ -58,6 +58,10 @@ class SimCfg:
     #: walls: steps are one-cell ramps; like "mujoco" plane contacts, restitution then reaches friction too).
     #: Exclusive with terrain_mesh. See tools/bench_kernels.py terrain_options.
     terrain_heightfield: tuple | None = field(default=None, repr=False)
+    #: Who finds the robot's contacts with a terrain_heightfield: "mujoco" (MuJoCo's hfield collision) or "newton"
+    #: (Newton's CollisionPipeline, which culls the cells under each shape's box and collides their triangles, as
+    #: for a mesh but without its BVH; the foot-contact merge is the mesh's only).
+    heightfield_contacts: str = "mujoco"
     #: Narrow-phase triangle-pair budget per world on a terrain mesh. Newton's automatic estimate budgets ~2,200 per
     #: A1 world (714 MB at 4,096 worlds); robots falling on the rough grid used at most ~30 per world here.
     triangle_pairs_per_world: int = 256
@@ -104,8 +108,9 @@ class SimCfg:
         d = self.mesh_contact_cluster_deg
         if not (isinstance(d, (int, float)) and 0.0 < d <= 90.0):
             raise ValueError(f"SimCfg.mesh_contact_cluster_deg must be in (0, 90] degrees, got {d!r}")
-        if self.plane_contacts not in ("newton", "mujoco"):
-            raise ValueError(f"SimCfg.plane_contacts must be 'newton' or 'mujoco', got {self.plane_contacts!r}")
+        for name in ("plane_contacts", "heightfield_contacts"):
+            if getattr(self, name) not in ("newton", "mujoco"):
+                raise ValueError(f"SimCfg.{name} must be 'newton' or 'mujoco', got {getattr(self, name)!r}")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"SimCfg.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
         if self.pose not in ("biped", "quadruped"):
@@ -208,7 +213,11 @@ class Simulator:
                 scene.add_shape_mesh(body=-1, mesh=mesh, cfg=ground_cfg, label="terrain")
             self.model = model = scene.finalize(device=self.device)
             plane = cfg.terrain_mesh is None and cfg.terrain_heightfield is None
-            newton_contacts = cfg.terrain_mesh is not None or (plane and cfg.plane_contacts == "newton")
+            newton_contacts = (
+                cfg.terrain_mesh is not None
+                or (plane and cfg.plane_contacts == "newton")
+                or (cfg.terrain_heightfield is not None and cfg.heightfield_contacts == "newton")
+            )
             self.solver = newton.solvers.SolverMuJoCo(
                 model,
                 njmax=cfg.njmax,
