@@ -282,6 +282,33 @@ def test_init_from_a_policy_only_checkpoint_warms_up_a_fresh_critic(tmp_path, ca
     train.TrainCfg(stage="student", amp_enabled=False, critic_warmup=5).validate()  # a student ignores it
 
 
+def test_init_from_weights_without_optimizers_keeps_every_network(tmp_path):
+    """tools/slim_checkpoint.py --weights drops the optimizer states (what a commit beside the policies can carry):
+    --init_from it continues actor, critic and discriminator with no warm-up, the optimizers start fresh."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from slim_checkpoint import slim
+
+    flat = train.train(_args(tmp_path / "a", max_iterations=1, save_interval=1, run_name="flat"))
+    full = next((tmp_path / "a" / "a1_biped").iterdir()) / "model_0.pt"
+    weights = tmp_path / "teacher_weights.pt"
+    kept = slim(full, weights, weights_only=True)
+    assert not [k for k in kept if "optimizer" in k] and "critic_state_dict" in kept
+    assert weights.stat().st_size < 0.6 * full.stat().st_size
+    env, runner, tc, log_dir = train.build(_args(tmp_path / "b", max_iterations=1, init_from=str(weights)))
+    assert tc.critic_warmup == 0 and runner.current_learning_iteration == 0
+    for name in ("critic", "discriminator"):
+        mine, theirs = getattr(runner.alg, name).state_dict(), getattr(flat.alg, name).state_dict()
+        for k, v in mine.items():
+            torch.testing.assert_close(v, theirs[k], rtol=0, atol=0, msg=f"{name} {k} not copied")
+    for k, v in _actor_weights(runner).items():
+        torch.testing.assert_close(v, _actor_weights(flat)[k], rtol=0, atol=0, msg=f"actor {k} not copied")
+    assert not runner.alg.optimizer.state, "the optimizer starts fresh"
+    runner.learn(1)  # and trains
+
+
 def test_cuda_matmul_precision_applies_on_cuda_only_and_is_validated():
     import torch
 

@@ -710,6 +710,8 @@ def build(args: argparse.Namespace):
         if getattr(args, "init_from", None):
             init_ck = read_stage_checkpoint(args.init_from, "--init_from")  # before the env is built: fail fast
             init_policy_only = "critic_state_dict" not in init_ck  # e.g. the shipped teacher: actor only
+            # weights without optimizer states (tools/slim_checkpoint.py --weights): every network, fresh optimizers
+            init_weights_only = not init_policy_only and "optimizer_state_dict" not in init_ck
         if args.stage in ("student", "finetune"):
             ft = args.stage == "finetune"  # finetune continues the teacher's critic and discriminator
             tck = read_stage_checkpoint(args.teacher, "--teacher", needs=FINETUNE_TEACHER_NEEDS if ft else ())
@@ -778,7 +780,9 @@ def build(args: argparse.Namespace):
                 runner.alg.replay_buffer.load_state_dict(ck["amp_replay_buffer"])  # (restore_rank_state does its own)
     elif getattr(args, "init_from", None):
         try:  # a policy-only checkpoint: the actor (normalizer and action noise included); the rest starts fresh
-            runner.alg.load(init_ck, {"actor": True} if init_policy_only else None, strict=True)
+            load_cfg = ({"actor": True} if init_policy_only
+                        else {"actor": True, "critic": True, "discriminator": True} if init_weights_only else None)
+            runner.alg.load(init_ck, load_cfg, strict=True)
         except (RuntimeError, KeyError) as e:
             raise ValueError(f"--init_from {args.init_from!r} does not fit this teacher: {e}") from e
         if init_policy_only:
