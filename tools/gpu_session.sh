@@ -158,6 +158,8 @@ for stage in "$@"; do
     [ "$name" = finetune ] && run=$(ls -d "$fg"/logs/a1_biped/*_finetune | tail -1)
     ck=$(newest "$run"); echo "newest: $ck"
     python3 tools/slim_checkpoint.py --policy "$ck" "$out/${tag}_policy.pt"
+    # every network but no optimizer state (a few MB, into the bundle): a later checkout can --init_from it
+    [ "$name" = student ] || python3 tools/slim_checkpoint.py --weights "$ck" "$out/${tag}_weights.pt"
     if [ "$name" = rough ]; then  # ~28 MB: parts of 12 MB come back (one file over ~16 MB would be left out)
       python3 tools/slim_checkpoint.py "$ck" /tmp/teacher_rough_resume.pt
       rm -f "$out"/teacher_rough_resume.pt.part.*
@@ -215,6 +217,10 @@ for stage in "$@"; do
   cachein) ;;  # the restore above is all
   bundle)  # at most 8 files come back: everything but the 12-15 MB parts into one bundle.tgz (policies, logs, runs)
     (cd "$out" && ls | grep -v -E '\.part\.[0-9]+$|^bundle\.tgz$' | tar czf bundle.tgz --remove-files -T -)
+    # a file over 16 MB would not come back: split a large bundle (cat bundle.tgz.part.* | tar xz)
+    if [ "$(stat -c %s "$out/bundle.tgz")" -gt 15000000 ]; then
+      split -b 14M -d "$out/bundle.tgz" "$out/bundle.tgz.part." && rm "$out/bundle.tgz"
+    fi
     ls -la "$out" ;;
   cacheout)
     tar cf - -C "$cache_dir" . | xz -T0 -3 | split -b 15M -d - "$out/warpcache.part."
