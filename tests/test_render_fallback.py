@@ -126,4 +126,5 @@ def test_missing_libegl_does_not_break_import_mujoco(tmp_path):
     res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.split("\n")[-2] == "matplotlib (48, 64, 3)"
-    assert "MUJOCO_GL=egl failed" in res.stderr and "eglQueryString" in res.stderr
+    # the reason as PyOpenGL gives it: 3.1 fails on eglQueryString, 4.0 finds "no EGL library to bind to"
+    assert "MUJOCO_GL=egl failed" in res.stderr and ("eglQueryString" in res.stderr or "EGL library" in res.stderr)
