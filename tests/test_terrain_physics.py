@@ -277,7 +277,7 @@ def test_a1_stands_on_stairs_and_slope_heightfield(contacts):
     sim, feet, records = _run_stance(
         {"terrain_heightfield": hf, "heightfield_contacts": contacts, "njmax": 128}, grid, seconds=2.0
     )
-    assert (sim._pipeline is not None) == (contacts == "newton")
+    assert (sim._pipeline is not None) == (sim._merge is not None) == (contacts == "newton")  # feet merged as on a mesh
     _check_stance(grid, sim, feet, records)
 
 

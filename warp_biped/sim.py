@@ -60,14 +60,15 @@ class SimCfg:
     terrain_heightfield: tuple | None = field(default=None, repr=False)
     #: Who finds the robot's contacts with a terrain_heightfield: "mujoco" (MuJoCo's hfield collision) or "newton"
     #: (Newton's CollisionPipeline, which culls the cells under each shape's box and collides their triangles, as
-    #: for a mesh but without its BVH; the foot-contact merge is the mesh's only).
+    #: for a mesh but without its BVH; feet merged as on a mesh, `merge_mesh_contacts`).
     heightfield_contacts: str = "mujoco"
     #: Narrow-phase triangle-pair budget per world on a terrain mesh. Newton's automatic estimate budgets ~2,200 per
     #: A1 world (714 MB at 4,096 worlds); robots falling on the rough grid used at most ~30 per world here.
     triangle_pairs_per_world: int = 256
-    #: On a terrain mesh, merge each foot sphere's near-duplicate contacts (one per nearby triangle) into its deepest
-    #: one, so a foot on a flat tile meets the same ground as on a plane. Contacts whose normals differ from the
-    #: deepest by more than `mesh_contact_cluster_deg` (a stair's tread and riser) stay. See kernels/contacts.py.
+    #: On a terrain mesh (or a heightfield through Newton), merge each foot sphere's near-duplicate contacts (one per
+    #: nearby triangle) into its deepest one, so a foot on a flat tile meets the same ground as on a plane. Contacts
+    #: whose normals differ from the deepest by more than `mesh_contact_cluster_deg` (a stair's tread and riser) stay.
+    #: See kernels/contacts.py.
     merge_mesh_contacts: bool = True
     mesh_contact_cluster_deg: float = 45.0
     #: Who finds the robot's contacts with the plane: "newton" (Newton's CollisionPipeline, as on a terrain mesh) or
@@ -242,7 +243,7 @@ class Simulator:
                     max_triangle_pairs=max(n * cfg.triangle_pairs_per_world, 1 << 16),
                 )
                 self.contacts = self._pipeline.contacts()
-                if cfg.merge_mesh_contacts and cfg.terrain_mesh is not None:
+                if cfg.merge_mesh_contacts and not plane:  # triangles: a mesh, or a heightfield through Newton
                     self._merge = contacts.MeshContactMerge(model, self.contacts, cfg.mesh_contact_cluster_deg)
             else:
                 self._pipeline = None
