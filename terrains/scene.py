@@ -22,7 +22,8 @@ class TerrainScene:
         name = env_cfg.terrain
         common = dict(tile_size=env_cfg.terrain_tile_size, seed=env_cfg.seed)
         if name == "rough":
-            tcfg = TerrainCfg(num_rows=env_cfg.terrain_rows, num_cols=env_cfg.terrain_cols, **common)
+            tcfg = TerrainCfg(num_rows=env_cfg.terrain_rows, num_cols=env_cfg.terrain_cols,
+                              proportions=dict(env_cfg.terrain_proportions), **common)
             curriculum = env_cfg.terrain_curriculum
         elif name in TERRAIN_TYPES or name in MIXED_TYPES:
             tcfg = TerrainCfg.single(

@@ -548,6 +548,7 @@ def test_yaml_round_trip(tmp_path):
     cfg.rewards.torques = -1e-3
     cfg.noise.enabled = False
     cfg.motion_files = ("a.npz", "b.npz")
+    cfg.terrain_proportions = {"stairs": 3.0, "uniform": 0.5}
     p = tmp_path / "env.yaml"
     cfg.to_yaml(p)
     back = EnvCfg.from_yaml(p)
@@ -588,6 +589,12 @@ def _write(tmp_path, d, name="c.yaml"):
         (lambda d: d["randomization"].update(push_force_fraction=1.5), "push_force_fraction"),
         (lambda d: d["randomization"].update(push_force_duration=[0.0, 0.1]), "push_force_duration"),
         (lambda d: d["randomization"].update(push_force_point=-0.1), "push_force_point"),
+        (lambda d: d.update(terrain_proportions={"lava": 1.0}), "terrain_proportions: unknown terrain type 'lava'"),
+        (lambda d: d.update(terrain_proportions={"stairs": -1.0}), r"terrain_proportions\['stairs'\]"),
+        (lambda d: d.update(terrain_proportions={"stairs": 0.0}), "terrain_proportions: weights must sum"),
+        (lambda d: d.update(terrain_proportions={}), "terrain_proportions must be a non-empty mapping"),
+        (lambda d: d.update(terrain_proportions=[1.0, 2.0]), "terrain_proportions: expected a mapping"),
+        (lambda d: d.update(terrain_proportions={"stairs": "many"}), r"terrain_proportions\['stairs'\]"),
     ],
 )
 def test_bad_config_values_raise_naming_the_field(tmp_path, mutate, field):
@@ -595,6 +602,20 @@ def test_bad_config_values_raise_naming_the_field(tmp_path, mutate, field):
     mutate(d)
     with pytest.raises(ValueError, match=field):
         EnvCfg.from_yaml(_write(tmp_path, d))
+
+
+def test_terrain_proportions_share_out_the_rough_grid_columns():
+    """EnvCfg.terrain_proportions reaches the env's grid (the env once built every rough grid with the default
+    proportions): types get columns in proportion, a type left out gets none."""
+    from warp_biped.terrains.grid import DEFAULT_PROPORTIONS
+    from warp_biped.terrains.scene import TerrainScene
+
+    cfg = EnvCfg(terrain="rough", terrain_rows=2, terrain_cols=6, terrain_tile_size=4.0,
+                 terrain_proportions={"stairs": 2.0, "stepping_stones": 1.0})
+    cols = TerrainScene(cfg).grid.col_types
+    assert sorted(cols) == ["stairs"] * 4 + ["stepping_stones"] * 2
+    default = TerrainScene(EnvCfg(terrain="rough", terrain_rows=2, terrain_cols=8, terrain_tile_size=4.0))
+    assert default.grid.col_types.count("stairs") == 2 and set(default.grid.col_types) == set(DEFAULT_PROPORTIONS)
 
 
 def test_saved_configs_keep_the_behaviour_of_fields_added_later():

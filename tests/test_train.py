@@ -185,6 +185,10 @@ def test_set_overrides_config_fields_with_clear_errors(tmp_path, capsys):
     assert env_cfg.init.reference_state_init == 0.5
     assert env_cfg.commands.lin_vel_x == (0.0, 1.0) and all(isinstance(x, float) for x in env_cfg.commands.lin_vel_x)
     assert tc.ppo.learning_rate == 3e-4 and env_cfg.kp == 80.0 and isinstance(env_cfg.kp, float)
+    train.apply_overrides(env_cfg, tc, ["env.terrain_proportions={stairs: 2, obstacles: 1}"])
+    assert env_cfg.terrain_proportions == {"stairs": 2.0, "obstacles": 1.0}
+    with pytest.raises(ValueError, match="terrain_proportions: expected a mapping"):
+        train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.terrain_proportions=3"])
     with pytest.raises(ValueError, match="env.init has no field 'rsi'"):
         train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.init.rsi=0.5"])
     with pytest.raises(ValueError, match="env.kp: expected a number"):
@@ -365,6 +369,8 @@ def test_resume_rejects_flags_that_would_redefine_the_run(tmp_path):
     assert resumed.current_learning_iteration == 1
     with pytest.raises(SystemExit, match=r"--set env.num_envs=16 would redefine the run"):
         train.train(train.parse_args(base + ["--set", "env.num_envs=16"]))
+    with pytest.raises(SystemExit, match=r"env.terrain_proportions=\{stairs: 1\} would redefine the run"):
+        train.train(train.parse_args(base + ["--set", "env.terrain_proportions={stairs: 1}"]))
     # other fields may change on resume: applied to the checkpoint's config, recorded in the YAML and checkpoints
     again = train.train(train.parse_args(base + ["--max_iterations", "3", "--set", "env.collide_interval=2",
                                                  "--set", "env.rewards.torques=-1e-3"]))

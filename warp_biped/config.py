@@ -17,6 +17,9 @@ from pathlib import Path
 
 import yaml
 
+from warp_biped.terrains.grid import DEFAULT_PROPORTIONS
+from warp_biped.terrains.heightfields import GENERATORS as TERRAIN_GENERATORS
+
 
 @dataclass
 class CommandsCfg:
@@ -150,6 +153,9 @@ class EnvCfg:
     terrain_rows: int = 10
     terrain_cols: int = 12
     terrain_tile_size: float = 8.0
+    #: "rough" only: type -> weight; the grid's columns are shared out in proportion (largest remainders), and a type
+    #: left out gets none. `--set env.terrain_proportions="{stairs: 2, obstacles: 1}"` replaces the whole mapping.
+    terrain_proportions: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_PROPORTIONS))
     height_scan_offset: float = 0.5  #: scan = base_z - h - offset, so a standing robot sees about 0
     use_graph: bool = True  #: capture the env step as graphs (CUDA and CPU); False runs every launch eagerly
     njmax: int = 128  #: constraint rows per world: a fallen robot's contacts need more than 96
@@ -203,6 +209,17 @@ class EnvCfg:
             raise ValueError(f"EnvCfg.merge_mesh_contacts must be true or false, got {self.merge_mesh_contacts!r}")
         if not 0.0 <= self.terrain_difficulty <= 1.0:
             raise ValueError(f"EnvCfg.terrain_difficulty must be in [0, 1], got {self.terrain_difficulty!r}")
+        props = self.terrain_proportions
+        if not isinstance(props, dict) or not props:
+            raise ValueError(f"EnvCfg.terrain_proportions must be a non-empty mapping type -> weight, got {props!r}")
+        for name, w in props.items():
+            if name not in TERRAIN_GENERATORS:
+                raise ValueError(f"EnvCfg.terrain_proportions: unknown terrain type {name!r} "
+                                 f"(known: {', '.join(TERRAIN_GENERATORS)})")
+            if isinstance(w, bool) or not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
+                raise ValueError(f"EnvCfg.terrain_proportions[{name!r}] must be a finite weight >= 0, got {w!r}")
+        if not sum(props.values()) > 0:
+            raise ValueError(f"EnvCfg.terrain_proportions: weights must sum to a positive value, got {props!r}")
         for cfg_name, sub in (("commands", self.commands), ("randomization", self.randomization)):
             for f in dataclasses.fields(sub):
                 v = getattr(sub, f.name)
@@ -310,6 +327,10 @@ def _coerce(tp, value, where):
             return None
         inner = [a for a in args if a is not type(None)]
         return _coerce(inner[0], value, where)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ValueError(f"{where}: expected a mapping, got {value!r}")
+        return {_coerce(args[0], k, where): _coerce(args[1], v, f"{where}[{k!r}]") for k, v in value.items()}
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
             raise ValueError(f"{where}: expected a list, got {value!r}")

@@ -548,9 +548,11 @@ def apply_overrides(env_cfg: EnvCfg, tc, overrides: list[str]) -> None:
         setattr(obj, path[-1], _coerce(tp, val, f"--set {o!r}: {key}"))  # the YAML loader's type checks
 
 
-#: --set fields a resumed run cannot change: the env count and terrain size the saved state, the stage and seed name it
-RUN_DEFINING = ("env.num_envs", "env.terrain", "env.device", "env.seed", "train.stage", "train.seed",
-                "train.experiment", "train.num_steps_per_env")
+#: --set fields a resumed run cannot change: the env count and terrain size the saved state (its robots' tile origins
+#: point into the grid's layout), the stage and seed name it
+RUN_DEFINING = ("env.num_envs", "env.terrain", "env.terrain_rows", "env.terrain_cols", "env.terrain_tile_size",
+                "env.terrain_proportions", "env.device", "env.seed", "train.stage", "train.seed", "train.experiment",
+                "train.num_steps_per_env")
 
 
 def resume_overrides(env_cfg: EnvCfg, tc, overrides: list[str], resume_path: Path) -> list[str]:
