@@ -147,6 +147,9 @@ for stage in "$@"; do
     fi
     for kv in ${TRAIN_SET:-}; do args+=(--set "$kv"); done  # e.g. TRAIN_SET="env.collide_interval=2"
     tag=$name${TRAIN_SET:+_${TRAIN_SET//[^a-z0-9]/_}}  # outputs named by stage and overrides: A/B runs in one call
+    # a long TRAIN_SET would make file names over the 255-byte limit: then the stage + a hash, the overrides in a file
+    [ ${#tag} -gt 80 ] && tag="${name}_set$(printf %s "$TRAIN_SET" | md5sum | cut -c1-8)"
+    [ -n "${TRAIN_SET:-}" ] && printf '%s\n' "$TRAIN_SET" > "$out/${tag}_train_set.txt"
     echo "train ${args[*]}"
     timeout -s INT "$secs" python3 -m warp_biped.train --device cuda --num_envs "$envs" --max_iterations 100000 \
       --save_interval 20 --log_root "$fg/logs" "${args[@]}" 2>&1 \
