@@ -109,7 +109,7 @@ for stage in "$@"; do
       --out "$out/bench_env16k${ENV_SET:+_${ENV_SET//[^a-z0-9]/_}}.json" 2>&1 | quiet | tee -a "$out/bench.log" ;;
   options16k)
     timeout "${BENCH_LIMIT:-560}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench terrain_options \
-      --terrain_modes ${TERRAIN_MODES:-plane plane_mujoco mesh heightfield_newton} --collide_intervals 1 2 --seconds 2 --repeat 1 \
+      --terrain_modes ${TERRAIN_MODES:-plane plane_mujoco mesh mesh_feet heightfield_newton} --collide_intervals 1 2 --seconds 2 --repeat 1 \
       --out "$out/bench_terrain16k.json" 2>&1 \
       | quiet | tee -a "$out/bench.log" ;;
   measure)  # what the open issues still lack (~4-6 min): env profile at 16,384, training env-steps/s at 4,096/16,384
