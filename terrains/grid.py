@@ -29,6 +29,20 @@ DEFAULT_PROPORTIONS = {
 }
 
 
+def check_proportions(props, where: str) -> None:
+    """Type -> weight of a tile grid (TerrainCfg.proportions, EnvCfg.terrain_proportions): a ValueError naming `where`
+    and the bad entry unless it is a non-empty mapping of known types to finite weights >= 0 with a positive sum."""
+    if not isinstance(props, dict) or not props:
+        raise ValueError(f"{where} must be a non-empty mapping type -> weight, got {props!r}")
+    for name, w in props.items():
+        if name not in hf.GENERATORS:
+            raise ValueError(f"{where}: unknown terrain type {name!r} (known: {', '.join(hf.TERRAIN_TYPES)})")
+        if isinstance(w, bool) or not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
+            raise ValueError(f"{where}[{name!r}] must be a finite weight >= 0, got {w!r}")
+    if not sum(props.values()) > 0:
+        raise ValueError(f"{where}: weights must sum to a positive value, got {props!r}")
+
+
 @dataclass
 class TerrainCfg:
     """Terrain configuration. Lengths in metres.
@@ -92,15 +106,7 @@ class TerrainCfg:
                 bad(name, v, "must be an integer >= 1")
         if round(self.tile_size / self.horizontal_scale) < 4:
             bad("tile_size", self.tile_size, f"must span at least 4 cells of horizontal_scale={self.horizontal_scale}")
-        if not isinstance(self.proportions, dict) or not self.proportions:
-            bad("proportions", self.proportions, "must be a non-empty dict type -> weight")
-        for name, w in self.proportions.items():
-            if name not in hf.GENERATORS:
-                bad("proportions", name, f"names an unknown terrain type (known: {', '.join(hf.TERRAIN_TYPES)})")
-            if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
-                bad(f"proportions[{name!r}]", w, "must be a finite weight >= 0")
-        if not sum(self.proportions.values()) > 0:
-            bad("proportions", self.proportions, "weights must sum to a positive value")
+        check_proportions(self.proportions, "TerrainCfg.proportions")
         if self.difficulty is not None and not (0.0 <= self.difficulty <= 1.0):
             bad("difficulty", self.difficulty, "must be in [0, 1] or None")
         for name in ("slope_threshold", "step_slope_threshold"):

@@ -17,8 +17,7 @@ from pathlib import Path
 
 import yaml
 
-from warp_biped.terrains.grid import DEFAULT_PROPORTIONS
-from warp_biped.terrains.heightfields import GENERATORS as TERRAIN_GENERATORS
+from warp_biped.terrains.grid import DEFAULT_PROPORTIONS, check_proportions
 
 
 @dataclass
@@ -209,17 +208,7 @@ class EnvCfg:
             raise ValueError(f"EnvCfg.merge_mesh_contacts must be true or false, got {self.merge_mesh_contacts!r}")
         if not 0.0 <= self.terrain_difficulty <= 1.0:
             raise ValueError(f"EnvCfg.terrain_difficulty must be in [0, 1], got {self.terrain_difficulty!r}")
-        props = self.terrain_proportions
-        if not isinstance(props, dict) or not props:
-            raise ValueError(f"EnvCfg.terrain_proportions must be a non-empty mapping type -> weight, got {props!r}")
-        for name, w in props.items():
-            if name not in TERRAIN_GENERATORS:
-                raise ValueError(f"EnvCfg.terrain_proportions: unknown terrain type {name!r} "
-                                 f"(known: {', '.join(TERRAIN_GENERATORS)})")
-            if isinstance(w, bool) or not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
-                raise ValueError(f"EnvCfg.terrain_proportions[{name!r}] must be a finite weight >= 0, got {w!r}")
-        if not sum(props.values()) > 0:
-            raise ValueError(f"EnvCfg.terrain_proportions: weights must sum to a positive value, got {props!r}")
+        check_proportions(self.terrain_proportions, "EnvCfg.terrain_proportions")
         for cfg_name, sub in (("commands", self.commands), ("randomization", self.randomization)):
             for f in dataclasses.fields(sub):
                 v = getattr(sub, f.name)
