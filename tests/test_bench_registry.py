@@ -33,25 +33,3 @@ def test_profile_sorts_cuda_kernel_records_into_ours_and_physics():
     assert bench.is_own_kernel("policy_obs_b86a7603", own)
     assert not bench.is_own_kernel("forward kernel _tile_cholesky_solve_block__locals__kernel_3b5b000c", own)
     assert not bench.is_own_kernel("forward kernel update_geom_properties_kernel_004f626e", own)
-
-
-def test_mesh_feet_diagnosis_collides_the_four_feet_only():
-    """terrain_options' mesh_feet mode: inside `_feet_only`, a Simulator's robot collides through its foot spheres
-    alone; outside, every robot shape collides again."""
-    from newton import ShapeFlags
-
-    from warp_biped.sim import SimCfg, Simulator
-
-    bench = _load_bench()
-
-    def colliding(sim):
-        flags = sim.model.shape_flags.numpy()
-        body = sim.model.shape_body.numpy()
-        labels = sim.model.shape_label
-        return sorted(labels[i].rsplit("/", 1)[-1] for i in range(len(flags))
-                      if body[i] >= 0 and flags[i] & int(ShapeFlags.COLLIDE_SHAPES))
-
-    with bench._feet_only():
-        feet = colliding(Simulator(SimCfg(num_worlds=1, device="cpu", use_graph=False)))
-    assert feet == ["FL_foot", "FR_foot", "RL_foot", "RR_foot"]
-    assert len(colliding(Simulator(SimCfg(num_worlds=1, device="cpu", use_graph=False)))) == 17

@@ -208,6 +208,17 @@ def env():
     yield e
 
 
+@pytest.fixture(scope="module")
+def env_feet():
+    """The same env with only the feet colliding (EnvCfg.terrain_contacts): limb contacts found geometrically."""
+    yield BipedEnv(EnvCfg(num_envs=N, seed=3, noise=NoiseCfg(enabled=False), terrain_contacts="feet"))
+
+
+@pytest.fixture(params=["all", "feet"])
+def either_env(request):
+    return request.getfixturevalue("env" if request.param == "all" else "env_feet")
+
+
 def close(a, b, atol=2e-5, rtol=1e-4):
     a = a.numpy() if isinstance(a, torch.Tensor) else np.asarray(a)
     np.testing.assert_allclose(a, b, atol=atol, rtol=rtol)
@@ -273,8 +284,9 @@ def test_privileged_obs_matches_numpy_with_push(env):
     close(priv[:, 39], env.sim.kp[:, 0].numpy() / env.cfg.kp, atol=1e-6)
 
 
-def test_privileged_collision_states_on_staged_contacts(env):
+def test_privileged_collision_states_on_staged_contacts(either_env):
     """Quadruped standing (4 feet), upside down on the trunk, biped standing: rows follow PRIVILEGED_LAYOUT."""
+    env = either_env  # all shapes colliding, and the feet alone
     env.reset()
     quad_q = robot.default_joint_pos("quadruped")
     biped_q = robot.default_joint_pos("biped")
@@ -382,9 +394,10 @@ def test_normal_start_does_not_terminate(env):
     assert not done.any() and not env.terminated_buf.any() and not extras["time_outs"].any()
 
 
-def test_contact_terminations_on_staged_poses(env):
+def test_contact_terminations_on_staged_poses(either_env):
     """Only forbidden contacts may fire here (tilt and height checks switched off). Restitution 0: a staged
     overlap on a bouncy contact (e near 1) throws the trunk off the ground before the sensed substep."""
+    env = either_env  # all shapes colliding, and the feet alone
     saved_rand = dataclasses.replace(env.cfg.randomization)
     env.cfg.randomization.restitution = (0.0, 0.0)
     env.reset()

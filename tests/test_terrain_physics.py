@@ -260,9 +260,14 @@ def _check_stance(grid, sim, feet, records, creep_tol=0.05):
         assert np.abs(pitch - want).max() < 3.0, (t, pitch, want)
 
 
-def test_a1_stands_on_stairs_and_slope_mesh():
+@pytest.mark.parametrize("contacts", ["all", "feet"])
+def test_a1_stands_on_stairs_and_slope_mesh(contacts):
+    """Also with only the feet colliding (SimCfg.terrain_contacts): the same stance, and the geometric limb
+    contacts report nothing touching next to the riser (what `_check_stance` asserts of the contact forces)."""
     grid = _stance_grid()
-    sim, feet, records = _run_stance({"terrain_mesh": grid.mesh_arrays(), "njmax": 128}, grid, seconds=3.0)
+    kw = {"terrain_contacts": "feet", "terrain_grid": grid.sim_grid()} if contacts == "feet" else {}
+    sim, feet, records = _run_stance({"terrain_mesh": grid.mesh_arrays(), "njmax": 128, **kw}, grid, seconds=3.0)
+    assert (sim._overlap is not None) == (contacts == "feet")
     _check_stance(grid, sim, feet, records)
 
 

@@ -19,7 +19,6 @@ This is the same PD law (MuJoCo's implicitfast treats the kv term implicitly, a 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import platform
@@ -200,36 +199,13 @@ def _spread_on_terrain(sim, grid, pose: str, seed: int = 0) -> None:
     sim.reset(torch.ones(n, dtype=torch.bool), root_pose=torch.from_numpy(root))
 
 
-@contextlib.contextmanager
-def _feet_only():
-    """Simulators built inside collide only the robots' foot spheres (a diagnosis, not a correct simulation: limbs
-    and trunk pass through the ground, so their termination contacts never fire). Measures what the other 13 shapes
-    per robot cost the terrain's collision pipeline."""
-    from unittest import mock
-
-    from newton import ShapeFlags
-
-    from warp_biped import sim as sim_mod
-
-    load = sim_mod._load_robot_builder
-
-    def feet_only(cfg):
-        b = load(cfg)
-        for i, label in enumerate(b.shape_label):
-            if not label.endswith("_foot"):
-                b.shape_flags[i] &= ~int(ShapeFlags.COLLIDE_SHAPES)
-        return b
-
-    with mock.patch.object(sim_mod, "_load_robot_builder", feet_only):
-        yield
-
-
 @register("terrain_options")
 def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
     """Simulator.step() at N worlds on the plane (Newton's contacts, the default, and MuJoCo's own), on the terrain
     grid as a trimesh through Newton's CollisionPipeline (SimCfg.terrain_mesh, the BipedEnv path) and as a
     newton.Heightfield through MuJoCo's hfield contacts (SimCfg.terrain_heightfield) or through Newton's
-    (heightfield_newton, SimCfg.heightfield_contacts); mesh_feet: the mesh colliding the feet alone (a diagnosis).
+    (heightfield_newton, SimCfg.heightfield_contacts); mesh_feet: the mesh colliding the feet alone, the other
+    shapes' ground contacts found from the height grid (SimCfg.terrain_contacts = "feet").
     Terrain worlds start at random places of the grid (not the flat spawn squares). Reports physics steps/s per mode,
     the ratio to the plane, `low`: worlds whose trunk ended less than 0.1 m above the ground under it (fallen, e.g.
     into a stepping-stone pit) and `sunk`: trunk below the surface."""
@@ -246,15 +222,16 @@ def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
         kw = {"collide_interval": ci}
         if mode in ("mesh", "mesh_feet"):
             kw.update(terrain_mesh=grid.mesh_arrays(), njmax=opts.terrain_njmax)
+            if mode == "mesh_feet":  # only the feet collide; the limbs' contacts found from the height grid
+                kw.update(terrain_contacts="feet", terrain_grid=grid.sim_grid())
         elif mode == "plane_mujoco":  # the plane through MuJoCo's own collision (SimCfg.plane_contacts)
             kw.update(plane_contacts="mujoco")
         elif mode.startswith("heightfield"):  # heightfield_newton: the same field through Newton's CollisionPipeline
             kw.update(terrain_heightfield=(grid.heights, grid.origin, grid.horizontal_scale), njmax=opts.terrain_njmax,
                       heightfield_contacts="newton" if mode == "heightfield_newton" else "mujoco")
         t0 = time.perf_counter()
-        with _feet_only() if mode == "mesh_feet" else contextlib.nullcontext():
-            sim = Simulator(SimCfg(num_worlds=n, device=opts.device, pose=opts.pose, decimation=DECIMATION,
-                                   use_graph=not opts.no_graph, **kw))
+        sim = Simulator(SimCfg(num_worlds=n, device=opts.device, pose=opts.pose, decimation=DECIMATION,
+                               use_graph=not opts.no_graph, **kw))
         on_plane = mode.startswith("plane")
         if not on_plane:
             _spread_on_terrain(sim, grid, opts.pose)
@@ -472,7 +449,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    default=["plane", "plane_mujoco", "mesh", "heightfield", "heightfield_newton"],
                    choices=["plane", "plane_mujoco", "mesh", "mesh_feet", "heightfield", "heightfield_newton"],
                    help="terrain_options: ground representations (plane_mujoco: MuJoCo's own plane contacts; "
-                        "mesh_feet: a diagnosis, only the feet collide)")
+                        "mesh_feet: only the feet collide, SimCfg.terrain_contacts='feet')")
     p.add_argument("--collide_intervals", nargs="+", type=int, default=[1],
                    help="terrain_options: SimCfg.collide_interval values for the mesh (mesh_collide<k> for k > 1)")
     p.add_argument("--terrain_rows", type=int, default=5, help="terrain_options: difficulty rows of 4 m tiles")

@@ -170,6 +170,9 @@ class EnvCfg:
     collide_interval: int = 1
     #: contact detection distance [m] (SimCfg.contact_gap says why small)
     contact_gap: float = 0.005
+    #: "all" or "feet": which robot shapes collide with the ground (SimCfg.terrain_contacts: with "feet" the
+    #: trunk's, hips', thighs' and calves' contacts, each of which ends the episode, are found from the height grid)
+    terrain_contacts: str = "all"
     commands: CommandsCfg = field(default_factory=CommandsCfg)
     rewards: RewardsCfg = field(default_factory=RewardsCfg)
     randomization: RandomizationCfg = field(default_factory=RandomizationCfg)
@@ -202,6 +205,8 @@ class EnvCfg:
                 raise ValueError(f"EnvCfg.{name} must be a positive integer, got {v!r}")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"EnvCfg.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
+        if self.terrain_contacts not in ("all", "feet"):
+            raise ValueError(f"EnvCfg.terrain_contacts must be 'all' or 'feet', got {self.terrain_contacts!r}")
         if self.plane_contacts not in ("newton", "mujoco"):
             raise ValueError(f"EnvCfg.plane_contacts must be 'newton' or 'mujoco', got {self.plane_contacts!r}")
         if not isinstance(self.merge_mesh_contacts, bool):

@@ -72,6 +72,8 @@ class BipedEnv(VecEnv):
             collide_interval=cfg.collide_interval,
             contact_gap=cfg.contact_gap,
             terrain_mesh=None if self.terrain is None else self.terrain.mesh_arrays(),
+            terrain_contacts=cfg.terrain_contacts,
+            terrain_grid=None if self.terrain is None else self.terrain.grid.sim_grid(),
         )
         self.sim = Simulator(sim_cfg)
         self.wp_device = self.sim.device

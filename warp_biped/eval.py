@@ -18,7 +18,8 @@ Protocol (fixed, written into results.json):
     training;
   * the episode limit is set past the horizon, so only terminations end a robot's run;
   * Newton's contacts are found every substep (`collide_interval` 1), whatever the training used: reusing them
-    (`--set env.collide_interval=2`) is a training speed knob, not the physics a policy is judged on.
+    (`--set env.collide_interval=2`) is a training speed knob, not the physics a policy is judged on; likewise every
+    robot shape collides with the ground (`terrain_contacts` "all"), whatever the training used.
   Metric definitions: `warp_biped.metrics`.
 Push test: 100 N along world +x for 0.1 s at t = 2 s, at 1.0 m/s, on flat ground (the MuJoCo plane,
 terrain "plane") and uniform terrain (the mesh); a robot recovers if it is not terminated within the following 5 s.
@@ -69,6 +70,8 @@ class EvalCfg:
     heading_gain: float = 0.5
     #: substeps between collision passes (EnvCfg.collide_interval) in every eval env; None keeps the checkpoint's
     collide_interval: int | None = 1
+    #: which robot shapes collide with the ground (EnvCfg.terrain_contacts) in every eval env
+    terrain_contacts: str = "all"
     # push test
     push_terrains: tuple[str, ...] = ("plane", "uniform")
     push_speed: float = 1.0
@@ -131,6 +134,7 @@ def make_eval_env(terrain: str, num_envs: int, horizon_s: float, max_speed: floa
         # every robot starts from the biped pose (no reference-state init), facing +x
         init=dataclasses.replace(base.init, random_yaw=False, reference_state_init=0.0),
         collide_interval=base.collide_interval if cfg.collide_interval is None else cfg.collide_interval,
+        terrain_contacts=cfg.terrain_contacts,
     )
     env = BipedEnv(env_cfg)
     if env.terrain is not None:
@@ -424,6 +428,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--collide_interval", type=int, default=EvalCfg.collide_interval,
                     help="substeps between contact passes (default 1, whatever the training used; 0 keeps the "
                          "checkpoint's)")
+    ap.add_argument("--terrain_contacts", choices=["all", "feet"], default=EvalCfg.terrain_contacts,
+                    help="robot shapes colliding with the ground (default all; feet: the others' contacts found "
+                         "from the height grid, EnvCfg.terrain_contacts)")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     import warp as wp
@@ -440,7 +447,8 @@ def main(argv=None) -> dict:
         raise SystemExit(f"eval: cannot use {a.checkpoint}: {e}") from e
     cfg = EvalCfg(device=a.device, num_envs=a.num_envs, seconds=a.seconds, terrains=a.terrains, speeds=a.speeds,
                   difficulty=a.difficulty, seed=a.seed, noise=a.noise, randomization=a.randomization,
-                  collide_interval=a.collide_interval or None, push_in_privileged=a.push_in_privileged)
+                  collide_interval=a.collide_interval or None, push_in_privileged=a.push_in_privileged,
+                  terrain_contacts=a.terrain_contacts)
     if a.collide_interval is not None and a.collide_interval < 0:
         ap.error(f"--collide_interval must be >= 0, got {a.collide_interval}")
     base = EnvCfg.from_yaml(a.env_cfg) if a.env_cfg else None

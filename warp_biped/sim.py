@@ -20,7 +20,7 @@ import numpy as np
 import warp as wp
 
 from warp_biped import robot
-from warp_biped.kernels import actuation, contacts
+from warp_biped.kernels import actuation, contacts, ground_overlap
 from warp_biped.paths import A1_XML
 
 ROBOT_BODIES = ("trunk",) + tuple(
@@ -90,6 +90,15 @@ class SimCfg:
     #: instead of 0.4 (the plane at 2 also gives 0.4) and lies 4 cm too high; a wider or narrower contact_gap
     #: (0.5-25 mm) does not help. So the default stays 1.
     collide_interval: int = 1
+    #: Which robot shapes collide with the ground: "all", or "feet" (the four foot spheres only; the trunk's, hips',
+    #: thighs' and calves' ground contacts are then found geometrically from the height grid, each as a stand-in
+    #: force in `contact_forces`, see kernels/ground_overlap.py: what terminations, the collision reward and the
+    #: privileged collision flags read, while such a body passes through the ground instead of resting on it).
+    #: Any such contact ends a BipedEnv episode anyway; the terrain mesh then collides 4 shapes per robot, not 17.
+    terrain_contacts: str = "all"
+    #: The height grid a terrain_mesh was built from, for terrain_contacts "feet": (heights (nx, ny), origin (2,),
+    #: horizontal scale, the mesh's top-sheet vertex xy (nx, ny, 2) (moved under walls, terrains/mesh.py) or None).
+    terrain_grid: tuple | None = field(default=None, repr=False)
 
     def validate(self) -> None:
         if not isinstance(self.num_worlds, (int, np.integer)) or self.num_worlds <= 0:
@@ -112,6 +121,13 @@ class SimCfg:
         for name in ("plane_contacts", "heightfield_contacts"):
             if getattr(self, name) not in ("newton", "mujoco"):
                 raise ValueError(f"SimCfg.{name} must be 'newton' or 'mujoco', got {getattr(self, name)!r}")
+        if self.terrain_contacts not in ("all", "feet"):
+            raise ValueError(f"SimCfg.terrain_contacts must be 'all' or 'feet', got {self.terrain_contacts!r}")
+        if self.terrain_contacts == "feet" and self.terrain_mesh is not None and self.terrain_grid is None:
+            raise ValueError("SimCfg.terrain_contacts='feet' on a terrain_mesh needs terrain_grid (the grid it was "
+                             "built from: heights, origin, horizontal scale, top-sheet xy)")
+        if self.terrain_grid is not None and len(self.terrain_grid) != 4:
+            raise ValueError("SimCfg.terrain_grid must be (heights, origin, horizontal scale, sheet_xy or None)")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"SimCfg.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
         if self.pose not in ("biped", "quadruped"):
@@ -170,6 +186,21 @@ def _load_robot_builder(cfg: SimCfg):
     return b
 
 
+def _drop_limb_collisions(b) -> list[tuple[int, int, tuple, tuple]]:
+    """terrain_contacts "feet": every colliding robot shape but the foot spheres stops colliding; returns those
+    shapes as (body, geo type, scale, transform) for their geometric ground contacts."""
+    from newton import ShapeFlags
+
+    dropped = []
+    for i, label in enumerate(b.shape_label):
+        if b.shape_body[i] < 0 or not b.shape_flags[i] & int(ShapeFlags.COLLIDE_SHAPES) or label.endswith("_foot"):
+            continue
+        b.shape_flags[i] &= ~int(ShapeFlags.COLLIDE_SHAPES)
+        dropped.append((int(b.shape_body[i]), int(b.shape_type[i]), tuple(b.shape_scale[i]),
+                        tuple(float(v) for v in b.shape_transform[i])))
+    return dropped
+
+
 class Simulator:
     """N worlds of the A1 on a plane or a terrain mesh. See the module docstring."""
 
@@ -189,6 +220,7 @@ class Simulator:
 
         with wp.ScopedDevice(self.device):
             robot_builder = _load_robot_builder(cfg)
+            limb_shapes = _drop_limb_collisions(robot_builder) if cfg.terrain_contacts == "feet" else []
             self.bodies_per_world = robot_builder.body_count
             self.shapes_per_world = robot_builder.shape_count
             scene = newton.ModelBuilder()
@@ -256,6 +288,11 @@ class Simulator:
             self._observables = self.solver.observables(
                 kinds=self.contact_sensor.solver_observable_kinds, contacts=self.contacts
             )
+            self._overlap = None
+            if limb_shapes:
+                self._overlap = ground_overlap.GroundOverlap(
+                    self._ground_grid(cfg), limb_shapes, n, self.bodies_per_world, self.device
+                )
 
             # --- per-world actuation arrays (ours), allocated once
             self.joint_targets_wp = wp.array(np.tile(robot.default_joint_pos(cfg.pose), (n, 1)), dtype=float)
@@ -350,7 +387,19 @@ class Simulator:
         if s_in is not self.state_0:  # odd decimation: bring the result back into state_0 (views point there)
             self.state_0.assign(s_in)
         self.contact_sensor.update(self.state_0, self.contacts, observables=self._observables)
+        if self._overlap is not None:  # terrain_contacts "feet": the limbs' contacts, found geometrically
+            self._overlap(self.state_0.body_q, self.contact_sensor.total_force)
         self._update_derived()
+
+    @staticmethod
+    def _ground_grid(cfg: SimCfg) -> tuple:
+        """(heights, origin, scale, sheet_xy) of the ground, for the geometric limb contacts."""
+        if cfg.terrain_grid is not None:
+            return cfg.terrain_grid
+        if cfg.terrain_heightfield is not None:
+            heights, origin, scale = cfg.terrain_heightfield
+            return heights, origin, scale, None
+        return np.zeros((2, 2), np.float32), (-1.0e4, -1.0e4), 2.0e4, None  # the plane
 
     def _update_derived(self) -> None:
         wp.launch(

@@ -1,0 +1,322 @@
+"""Ground contacts of the robot's non-foot shapes found geometrically, for feet-only terrain collision.
+
+With ``SimCfg.terrain_contacts = "feet"`` only the four foot spheres collide with the ground: the trunk, hips,
+thighs and calves leave Newton's collision pipeline, whose per-shape mesh queries are most of the terrain's cost
+(MuJoCo Playground's "feet only" scenes do the same). Any ground contact of those bodies ends an episode
+(DESIGN.md), so what the env needs from them is whether they touch, not how the ground pushes back. This module
+answers that from the height grid the terrain mesh was built from:
+
+* every non-foot shape carries sample points on its surface (box faces and cylinder rims at most
+  ``SAMPLE_SPACING`` apart, in its body's frame); a point below the ground at its xy lies inside the terrain;
+* the ground is the mesh's top sheet exactly, vertical walls included: ``terrains/mesh.py`` slides a step's lower
+  vertices sideways (one cell) under the higher ones, so the lookup takes the moved vertex positions and searches
+  the 3 x 3 cells around the point for the triangle that covers it (a vertical wall covers nothing);
+* per body the deepest sample's depth becomes a stand-in contact force, ``(0, 0, stiffness * depth)`` in the
+  Simulator's ``contact_forces`` (1e4 N/m: 0.1 mm reads as the 1 N contact threshold), which the terminations,
+  the collision reward and the privileged collision flags read as before. Foot forces stay the solver's.
+
+One thread per world x body; ``GroundOverlap`` holds the device arrays, allocated once, so its call can
+be graph-captured after the solver's last substep.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .heights import terrain_height
+
+SAMPLE_SPACING = 0.02  #: m, largest gap between a shape's surface samples on its faces
+#: edges (box edges, cylinder rims) get samples this much closer: a terrain edge (a stair's nose, an obstacle's
+#: rim) that crosses a thin limb first reaches it at one of the limb's edges
+EDGE_FRACTION = 0.25
+STAND_IN_STIFFNESS = 1.0e4  #: N/m: stand-in contact force per metre of penetration
+#: m: a body's scan stops at the first sample this deep (its stand-in force, 50 N, is far past any contact
+#: threshold); a sunk body would otherwise look up the ground under each of its hundreds of samples
+STOP_DEPTH = wp.constant(0.005)
+NO_HEIGHT = wp.constant(-1.0e9)
+
+
+# ------------------------------------------------------------------ surface samples (host)
+def _box_surface(half: np.ndarray, d: float) -> np.ndarray:
+    """Faces on a lattice at most ``d`` apart, the 12 edges at ``d * EDGE_FRACTION``."""
+    axes = [np.linspace(-h, h, max(2, int(np.ceil(2 * h / d)) + 1)) for h in half]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    pts = [g[np.any(np.isclose(np.abs(g), half, rtol=0, atol=1e-9), axis=1)]]
+    for a in range(3):
+        t = np.linspace(-half[a], half[a], max(2, int(np.ceil(2 * half[a] / (d * EDGE_FRACTION))) + 1))
+        b, c = [k for k in range(3) if k != a]
+        for sb in (-1.0, 1.0):
+            for sc in (-1.0, 1.0):
+                e = np.zeros((len(t), 3))
+                e[:, a], e[:, b], e[:, c] = t, sb * half[b], sc * half[c]
+                pts.append(e)
+    return np.unique(np.round(np.concatenate(pts), 9), axis=0)
+
+
+def _ring(radius: float, z: float, d: float) -> np.ndarray:
+    n = max(8, int(np.ceil(2 * np.pi * radius / d)))
+    a = 2 * np.pi * np.arange(n) / n
+    return np.column_stack([radius * np.cos(a), radius * np.sin(a), np.full(n, z)])
+
+
+def _cylinder_surface(radius: float, half_height: float, d: float) -> np.ndarray:
+    """Axis z: rings along the side and concentric rings on both end discs (with their centres); the two rims
+    (the edges) at ``d * EDGE_FRACTION``."""
+    zs = np.linspace(-half_height, half_height, max(2, int(np.ceil(2 * half_height / d)) + 1))
+    radii = np.linspace(0.0, radius, max(2, int(np.ceil(radius / d)) + 1))[1:-1]
+    pts = [_ring(radius, z, d) for z in zs[1:-1]]
+    pts += [_ring(radius, z, d * EDGE_FRACTION) for z in (-half_height, half_height)]
+    pts += [_ring(r, z, d) for r in radii for z in (-half_height, half_height)]
+    pts.append(np.array([[0.0, 0.0, -half_height], [0.0, 0.0, half_height]]))
+    return np.concatenate(pts)
+
+
+def _sphere_surface(radius: float, centre_offsets=((0.0, 0.0, 0.0),)) -> np.ndarray:
+    d = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    d = np.concatenate([d, np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T / np.sqrt(3)])
+    return np.concatenate([np.asarray(c) + radius * d for c in centre_offsets])
+
+
+def shape_surface_samples(geo_type: int, scale, spacing: float = SAMPLE_SPACING) -> np.ndarray:
+    """(K, 3) points on a shape's surface in its own frame, at most ``spacing`` apart (Newton's conventions: box
+    half extents, cylinder and capsule (radius, half height) along z, sphere radius)."""
+    from newton import GeoType
+
+    s = np.asarray(scale, dtype=np.float64)
+    if geo_type == GeoType.BOX:
+        return _box_surface(s[:3], spacing)
+    if geo_type == GeoType.CYLINDER:
+        return _cylinder_surface(float(s[0]), float(s[1]), spacing)
+    if geo_type == GeoType.SPHERE:
+        return _sphere_surface(float(s[0]))
+    if geo_type == GeoType.CAPSULE:
+        r, h = float(s[0]), float(s[1])
+        zs = np.linspace(-h, h, max(2, int(np.ceil(2 * h / spacing)) + 1))
+        return _sphere_surface(r, [(0.0, 0.0, z) for z in zs])
+    raise ValueError(f"feet-only ground contacts: shape type {GeoType(geo_type).name} has no surface samples")
+
+
+def _transform_points(xform, pts: np.ndarray) -> np.ndarray:
+    p = np.asarray(xform[:3], dtype=np.float64)
+    x, y, z, w = (float(v) for v in xform[3:7])
+    r = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    return pts @ r.T + p
+
+
+def body_samples(shapes: list[tuple[int, int, tuple, tuple]], spacing: float = SAMPLE_SPACING):
+    """Sample points of the given shapes in their bodies' frames: ``shapes`` = (body, geo_type, scale,
+    shape transform (px, py, pz, qx, qy, qz, qw)) per shape; returns (body index (K,) int32, point (K, 3) float32)."""
+    bodies, points = [], []
+    for body, geo, scale, xform in shapes:
+        pts = _transform_points(xform, shape_surface_samples(geo, scale, spacing))
+        bodies.append(np.full(len(pts), body, np.int32))
+        points.append(pts)
+    return np.concatenate(bodies), np.concatenate(points).astype(np.float32)
+
+
+# ------------------------------------------------------------------ ground surface (device)
+@wp.func
+def _cover(
+    sheet: wp.array2d[wp.vec2], heights: wp.array2d[float], ia: int, ja: int, ib: int, jb: int, ic: int, jc: int,
+    x: float, y: float,
+) -> float:
+    """Height of triangle (a, b, c) of the sheet at (x, y) if it covers the point, else NO_HEIGHT."""
+    a = sheet[ia, ja]
+    b = sheet[ib, jb]
+    c = sheet[ic, jc]
+    det = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])
+    if wp.abs(det) < 1.0e-10:  # a vertical wall: covers no area
+        return NO_HEIGHT
+    l1 = ((x - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (y - a[1])) / det
+    l2 = ((b[0] - a[0]) * (y - a[1]) - (x - a[0]) * (b[1] - a[1])) / det
+    l0 = 1.0 - l1 - l2
+    eps = -1.0e-6
+    if l0 < eps or l1 < eps or l2 < eps:
+        return NO_HEIGHT
+    return l0 * heights[ia, ja] + l1 * heights[ib, jb] + l2 * heights[ic, jc]
+
+
+@wp.func
+def walled_height(
+    heights: wp.array2d[float],
+    sheet: wp.array2d[wp.vec2],
+    walled: wp.array2d[wp.int32],
+    origin: wp.vec2,
+    inv_scale: float,
+    x: float,
+    y: float,
+) -> float:
+    """Height of the terrain mesh's top sheet at world (x, y): vertices at ``sheet`` (moved under walls), the
+    triangles of ``terrains/mesh.py`` (diagonal (i, j) - (i + 1, j + 1)). The highest covering triangle wins (on a
+    wall's line both sides cover it); outside the grid, the clamped grid height. Cells with no moved vertex
+    within reach (``walled`` 0, most of them) take the grid's own triangles directly."""
+    nx = heights.shape[0]
+    ny = heights.shape[1]
+    i0 = int(wp.floor((x - origin[0]) * inv_scale))
+    j0 = int(wp.floor((y - origin[1]) * inv_scale))
+    if walled[wp.clamp(i0, 0, nx - 2), wp.clamp(j0, 0, ny - 2)] == 0:
+        return terrain_height(heights, origin, inv_scale, x, y)
+    best = float(NO_HEIGHT)
+    for di in range(3):
+        i = i0 - 1 + di
+        if i >= 0 and i < nx - 1:
+            for dj in range(3):
+                j = j0 - 1 + dj
+                if j >= 0 and j < ny - 1:
+                    best = wp.max(best, _cover(sheet, heights, i, j, i + 1, j, i + 1, j + 1, x, y))
+                    best = wp.max(best, _cover(sheet, heights, i, j, i + 1, j + 1, i, j + 1, x, y))
+    if best == NO_HEIGHT:
+        return terrain_height(heights, origin, inv_scale, x, y)
+    return best
+
+
+@wp.kernel
+def walled_heights_at(
+    heights: wp.array2d[float], sheet: wp.array2d[wp.vec2], walled: wp.array2d[wp.int32], origin: wp.vec2,
+    inv_scale: float, points: wp.array[wp.vec2], out: wp.array[float],
+):
+    """``walled_height`` at each point (for tests and tools)."""
+    k = wp.tid()
+    out[k] = walled_height(heights, sheet, walled, origin, inv_scale, points[k][0], points[k][1])
+
+
+@wp.kernel
+def limb_contacts(
+    body_q: wp.array[wp.transform],
+    body_start: wp.array[int],
+    body_count: wp.array[int],
+    body_radius: wp.array[float],
+    sample_local: wp.array[wp.vec3],
+    bodies_per_world: int,
+    heights: wp.array2d[float],
+    sheet: wp.array2d[wp.vec2],
+    walled: wp.array2d[wp.int32],
+    block_top: wp.array2d[float],
+    reach_top: wp.array2d[float],
+    origin: wp.vec2,
+    inv_scale: float,
+    stiffness: float,
+    forces: wp.array[wp.vec3],
+):
+    """One thread per world x body: a sensed body's stand-in force from its deepest sample below the ground.
+    A body whose samples all lie higher than any ground within their reach is skipped whole (most bodies, most
+    steps); then each sample below the highest vertex near it looks up the ground."""
+    w, lb = wp.tid()
+    n = body_count[lb]
+    if n == 0:
+        return
+    b = w * bodies_per_world + lb
+    xf = body_q[b]
+    o = wp.transform_get_translation(xf)
+    nx = heights.shape[0]
+    ny = heights.shape[1]
+    i = wp.clamp(int(wp.floor((o[0] - origin[0]) * inv_scale)), 0, nx - 2)
+    j = wp.clamp(int(wp.floor((o[1] - origin[1]) * inv_scale)), 0, ny - 2)
+    deepest = wp.float32(0.0)  # a dynamic variable: the loop below updates it
+    if o[2] - body_radius[lb] < reach_top[i, j]:
+        s0 = body_start[lb]
+        for k in range(s0, s0 + n):
+            p = wp.transform_point(xf, sample_local[k])
+            ci = wp.clamp(int(wp.floor((p[0] - origin[0]) * inv_scale)), 0, nx - 2)
+            cj = wp.clamp(int(wp.floor((p[1] - origin[1]) * inv_scale)), 0, ny - 2)
+            if p[2] < block_top[ci, cj]:
+                d = walled_height(heights, sheet, walled, origin, inv_scale, p[0], p[1]) - p[2]
+                deepest = wp.max(deepest, d)
+                if deepest >= STOP_DEPTH:
+                    break
+    forces[b] = wp.vec3(0.0, 0.0, stiffness * deepest)
+
+
+def _window_max(h: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """out[i, j] = max of h[i + lo .. i + hi, j + lo .. j + hi] (clamped at the border), shape (nx - 1, ny - 1)."""
+    nx, ny = h.shape
+    pad = max(-lo, hi, 0)
+    p = np.pad(h, pad, mode="edge")
+    rows = np.full((nx - 1, p.shape[1]), -np.inf, np.float32)
+    for d in range(lo, hi + 1):
+        rows = np.maximum(rows, p[pad + d : pad + d + nx - 1, :])
+    out = np.full((nx - 1, ny - 1), -np.inf, np.float32)
+    for d in range(lo, hi + 1):
+        out = np.maximum(out, rows[:, pad + d : pad + d + ny - 1])
+    return out
+
+
+def block_top(heights: np.ndarray) -> np.ndarray:
+    """(nx - 1, ny - 1): per cell, the highest vertex of the 4 x 4 block around it (every vertex whose triangles
+    can cover the cell after a wall move of one cell)."""
+    return _window_max(np.asarray(heights, np.float32), -1, 2)
+
+
+class GroundOverlap:
+    """Geometric ground contacts of the given robot bodies' shapes (see the module docstring).
+
+    ``grid`` = (heights (nx, ny), origin (2,), horizontal scale, sheet_xy (nx, ny, 2) or None): the height grid and
+    the mesh's moved vertex positions (None: unmoved, no walls). ``shapes``: (body, geo type, scale, transform in
+    the body) per shape. Bodies without shapes get no force written."""
+
+    def __init__(self, grid, shapes, num_worlds: int, bodies_per_world: int, device,
+                 stiffness: float = STAND_IN_STIFFNESS):
+        heights, origin, scale, sheet = grid
+        h = np.ascontiguousarray(np.asarray(heights, np.float32))
+        nx, ny = h.shape
+        ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+        plain = np.stack([origin[0] + ii * scale, origin[1] + jj * scale], -1).astype(np.float32)
+        sheet = plain if sheet is None else sheet
+        sheet = np.ascontiguousarray(np.asarray(sheet, np.float32).reshape(nx, ny, 2))
+        self.device = device
+        self.num_worlds = int(num_worlds)
+        self.bodies_per_world = int(bodies_per_world)
+        self.stiffness = float(stiffness)
+        self.origin = wp.vec2(float(origin[0]), float(origin[1]))
+        self.inv_scale = 1.0 / float(scale)
+        self.shapes = list(shapes)
+        body, local = body_samples(self.shapes)
+        order = np.argsort(body, kind="stable")
+        body, local = body[order], local[order]
+        count = np.bincount(body, minlength=bodies_per_world).astype(np.int32)
+        start = (np.cumsum(count) - count).astype(np.int32)
+        radius = np.zeros(bodies_per_world, np.float32)
+        np.maximum.at(radius, body, np.linalg.norm(local, axis=1))
+        # a body's samples reach at most `radius` from its origin: the cells within that, plus the 4 x 4 block
+        reach = int(np.ceil(float(radius.max()) * self.inv_scale))
+        with wp.ScopedDevice(device):
+            self.heights = wp.array(h, dtype=float)
+            self.sheet = wp.array(sheet, dtype=wp.vec2)
+            self.block_top = wp.array(block_top(h), dtype=float)
+            moved = np.any(np.abs(sheet - plain) > 1e-6 * float(scale), axis=-1).astype(np.float32)
+            self.walled = wp.array((_window_max(moved, -1, 2) > 0).astype(np.int32), dtype=wp.int32)
+            self.reach_top = wp.array(_window_max(h, -1 - reach, 2 + reach), dtype=float)
+            self.body_start = wp.array(start, dtype=int)
+            self.body_count = wp.array(count, dtype=int)
+            self.body_radius = wp.array(radius, dtype=float)
+            self.sample_local = wp.array(local, dtype=wp.vec3)
+        self.sample_body = body  # host copies, for tests and tools
+        self.sample_points = local
+        self.num_samples = len(body)
+
+    def __call__(self, body_q: wp.array, forces: wp.array) -> None:
+        """Writes the sensed bodies' stand-in forces into ``forces`` (world x body, vec3) from the poses ``body_q``."""
+        wp.launch(
+            limb_contacts,
+            dim=(self.num_worlds, self.bodies_per_world),
+            inputs=[body_q, self.body_start, self.body_count, self.body_radius, self.sample_local,
+                    self.bodies_per_world, self.heights, self.sheet, self.walled, self.block_top, self.reach_top,
+                    self.origin,
+                    self.inv_scale, self.stiffness],
+            outputs=[forces],
+            device=self.device,
+        )
+
+    def heights_at(self, xy: np.ndarray) -> np.ndarray:
+        """Ground heights of the walled sheet at (M, 2) world points (host arrays in and out)."""
+        pts = wp.array(np.asarray(xy, np.float32).reshape(-1, 2), dtype=wp.vec2, device=self.device)
+        out = wp.zeros(len(pts), dtype=float, device=self.device)
+        wp.launch(walled_heights_at, dim=len(pts),
+                  inputs=[self.heights, self.sheet, self.walled, self.origin, self.inv_scale, pts], outputs=[out],
+                  device=self.device)
+        return out.numpy().copy()
