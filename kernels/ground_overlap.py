@@ -6,14 +6,16 @@ thighs and calves leave Newton's collision pipeline, whose per-shape mesh querie
 (DESIGN.md), so what the env needs from them is whether they touch, not how the ground pushes back. This module
 answers that from the height grid the terrain mesh was built from:
 
-* every non-foot shape carries sample points on its surface (box faces and cylinder rims at most
-  ``SAMPLE_SPACING`` apart, in its body's frame); a point below the ground at its xy lies inside the terrain;
+* every non-foot shape carries sample points on its surface, in its body's frame (faces at most
+  ``SAMPLE_SPACING`` apart, box edges and cylinder rims four times closer); a point below the ground at its xy
+  lies inside the terrain;
 * the ground is the mesh's top sheet exactly, vertical walls included: ``terrains/mesh.py`` slides a step's lower
   vertices sideways (one cell) under the higher ones, so the lookup takes the moved vertex positions and searches
   the 3 x 3 cells around the point for the triangle that covers it (a vertical wall covers nothing);
-* per body the deepest sample's depth becomes a stand-in contact force, ``(0, 0, stiffness * depth)`` in the
-  Simulator's ``contact_forces`` (1e4 N/m: 0.1 mm reads as the 1 N contact threshold), which the terminations,
-  the collision reward and the privileged collision flags read as before. Foot forces stay the solver's.
+* per body the deepest sample's depth (the scan stops once one is ``STOP_DEPTH`` deep) becomes a stand-in
+  contact force, ``(0, 0, stiffness * depth)`` in the Simulator's ``contact_forces`` (1e4 N/m: 0.1 mm reads as the
+  1 N contact threshold), which the terminations, the collision reward and the privileged collision flags read as
+  before. Foot forces stay the solver's.
 
 One thread per world x body; ``GroundOverlap`` holds the device arrays, allocated once, so its call can
 be graph-captured after the solver's last substep.
