@@ -209,14 +209,15 @@ def env():
 
 
 @pytest.fixture(scope="module")
-def env_feet():
-    """The same env with only the feet colliding (EnvCfg.terrain_contacts): limb contacts found geometrically."""
-    yield BipedEnv(EnvCfg(num_envs=N, seed=3, noise=NoiseCfg(enabled=False), terrain_contacts="feet"))
+def env_all():
+    """The same env with every robot shape colliding (EnvCfg.terrain_contacts "all"; the default, "feet", finds
+    the limbs' ground contacts geometrically)."""
+    yield BipedEnv(EnvCfg(num_envs=N, seed=3, noise=NoiseCfg(enabled=False), terrain_contacts="all"))
 
 
-@pytest.fixture(params=["all", "feet"])
+@pytest.fixture(params=["feet", "all"])
 def either_env(request):
-    return request.getfixturevalue("env" if request.param == "all" else "env_feet")
+    return request.getfixturevalue("env" if request.param == "feet" else "env_all")
 
 
 def close(a, b, atol=2e-5, rtol=1e-4):
@@ -286,7 +287,7 @@ def test_privileged_obs_matches_numpy_with_push(env):
 
 def test_privileged_collision_states_on_staged_contacts(either_env):
     """Quadruped standing (4 feet), upside down on the trunk, biped standing: rows follow PRIVILEGED_LAYOUT."""
-    env = either_env  # all shapes colliding, and the feet alone
+    env = either_env  # the feet alone colliding (the default), and all shapes
     env.reset()
     quad_q = robot.default_joint_pos("quadruped")
     biped_q = robot.default_joint_pos("biped")
@@ -397,7 +398,7 @@ def test_normal_start_does_not_terminate(env):
 def test_contact_terminations_on_staged_poses(either_env):
     """Only forbidden contacts may fire here (tilt and height checks switched off). Restitution 0: a staged
     overlap on a bouncy contact (e near 1) throws the trunk off the ground before the sensed substep."""
-    env = either_env  # all shapes colliding, and the feet alone
+    env = either_env  # the feet alone colliding (the default), and all shapes
     saved_rand = dataclasses.replace(env.cfg.randomization)
     env.cfg.randomization.restitution = (0.0, 0.0)
     env.reset()

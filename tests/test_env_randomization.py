@@ -57,8 +57,10 @@ NEUTRAL = dict(
 
 @pytest.fixture(scope="module")
 def env():
+    # robots dropped on their backs must rest on the trunk here: every shape collides (not the default "feet")
     cfg = EnvCfg(
-        num_envs=N, seed=11, noise=NoiseCfg(enabled=False), randomization=RandomizationCfg(inertia_update_interval=1)
+        num_envs=N, seed=11, noise=NoiseCfg(enabled=False), randomization=RandomizationCfg(inertia_update_interval=1),
+        terrain_contacts="all",
     )
     e = BipedEnv(cfg)
     e._ranges_default = wp.to_torch(e.rand_ranges_wp).clone()
@@ -199,7 +201,7 @@ def test_friction_changes_sliding(renv):
 def mesh_env():
     """The same robots on one flat tile of the terrain mesh (triangles instead of a plane)."""
     cfg = EnvCfg(num_envs=N, seed=11, noise=NoiseCfg(enabled=False), terrain="flat", terrain_rows=1, terrain_cols=1,
-                 randomization=RandomizationCfg(inertia_update_interval=1))
+                 randomization=RandomizationCfg(inertia_update_interval=1), terrain_contacts="all")
     yield BipedEnv(cfg)
 
 

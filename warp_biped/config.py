@@ -170,9 +170,11 @@ class EnvCfg:
     collide_interval: int = 1
     #: contact detection distance [m] (SimCfg.contact_gap says why small)
     contact_gap: float = 0.005
-    #: "all" or "feet": which robot shapes collide with the ground (SimCfg.terrain_contacts: with "feet" the
-    #: trunk's, hips', thighs' and calves' contacts, each of which ends the episode, are found from the height grid)
-    terrain_contacts: str = "all"
+    #: "feet" or "all": which robot shapes collide with the ground. "feet" (DESIGN.md's lever: only the feet may
+    #: touch): the trunk's, hips', thighs' and calves' contacts, each of which ends the episode, are found from the
+    #: height grid instead (SimCfg.terrain_contacts, kernels/ground_overlap.py), so those bodies pass through the
+    #: ground rather than rest on it. Evaluation and play judge with "all" (EvalCfg.terrain_contacts).
+    terrain_contacts: str = "feet"
     commands: CommandsCfg = field(default_factory=CommandsCfg)
     rewards: RewardsCfg = field(default_factory=RewardsCfg)
     randomization: RandomizationCfg = field(default_factory=RandomizationCfg)
