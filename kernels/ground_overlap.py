@@ -17,8 +17,10 @@ answers that from the height grid the terrain mesh was built from:
   1 N contact threshold), which the terminations, the collision reward and the privileged collision flags read as
   before. Foot forces stay the solver's.
 
-One thread per world x body; ``GroundOverlap`` holds the device arrays, allocated once, so its call can
-be graph-captured after the solver's last substep.
+The Simulator measures the depths on the poses its last substep starts from, the state whose contacts give the
+solver's (sensed) forces, and writes the stand-ins after the contact sensor's update, so both kinds of contact
+describe the same instant. One thread per world x body; ``GroundOverlap`` holds the device arrays, allocated once,
+so its calls can be graph-captured.
 """
 
 from __future__ import annotations
@@ -202,10 +204,9 @@ def limb_contacts(
     reach_top: wp.array2d[float],
     origin: wp.vec2,
     inv_scale: float,
-    stiffness: float,
-    forces: wp.array[wp.vec3],
+    depth: wp.array[float],
 ):
-    """One thread per world x body: a sensed body's stand-in force from its deepest sample below the ground.
+    """One thread per world x body: how deep a sensed body's deepest sample lies below the ground (m, 0 if none).
     A body whose samples all lie higher than any ground within their reach is skipped whole (most bodies, most
     steps); then each sample below the highest vertex near it looks up the ground."""
     w, lb = wp.tid()
@@ -231,7 +232,22 @@ def limb_contacts(
                 deepest = wp.max(deepest, d)
                 if deepest >= STOP_DEPTH:
                     break
-    forces[b] = wp.vec3(0.0, 0.0, stiffness * deepest)
+    depth[b] = deepest
+
+
+@wp.kernel
+def stand_in_forces(
+    depth: wp.array[float],
+    body_count: wp.array[int],
+    bodies_per_world: int,
+    stiffness: float,
+    forces: wp.array[wp.vec3],
+):
+    """One thread per world x body: a sensed body's contact force becomes its stand-in, (0, 0, stiffness x depth)."""
+    w, lb = wp.tid()
+    if body_count[lb] > 0:
+        b = w * bodies_per_world + lb
+        forces[b] = wp.vec3(0.0, 0.0, stiffness * depth[b])
 
 
 def _window_max(h: np.ndarray, lo: int, hi: int) -> np.ndarray:
@@ -297,22 +313,37 @@ class GroundOverlap:
             self.body_count = wp.array(count, dtype=int)
             self.body_radius = wp.array(radius, dtype=float)
             self.sample_local = wp.array(local, dtype=wp.vec3)
+            self.depth = wp.zeros(self.num_worlds * self.bodies_per_world, dtype=float)
         self.sample_body = body  # host copies, for tests and tools
         self.sample_points = local
         self.num_samples = len(body)
 
-    def __call__(self, body_q: wp.array, forces: wp.array) -> None:
-        """Writes the sensed bodies' stand-in forces into ``forces`` (world x body, vec3) from the poses ``body_q``."""
+    def measure(self, body_q: wp.array) -> None:
+        """Each sensed body's depth below the ground from the poses ``body_q`` (world x body transforms)."""
         wp.launch(
             limb_contacts,
             dim=(self.num_worlds, self.bodies_per_world),
             inputs=[body_q, self.body_start, self.body_count, self.body_radius, self.sample_local,
                     self.bodies_per_world, self.heights, self.sheet, self.walled, self.block_top, self.reach_top,
-                    self.origin,
-                    self.inv_scale, self.stiffness],
+                    self.origin, self.inv_scale],
+            outputs=[self.depth],
+            device=self.device,
+        )
+
+    def write(self, forces: wp.array) -> None:
+        """The last ``measure``'s stand-in forces into ``forces`` (world x body, vec3); other bodies untouched."""
+        wp.launch(
+            stand_in_forces,
+            dim=(self.num_worlds, self.bodies_per_world),
+            inputs=[self.depth, self.body_count, self.bodies_per_world, self.stiffness],
             outputs=[forces],
             device=self.device,
         )
+
+    def __call__(self, body_q: wp.array, forces: wp.array) -> None:
+        """``measure`` then ``write``."""
+        self.measure(body_q)
+        self.write(forces)
 
     def heights_at(self, xy: np.ndarray) -> np.ndarray:
         """Ground heights of the walled sheet at (M, 2) world points (host arrays in and out)."""

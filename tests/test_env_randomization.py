@@ -254,7 +254,10 @@ def _force_push_run(fraction, steps=100, edit_after_construction=False, **overri
                          push_force_fraction=fraction, push_force_duration=(0.04, 0.1), push_force_point=0.05)
     r = dataclasses.replace(r, **overrides)
     built = dataclasses.replace(r, push_force=(0.0, 0.0), push_interval=(8.0, 15.0)) if edit_after_construction else r
-    env = BipedEnv(EnvCfg(num_envs=N, seed=5, noise=NoiseCfg(enabled=False), randomization=built))
+    # zero actions: the robots fall, and resets cut pushes short; the push-rate bounds below were set with every
+    # shape colliding (feet-only contacts end the falls at other steps: 14 % of world-steps pushed, not >= 15 %)
+    env = BipedEnv(EnvCfg(num_envs=N, seed=5, noise=NoiseCfg(enabled=False), randomization=built,
+                          terrain_contacts="all"))
     env.cfg.randomization = r  # a no-op unless edit_after_construction: the kernels read the values from the device
     env.reset()
     from warp_biped.kernels.randomization import DISTURBANCE_PARAMS

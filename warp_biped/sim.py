@@ -371,6 +371,10 @@ class Simulator:
                 device=self.device,
             )
             last = k == self.cfg.decimation - 1
+            if last and self._overlap is not None:
+                # terrain_contacts "feet": the limbs' ground contacts, found geometrically on the state whose
+                # contacts give the sensed solver forces (this substep's start), written after the sensor update
+                self._overlap.measure(s_in.body_q)
             if self._pipeline is not None and k % self.cfg.collide_interval == 0:
                 self._pipeline.collide(s_in, self.contacts)
                 if self._merge is not None:
@@ -387,8 +391,8 @@ class Simulator:
         if s_in is not self.state_0:  # odd decimation: bring the result back into state_0 (views point there)
             self.state_0.assign(s_in)
         self.contact_sensor.update(self.state_0, self.contacts, observables=self._observables)
-        if self._overlap is not None:  # terrain_contacts "feet": the limbs' contacts, found geometrically
-            self._overlap(self.state_0.body_q, self.contact_sensor.total_force)
+        if self._overlap is not None:
+            self._overlap.write(self.contact_sensor.total_force)
         self._update_derived()
 
     @staticmethod
