@@ -76,15 +76,22 @@ def _cylinder_surface(radius: float, half_height: float, d: float) -> np.ndarray
     return np.concatenate(pts)
 
 
-def _sphere_surface(radius: float, centre_offsets=((0.0, 0.0, 0.0),)) -> np.ndarray:
-    d = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
-    d = np.concatenate([d, np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T / np.sqrt(3)])
-    return np.concatenate([np.asarray(c) + radius * d for c in centre_offsets])
+def _sphere_surface(radius: float, d: float, centre_offsets=((0.0, 0.0, 0.0),)) -> np.ndarray:
+    """A Fibonacci lattice of about one point per d^2 of the sphere's area (at least 14), around each centre (a
+    capsule: spheres along its axis; their points inside the capsule are harmless, being inside its solid too)."""
+    n = max(14, int(np.ceil(4 * np.pi * radius**2 / d**2)))
+    k = np.arange(n) + 0.5
+    z = 1 - 2 * k / n
+    phi = np.pi * (3 - np.sqrt(5)) * k
+    r = np.sqrt(1 - z * z)
+    unit = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+    return np.concatenate([np.asarray(c) + radius * unit for c in centre_offsets])
 
 
 def shape_surface_samples(geo_type: int, scale, spacing: float = SAMPLE_SPACING) -> np.ndarray:
-    """(K, 3) points on a shape's surface in its own frame, at most ``spacing`` apart (Newton's conventions: box
-    half extents, cylinder and capsule (radius, half height) along z, sphere radius)."""
+    """(K, 3) points on a shape's surface in its own frame, about ``spacing`` apart (Newton's conventions: box
+    half extents, cylinder and capsule (radius, half height) along z, sphere radius). The A1's non-foot shapes are
+    boxes and cylinders; spheres and capsules are here for other models."""
     from newton import GeoType
 
     s = np.asarray(scale, dtype=np.float64)
@@ -93,11 +100,11 @@ def shape_surface_samples(geo_type: int, scale, spacing: float = SAMPLE_SPACING)
     if geo_type == GeoType.CYLINDER:
         return _cylinder_surface(float(s[0]), float(s[1]), spacing)
     if geo_type == GeoType.SPHERE:
-        return _sphere_surface(float(s[0]))
+        return _sphere_surface(float(s[0]), spacing)
     if geo_type == GeoType.CAPSULE:
         r, h = float(s[0]), float(s[1])
         zs = np.linspace(-h, h, max(2, int(np.ceil(2 * h / spacing)) + 1))
-        return _sphere_surface(r, [(0.0, 0.0, z) for z in zs])
+        return _sphere_surface(r, spacing, [(0.0, 0.0, z) for z in zs])
     raise ValueError(f"feet-only ground contacts: shape type {GeoType(geo_type).name} has no surface samples")
 
 

@@ -87,6 +87,10 @@ def test_surface_samples_lie_on_and_cover_each_shape():
     rr = r * np.sqrt(rng.uniform(0, 1, m))
     end = np.column_stack([rr * np.cos(a), rr * np.sin(a), h * rng.choice([-1.0, 1.0], m)])
     assert _nearest(cyl, side).max() <= tol and _nearest(cyl, end).max() <= tol
+    sph = go.shape_surface_samples(3, (0.1, 0.0, 0.0))  # GeoType.SPHERE (not on the A1; other models)
+    assert np.allclose(np.linalg.norm(sph, axis=1), 0.1)
+    u = rng.normal(size=(m, 3))
+    assert _nearest(sph, 0.1 * u / np.linalg.norm(u, axis=1, keepdims=True)).max() <= go.SAMPLE_SPACING
     with pytest.raises(ValueError, match="MESH"):
         go.shape_surface_samples(8, (1.0, 1.0, 1.0))
 
