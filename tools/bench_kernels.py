@@ -249,6 +249,9 @@ def bench_terrain_options(n: int, opts: argparse.Namespace) -> dict:
             "sunk": int((above < -0.02).sum()),  # trunk under the ground surface: fell through
             "njmax": sim.cfg.njmax,
         }
+        # a line per mode as it finishes: a call cut short by its time limit still reports the modes it ran
+        print(f"  terrain_options N={n} {name}: {modes[name]['physics_steps_per_s']:,.0f} physics steps/s "
+              f"(build {build:.0f} s)", flush=True)
         del sim
     base = modes.get("plane", {}).get("physics_steps_per_s")
     line = [f"N={n}"]
