@@ -26,6 +26,9 @@ import warp as wp
 SCAN_NX = 17
 SCAN_NY = 11
 SCAN_SPACING = 0.1  # m
+#: flat ground (the plane) as a height grid: all-zero 2 x 2 heights, origin, scale spanning +-10 km, so the plane
+#: and terrain share one lookup
+PLANE_GRID = (np.zeros((2, 2), np.float32), (-1.0e4, -1.0e4), 2.0e4)
 
 
 def scan_points_xy() -> np.ndarray:

@@ -227,14 +227,11 @@ class TerrainGrid:
         return heightfield_to_mesh(self.heights, self.origin, self.horizontal_scale, self.wall_threshold, closed)
 
     def sheet_xy(self) -> np.ndarray:
-        """(nx, ny, 2) float32 xy of the mesh's top-sheet vertices: the grid's, moved under its walls
-        (``terrains/mesh.py``); the mesh's first nx * ny vertices."""
-        from .mesh import wall_offsets
+        """(nx, ny, 2) float32 xy of the mesh's top-sheet vertices (``terrains.mesh.sheet_xy``): the mesh's first
+        nx * ny vertices."""
+        from .mesh import sheet_xy
 
-        mx, my = wall_offsets(self.heights, self.horizontal_scale, self.wall_threshold)
-        ii, jj = np.meshgrid(np.arange(self.shape[0]), np.arange(self.shape[1]), indexing="ij")
-        s = self.horizontal_scale
-        return np.stack([self.origin[0] + (ii + mx) * s, self.origin[1] + (jj + my) * s], -1).astype(np.float32)
+        return sheet_xy(self.heights, self.origin, self.horizontal_scale, self.wall_threshold)
 
     def sim_grid(self) -> tuple:
         """``SimCfg.terrain_grid`` of this grid's mesh: (heights, origin, horizontal scale, sheet_xy())."""

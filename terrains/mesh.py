@@ -42,6 +42,14 @@ def wall_offsets(
     return mx, my
 
 
+def sheet_xy(heights: np.ndarray, origin, horizontal_scale: float, slope_threshold) -> np.ndarray:
+    """(nx, ny, 2) float32 xy of the mesh's top-sheet vertices: the grid's, moved sideways under the walls."""
+    s = float(horizontal_scale)
+    mx, my = wall_offsets(heights, s, slope_threshold)
+    ii, jj = np.meshgrid(np.arange(mx.shape[0]), np.arange(mx.shape[1]), indexing="ij")
+    return np.stack([origin[0] + (ii + mx) * s, origin[1] + (jj + my) * s], -1).astype(np.float32)
+
+
 def _boundary_loop(nx: int, ny: int) -> np.ndarray:
     """Indices of the grid's rim vertices, counter-clockwise seen from above (x right, y up)."""
     idx = np.arange(nx * ny).reshape(nx, ny)
@@ -63,9 +71,7 @@ def heightfield_to_mesh(
     h = np.asarray(heights, dtype=np.float32)
     nx, ny = h.shape
     s = float(horizontal_scale)
-    mx, my = wall_offsets(h, s, slope_threshold)
-    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    top = np.stack([origin[0] + (ii + mx) * s, origin[1] + (jj + my) * s, h], axis=-1).reshape(-1, 3)
+    top = np.concatenate([sheet_xy(h, origin, s, slope_threshold), h[..., None]], axis=-1).reshape(-1, 3)
 
     idx = np.arange(nx * ny).reshape(nx, ny)
     a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]  # (i,j) (i+1,j) (i+1,j+1) (i,j+1)

@@ -29,7 +29,7 @@ from warp_biped import robot
 from warp_biped.config import EnvCfg
 from warp_biped.kernels import actuation, observations, randomization, resets, rewards, terminations
 from warp_biped.kernels.amp_frames import AMP_DIM, amp_frame_kernel
-from warp_biped.kernels.heights import HeightSampler
+from warp_biped.kernels.heights import PLANE_GRID, HeightSampler
 from warp_biped.sim import SimCfg, Simulator
 
 NUM_ACTIONS = 12
@@ -101,9 +101,7 @@ class BipedEnv(VecEnv):
         with wp.ScopedDevice(dev):
             if self.terrain is None:
                 # flat ground: the same sampler over an all-zero grid, so plane and terrain share one code path
-                self.heights = HeightSampler(
-                    np.zeros((2, 2), np.float32), (-1e4, -1e4), 2e4, n, dev, offset=cfg.height_scan_offset
-                )
+                self.heights = HeightSampler(*PLANE_GRID, n, dev, offset=cfg.height_scan_offset)
                 self.origins_wp = z(n, dtype=wp.vec3)
             else:
                 self.heights = HeightSampler.from_grid(self.terrain.grid, n, dev, offset=cfg.height_scan_offset)

@@ -21,6 +21,7 @@ import warp as wp
 
 from warp_biped import robot
 from warp_biped.kernels import actuation, contacts, ground_overlap
+from warp_biped.kernels.heights import PLANE_GRID
 from warp_biped.paths import A1_XML
 
 ROBOT_BODIES = ("trunk",) + tuple(
@@ -403,7 +404,7 @@ class Simulator:
         if cfg.terrain_heightfield is not None:
             heights, origin, scale = cfg.terrain_heightfield
             return heights, origin, scale, None
-        return np.zeros((2, 2), np.float32), (-1.0e4, -1.0e4), 2.0e4, None  # the plane
+        return (*PLANE_GRID, None)  # the plane
 
     def _update_derived(self) -> None:
         wp.launch(
