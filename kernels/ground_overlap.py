@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .heights import terrain_height
+from .heights import walled_cells, walled_height, walled_heights_at, window_max
 
 SAMPLE_SPACING = 0.02  #: m, largest gap between a shape's surface samples on its faces
 #: edges (box edges, cylinder rims) get samples this much closer: a terrain edge (a stair's nose, an obstacle's
@@ -38,7 +38,6 @@ STAND_IN_STIFFNESS = 1.0e4  #: N/m: stand-in contact force per metre of penetrat
 #: m: a body's scan stops at the first sample this deep (its stand-in force, 50 N, is far past any contact
 #: threshold); a sunk body would otherwise look up the ground under each of its hundreds of samples
 STOP_DEPTH = wp.constant(0.005)
-NO_HEIGHT = wp.constant(-1.0e9)
 
 
 # ------------------------------------------------------------------ surface samples (host)
@@ -131,71 +130,6 @@ def body_samples(shapes: list[tuple[int, int, tuple, tuple]], spacing: float = S
 
 
 # ------------------------------------------------------------------ ground surface (device)
-@wp.func
-def _cover(
-    sheet: wp.array2d[wp.vec2], heights: wp.array2d[float], ia: int, ja: int, ib: int, jb: int, ic: int, jc: int,
-    x: float, y: float,
-) -> float:
-    """Height of triangle (a, b, c) of the sheet at (x, y) if it covers the point, else NO_HEIGHT."""
-    a = sheet[ia, ja]
-    b = sheet[ib, jb]
-    c = sheet[ic, jc]
-    det = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])
-    if wp.abs(det) < 1.0e-10:  # a vertical wall: covers no area
-        return NO_HEIGHT
-    l1 = ((x - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (y - a[1])) / det
-    l2 = ((b[0] - a[0]) * (y - a[1]) - (x - a[0]) * (b[1] - a[1])) / det
-    l0 = 1.0 - l1 - l2
-    eps = -1.0e-6
-    if l0 < eps or l1 < eps or l2 < eps:
-        return NO_HEIGHT
-    return l0 * heights[ia, ja] + l1 * heights[ib, jb] + l2 * heights[ic, jc]
-
-
-@wp.func
-def walled_height(
-    heights: wp.array2d[float],
-    sheet: wp.array2d[wp.vec2],
-    walled: wp.array2d[wp.int32],
-    origin: wp.vec2,
-    inv_scale: float,
-    x: float,
-    y: float,
-) -> float:
-    """Height of the terrain mesh's top sheet at world (x, y): vertices at ``sheet`` (moved under walls), the
-    triangles of ``terrains/mesh.py`` (diagonal (i, j) - (i + 1, j + 1)). The highest covering triangle wins (on a
-    wall's line both sides cover it); outside the grid, the clamped grid height. Cells with no moved vertex
-    within reach (``walled`` 0, most of them) take the grid's own triangles directly."""
-    nx = heights.shape[0]
-    ny = heights.shape[1]
-    i0 = int(wp.floor((x - origin[0]) * inv_scale))
-    j0 = int(wp.floor((y - origin[1]) * inv_scale))
-    if walled[wp.clamp(i0, 0, nx - 2), wp.clamp(j0, 0, ny - 2)] == 0:
-        return terrain_height(heights, origin, inv_scale, x, y)
-    best = float(NO_HEIGHT)
-    for di in range(3):
-        i = i0 - 1 + di
-        if i >= 0 and i < nx - 1:
-            for dj in range(3):
-                j = j0 - 1 + dj
-                if j >= 0 and j < ny - 1:
-                    best = wp.max(best, _cover(sheet, heights, i, j, i + 1, j, i + 1, j + 1, x, y))
-                    best = wp.max(best, _cover(sheet, heights, i, j, i + 1, j + 1, i, j + 1, x, y))
-    if best == NO_HEIGHT:
-        return terrain_height(heights, origin, inv_scale, x, y)
-    return best
-
-
-@wp.kernel
-def walled_heights_at(
-    heights: wp.array2d[float], sheet: wp.array2d[wp.vec2], walled: wp.array2d[wp.int32], origin: wp.vec2,
-    inv_scale: float, points: wp.array[wp.vec2], out: wp.array[float],
-):
-    """``walled_height`` at each point (for tests and tools)."""
-    k = wp.tid()
-    out[k] = walled_height(heights, sheet, walled, origin, inv_scale, points[k][0], points[k][1])
-
-
 @wp.kernel
 def limb_contacts(
     body_q: wp.array[wp.transform],
@@ -257,24 +191,10 @@ def stand_in_forces(
         forces[b] = wp.vec3(0.0, 0.0, stiffness * depth[b])
 
 
-def _window_max(h: np.ndarray, lo: int, hi: int) -> np.ndarray:
-    """out[i, j] = max of h[i + lo .. i + hi, j + lo .. j + hi] (clamped at the border), shape (nx - 1, ny - 1)."""
-    nx, ny = h.shape
-    pad = max(-lo, hi, 0)
-    p = np.pad(h, pad, mode="edge")
-    rows = np.full((nx - 1, p.shape[1]), -np.inf, np.float32)
-    for d in range(lo, hi + 1):
-        rows = np.maximum(rows, p[pad + d : pad + d + nx - 1, :])
-    out = np.full((nx - 1, ny - 1), -np.inf, np.float32)
-    for d in range(lo, hi + 1):
-        out = np.maximum(out, rows[:, pad + d : pad + d + ny - 1])
-    return out
-
-
 def block_top(heights: np.ndarray) -> np.ndarray:
     """(nx - 1, ny - 1): per cell, the highest vertex of the 4 x 4 block around it (every vertex whose triangles
     can cover the cell after a wall move of one cell)."""
-    return _window_max(np.asarray(heights, np.float32), -1, 2)
+    return window_max(np.asarray(heights, np.float32), -1, 2)
 
 
 class GroundOverlap:
@@ -288,11 +208,7 @@ class GroundOverlap:
                  stiffness: float = STAND_IN_STIFFNESS):
         heights, origin, scale, sheet = grid
         h = np.ascontiguousarray(np.asarray(heights, np.float32))
-        nx, ny = h.shape
-        ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-        plain = np.stack([origin[0] + ii * scale, origin[1] + jj * scale], -1).astype(np.float32)
-        sheet = plain if sheet is None else sheet
-        sheet = np.ascontiguousarray(np.asarray(sheet, np.float32).reshape(nx, ny, 2))
+        sheet, walled = walled_cells(h, origin, scale, sheet)
         self.device = device
         self.num_worlds = int(num_worlds)
         self.bodies_per_world = int(bodies_per_world)
@@ -313,9 +229,8 @@ class GroundOverlap:
             self.heights = wp.array(h, dtype=float)
             self.sheet = wp.array(sheet, dtype=wp.vec2)
             self.block_top = wp.array(block_top(h), dtype=float)
-            moved = np.any(np.abs(sheet - plain) > 1e-6 * float(scale), axis=-1).astype(np.float32)
-            self.walled = wp.array((_window_max(moved, -1, 2) > 0).astype(np.int32), dtype=wp.int32)
-            self.reach_top = wp.array(_window_max(h, -1 - reach, 2 + reach), dtype=float)
+            self.walled = wp.array(walled, dtype=wp.int32)
+            self.reach_top = wp.array(window_max(h, -1 - reach, 2 + reach), dtype=float)
             self.body_start = wp.array(start, dtype=int)
             self.body_count = wp.array(count, dtype=int)
             self.body_radius = wp.array(radius, dtype=float)

@@ -4,8 +4,11 @@ The terrain is a height grid ``grid[i, j]`` (m) at world ``(origin.x + i * s, or
 horizontal scale (``terrains/grid.py``). Between vertices the height is interpolated on the mesh's own two
 triangles per cell (diagonal (i, j) - (i + 1, j + 1), as ``terrains/mesh.py`` builds them), which equals the
 collision mesh exactly away from vertical walls; plain bilinear interpolation would not on twisted (rough) cells.
-Near a wall the mesh is vertical where the grid ramps over one cell, so the two differ within a cell of it.
-Points outside the grid clamp to the border vertices.
+Near a wall the mesh is vertical where the grid ramps over one cell: there ``terrains/mesh.py`` slides the
+step's lower vertices under the higher ones, and ``walled_height`` interpolates on those moved vertices (the
+mesh's top sheet, searched over the 3 x 3 cells around the point), so every lookup equals the collision mesh,
+walls included. Cells with no moved vertex nearby (flagged by ``walled_cells``) take the grid's triangles
+directly. Points outside the grid clamp to the border vertices.
 
 Height scan (``height_scan`` group, 187 values): a 17 x 11 grid of points, x in -0.8..0.8 m, y in -0.5..0.5 m,
 0.1 m apart, in the base's heading frame (rotated by the base yaw only, the twist of the base quaternion about
@@ -29,6 +32,7 @@ SCAN_SPACING = 0.1  # m
 #: flat ground (the plane) as a height grid: all-zero 2 x 2 heights, origin, scale spanning +-10 km, so the plane
 #: and terrain share one lookup
 PLANE_GRID = (np.zeros((2, 2), np.float32), (-1.0e4, -1.0e4), 2.0e4)
+NO_HEIGHT = wp.constant(-1.0e9)  #: "no triangle covers the point"
 
 
 def scan_points_xy() -> np.ndarray:
@@ -60,6 +64,71 @@ def terrain_height(grid: wp.array2d[float], origin: wp.vec2, inv_scale: float, x
 
 
 @wp.func
+def _cover(
+    sheet: wp.array2d[wp.vec2], heights: wp.array2d[float], ia: int, ja: int, ib: int, jb: int, ic: int, jc: int,
+    x: float, y: float,
+) -> float:
+    """Height of triangle (a, b, c) of the sheet at (x, y) if it covers the point, else NO_HEIGHT."""
+    a = sheet[ia, ja]
+    b = sheet[ib, jb]
+    c = sheet[ic, jc]
+    det = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])
+    if wp.abs(det) < 1.0e-10:  # a vertical wall: covers no area
+        return NO_HEIGHT
+    l1 = ((x - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (y - a[1])) / det
+    l2 = ((b[0] - a[0]) * (y - a[1]) - (x - a[0]) * (b[1] - a[1])) / det
+    l0 = 1.0 - l1 - l2
+    eps = -1.0e-6
+    if l0 < eps or l1 < eps or l2 < eps:
+        return NO_HEIGHT
+    return l0 * heights[ia, ja] + l1 * heights[ib, jb] + l2 * heights[ic, jc]
+
+
+@wp.func
+def walled_height(
+    heights: wp.array2d[float],
+    sheet: wp.array2d[wp.vec2],
+    walled: wp.array2d[wp.int32],
+    origin: wp.vec2,
+    inv_scale: float,
+    x: float,
+    y: float,
+) -> float:
+    """Height of the terrain mesh's top sheet at world (x, y): vertices at ``sheet`` (moved under walls), the
+    triangles of ``terrains/mesh.py`` (diagonal (i, j) - (i + 1, j + 1)). The highest covering triangle wins (on a
+    wall's line both sides cover it); outside the grid, the clamped grid height. Cells with no moved vertex
+    within reach (``walled`` 0, most of them) take the grid's own triangles directly."""
+    nx = heights.shape[0]
+    ny = heights.shape[1]
+    i0 = int(wp.floor((x - origin[0]) * inv_scale))
+    j0 = int(wp.floor((y - origin[1]) * inv_scale))
+    if walled[wp.clamp(i0, 0, nx - 2), wp.clamp(j0, 0, ny - 2)] == 0:
+        return terrain_height(heights, origin, inv_scale, x, y)
+    best = float(NO_HEIGHT)
+    for di in range(3):
+        i = i0 - 1 + di
+        if i >= 0 and i < nx - 1:
+            for dj in range(3):
+                j = j0 - 1 + dj
+                if j >= 0 and j < ny - 1:
+                    best = wp.max(best, _cover(sheet, heights, i, j, i + 1, j, i + 1, j + 1, x, y))
+                    best = wp.max(best, _cover(sheet, heights, i, j, i + 1, j + 1, i, j + 1, x, y))
+    if best == NO_HEIGHT:
+        return terrain_height(heights, origin, inv_scale, x, y)
+    return best
+
+
+@wp.kernel
+def walled_heights_at(
+    heights: wp.array2d[float], sheet: wp.array2d[wp.vec2], walled: wp.array2d[wp.int32], origin: wp.vec2,
+    inv_scale: float, points: wp.array[wp.vec2], out: wp.array[float],
+):
+    """``walled_height`` at each point (for tests and tools)."""
+    k = wp.tid()
+    out[k] = walled_height(heights, sheet, walled, origin, inv_scale, points[k][0], points[k][1])
+
+
+@wp.func
 def quat_yaw(q: wp.quat) -> float:
     """Heading (rad) of a unit quaternion in Warp's (x, y, z, w) order: the angle of its twist about world z
     (swing-twist split), 2 atan2(q_z, q_w). Unlike the Z-Y-X Euler yaw it stays defined with the trunk upright
@@ -70,6 +139,8 @@ def quat_yaw(q: wp.quat) -> float:
 @wp.kernel
 def sample_heights(
     grid: wp.array2d[float],
+    sheet: wp.array2d[wp.vec2],
+    walled: wp.array2d[wp.int32],
     origin: wp.vec2,
     inv_scale: float,
     points: wp.array2d[wp.vec3],
@@ -78,12 +149,14 @@ def sample_heights(
     """heights[w, k] = ground height (m) under world point points[w, k] (its z is ignored). dim = (worlds, points)."""
     w, k = wp.tid()
     p = points[w, k]
-    heights[w, k] = terrain_height(grid, origin, inv_scale, p[0], p[1])
+    heights[w, k] = walled_height(grid, sheet, walled, origin, inv_scale, p[0], p[1])
 
 
 @wp.kernel
 def feet_height(
     grid: wp.array2d[float],
+    sheet: wp.array2d[wp.vec2],
+    walled: wp.array2d[wp.int32],
     origin: wp.vec2,
     inv_scale: float,
     foot_pos: wp.array2d[float],
@@ -95,12 +168,14 @@ def feet_height(
     w, f = wp.tid()
     x = foot_pos[w, 3 * f]
     y = foot_pos[w, 3 * f + 1]
-    height[w, f] = foot_pos[w, 3 * f + 2] - terrain_height(grid, origin, inv_scale, x, y) - radius
+    height[w, f] = foot_pos[w, 3 * f + 2] - walled_height(grid, sheet, walled, origin, inv_scale, x, y) - radius
 
 
 @wp.kernel
 def height_scan(
     grid: wp.array2d[float],
+    sheet: wp.array2d[wp.vec2],
+    walled: wp.array2d[wp.int32],
     origin: wp.vec2,
     inv_scale: float,
     base_pos: wp.array[wp.vec3],
@@ -120,13 +195,15 @@ def height_scan(
     o = scan_xy[k]
     x = pos[0] + c * o[0] - s * o[1]
     y = pos[1] + s * o[0] + c * o[1]
-    h = terrain_height(grid, origin, inv_scale, x, y)
+    h = walled_height(grid, sheet, walled, origin, inv_scale, x, y)
     scan[w, k] = wp.clamp(pos[2] - h - offset, -clip, clip)
 
 
 @wp.kernel
 def base_height(
     grid: wp.array2d[float],
+    sheet: wp.array2d[wp.vec2],
+    walled: wp.array2d[wp.int32],
     origin: wp.vec2,
     inv_scale: float,
     base_pos: wp.array[wp.vec3],
@@ -135,7 +212,35 @@ def base_height(
     """height[w] = base_z - ground height under the base xy (m). dim = worlds."""
     w = wp.tid()
     pos = base_pos[w]
-    height[w] = pos[2] - terrain_height(grid, origin, inv_scale, pos[0], pos[1])
+    height[w] = pos[2] - walled_height(grid, sheet, walled, origin, inv_scale, pos[0], pos[1])
+
+
+def window_max(h: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """out[i, j] = max of h[i + lo .. i + hi, j + lo .. j + hi] (clamped at the border), shape (nx - 1, ny - 1)."""
+    nx, ny = h.shape
+    pad = max(-lo, hi, 0)
+    p = np.pad(h, pad, mode="edge")
+    rows = np.full((nx - 1, p.shape[1]), -np.inf, np.float32)
+    for d in range(lo, hi + 1):
+        rows = np.maximum(rows, p[pad + d : pad + d + nx - 1, :])
+    out = np.full((nx - 1, ny - 1), -np.inf, np.float32)
+    for d in range(lo, hi + 1):
+        out = np.maximum(out, rows[:, pad + d : pad + d + ny - 1])
+    return out
+
+
+def walled_cells(heights: np.ndarray, origin, horizontal_scale: float, sheet_xy) -> tuple[np.ndarray, np.ndarray]:
+    """Host arrays for ``walled_height``: the top sheet's vertex xy (nx, ny, 2) float32 (``sheet_xy``, or the
+    unmoved grid positions when None) and per cell (nx - 1, ny - 1) int32 1 where a moved vertex lies within the
+    4 x 4 block around it (the cells whose lookup must search the neighbours), else 0."""
+    h = np.asarray(heights, np.float32)
+    nx, ny = h.shape
+    s = float(horizontal_scale)
+    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    plain = np.stack([origin[0] + ii * s, origin[1] + jj * s], -1).astype(np.float32)
+    sheet = plain if sheet_xy is None else np.asarray(sheet_xy, np.float32).reshape(nx, ny, 2)
+    moved = np.any(np.abs(sheet - plain) > 1e-6 * s, axis=-1).astype(np.float32)
+    return np.ascontiguousarray(sheet), (window_max(moved, -1, 2) > 0).astype(np.int32)
 
 
 class HeightSampler:
@@ -147,6 +252,8 @@ class HeightSampler:
     >>> hs.sample(points, out)                   # points wp.array2d[vec3] (N, P) -> out (N, P)
 
     base_pos: wp.array[wp.vec3] (N,), world frame (m); base_quat: wp.array[wp.quat] (N,), (x, y, z, w).
+    ``sheet_xy`` (nx, ny, 2): the mesh's top-sheet vertex xy (``TerrainGrid.sheet_xy``), so lookups next to a
+    wall give the mesh's height; None: the grid's own triangles everywhere.
     """
 
     def __init__(
@@ -158,10 +265,14 @@ class HeightSampler:
         device=None,
         offset: float = 0.0,
         clip: float = 1.0,
+        sheet_xy: np.ndarray | None = None,
     ):
         self.device = wp.get_device(device)
         self.num_worlds = int(num_worlds)
         self.grid = wp.array(np.ascontiguousarray(heights, dtype=np.float32), dtype=float, device=self.device)
+        sheet, walled = walled_cells(heights, origin, horizontal_scale, sheet_xy)
+        self.sheet = wp.array(sheet, dtype=wp.vec2, device=self.device)
+        self.walled = wp.array(walled, dtype=wp.int32, device=self.device)
         self.origin = wp.vec2(float(origin[0]), float(origin[1]))
         self.horizontal_scale = float(horizontal_scale)
         self.inv_scale = 1.0 / self.horizontal_scale
@@ -174,15 +285,19 @@ class HeightSampler:
         self.feet_height_out = wp.zeros((self.num_worlds, 2), dtype=float, device=self.device)
 
     @classmethod
-    def from_grid(cls, grid, num_worlds: int, device=None, **kw) -> HeightSampler:
-        """From a ``warp_biped.terrains.grid.TerrainGrid``."""
-        return cls(grid.heights, grid.origin, grid.horizontal_scale, num_worlds, device, **kw)
+    def from_grid(cls, grid, num_worlds: int, device=None, walls: bool = True, **kw) -> HeightSampler:
+        """From a ``warp_biped.terrains.grid.TerrainGrid``: heights on its mesh's top sheet, vertical walls
+        included (``walls=False``: on the grid's own triangles, which ramp over one cell where the mesh stands
+        vertical)."""
+        sheet = grid.sheet_xy() if walls else None
+        return cls(grid.heights, grid.origin, grid.horizontal_scale, num_worlds, device, sheet_xy=sheet, **kw)
 
     def scan(self, base_pos: wp.array, base_quat: wp.array) -> wp.array:
         wp.launch(
             height_scan,
             dim=(self.num_worlds, self.num_points),
-            inputs=[self.grid, self.origin, self.inv_scale, base_pos, base_quat, self.scan_xy, self.offset, self.clip],
+            inputs=[self.grid, self.sheet, self.walled, self.origin, self.inv_scale, base_pos, base_quat, self.scan_xy,
+                    self.offset, self.clip],
             outputs=[self.scan_out],
             device=self.device,
         )
@@ -192,7 +307,7 @@ class HeightSampler:
         wp.launch(
             base_height,
             dim=self.num_worlds,
-            inputs=[self.grid, self.origin, self.inv_scale, base_pos],
+            inputs=[self.grid, self.sheet, self.walled, self.origin, self.inv_scale, base_pos],
             outputs=[self.base_height_out],
             device=self.device,
         )
@@ -203,7 +318,7 @@ class HeightSampler:
         wp.launch(
             feet_height,
             dim=(self.num_worlds, 2),
-            inputs=[self.grid, self.origin, self.inv_scale, foot_pos, float(radius)],
+            inputs=[self.grid, self.sheet, self.walled, self.origin, self.inv_scale, foot_pos, float(radius)],
             outputs=[self.feet_height_out],
             device=self.device,
         )
@@ -213,7 +328,7 @@ class HeightSampler:
         wp.launch(
             sample_heights,
             dim=points.shape,
-            inputs=[self.grid, self.origin, self.inv_scale, points],
+            inputs=[self.grid, self.sheet, self.walled, self.origin, self.inv_scale, points],
             outputs=[out],
             device=self.device,
         )

@@ -212,11 +212,14 @@ class TerrainGrid:
         s = self.horizontal_scale
         return (self.origin[0], self.origin[0] + (nx - 1) * s, self.origin[1], self.origin[1] + (ny - 1) * s)
 
-    def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Ground height (m) at world xy (numpy reference of the Warp sampler: same triangles as the mesh,
-        clamped to the border)."""
-        from .sampling import sample_height_np
+    def height_at(self, x: np.ndarray, y: np.ndarray, walls: bool = True) -> np.ndarray:
+        """Ground height (m) at world xy, the numpy reference of the Warp sampler: on the mesh's top sheet, vertical
+        walls included (``walls=False``: the grid's own triangles, which ramp over a cell at walls); clamped to the
+        border."""
+        from .sampling import sample_height_np, sample_mesh_height_np
 
+        if walls:
+            return sample_mesh_height_np(self.heights, self.sheet_xy(), self.origin, self.horizontal_scale, x, y)
         return sample_height_np(self.heights, self.origin, self.horizontal_scale, x, y)
 
     def mesh_arrays(self, closed: bool = True) -> tuple[np.ndarray, np.ndarray]:

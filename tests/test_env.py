@@ -596,6 +596,7 @@ def _write(tmp_path, d, name="c.yaml"):
         (lambda d: d.update(solver_iterations=0), "solver_iterations"),
         (lambda d: d.update(plane_contacts="bullet"), "plane_contacts"),
         (lambda d: d.update(merge_mesh_contacts="sometimes"), "merge_mesh_contacts"),
+        (lambda d: d.update(height_walls="yes"), "height_walls"),
         (lambda d: d.update(collide_interval=0), "collide_interval"),
         (lambda d: d.update(contact_gap=-0.01), "contact_gap"),
         (lambda d: d["randomization"].update(push_force=[-10.0, 50.0]), "push_force"),
@@ -648,6 +649,13 @@ def test_saved_configs_keep_the_behaviour_of_fields_added_later():
     from warp_biped.policies import load_policy
 
     assert load_policy("teacher").env_cfg.randomization.push_force == (0.0, 0.0)
+    # a field of EnvCfg itself: the height lookup with walls is the default; saved runs looked up without them
+    assert EnvCfg().height_walls
+    del old["height_walls"]
+    said = []
+    assert EnvCfg.from_saved(old, log=said.append).height_walls is False
+    assert any("env.height_walls: False" in m for m in said)
+    assert load_policy("student").env_cfg.height_walls is False
 
 
 def test_physics_fields_reach_the_simulator():
@@ -655,6 +663,15 @@ def test_physics_fields_reach_the_simulator():
     env = BipedEnv(EnvCfg(num_envs=1, contact_gap=0.012, collide_interval=2, use_graph=False))
     assert env.sim.cfg.contact_gap == 0.012 and env.sim.cfg.collide_interval == 2
     np.testing.assert_allclose(env.sim.model.shape_gap.numpy(), 0.012)
+
+
+def test_height_walls_chooses_the_terrain_lookup():
+    """EnvCfg.height_walls reaches the height sampler: the mesh's walls (cells flagged for the walled search) or
+    the grid's own triangles (none flagged)."""
+    for walls in (True, False):
+        env = BipedEnv(EnvCfg(num_envs=1, terrain="stairs", terrain_rows=1, terrain_cols=1, terrain_tile_size=4.0,
+                              height_walls=walls, use_graph=False))
+        assert env.heights.walled.numpy().any() == walls
 
 
 def test_bad_config_in_constructor_raises():

@@ -37,21 +37,6 @@ def env():
     return BipedEnv(cfg)
 
 
-def np_terrain_height(grid, x, y) -> np.ndarray:
-    """Height on the mesh's triangles (diagonal (i, j)-(i+1, j+1)), clamped to the grid, in numpy."""
-    h = grid.heights.astype(np.float64)
-    s = grid.horizontal_scale
-    u = np.clip((x - grid.origin[0]) / s, 0, h.shape[0] - 1)
-    v = np.clip((y - grid.origin[1]) / s, 0, h.shape[1] - 1)
-    i = np.minimum(np.floor(u).astype(int), h.shape[0] - 2)
-    j = np.minimum(np.floor(v).astype(int), h.shape[1] - 2)
-    fx, fy = u - i, v - j
-    h00, h10, h01, h11 = h[i, j], h[i + 1, j], h[i, j + 1], h[i + 1, j + 1]
-    lower = h00 + fx * (h10 - h00) + fy * (h11 - h10)  # triangle (i,j), (i+1,j), (i+1,j+1)
-    upper = h00 + fy * (h01 - h00) + fx * (h11 - h01)  # triangle (i,j), (i,j+1), (i+1,j+1)
-    return np.where(fx >= fy, lower, upper)
-
-
 def test_terrain_covers_every_type(env):
     cur = env.terrain.curriculum
     assert len(set(cur.types.tolist())) == N
@@ -80,7 +65,9 @@ def test_height_scan_on_terrain_matches_numpy(env):
         c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
         x = p[:, :1] + c * off[None, :, 0] - s * off[None, :, 1]
         y = p[:, 1:2] + s * off[None, :, 0] + c * off[None, :, 1]
-        h = np_terrain_height(grid, x, y)
+        h = grid.height_at(x, y)  # the mesh's top sheet, walls included (EnvCfg.height_walls)
+        # some scan points lie next to walls, where the grid's own triangles would read otherwise
+        assert (np.abs(h - grid.height_at(x, y, walls=False)) > 0.01).any()
         clean = np.clip(p[:, 2:3] - h - env.cfg.height_scan_offset, -1, 1)
         scan = env.obs_buf["height_scan"].numpy()
         # noise is on in this env: U(-level, level) around the clean scan
@@ -89,7 +76,7 @@ def test_height_scan_on_terrain_matches_numpy(env):
         assert np.abs(scan - clean).max() > 0.5 * lvl
         assert clean.std(axis=1).max() > 0.05, "some robot stands on uneven ground"
         # base height above the terrain under the base (privileged and AMP)
-        hb = np_terrain_height(grid, p[:, 0], p[:, 1])
+        hb = grid.height_at(p[:, 0], p[:, 1])
         np.testing.assert_allclose(env.obs_buf["privileged"][:, 44].numpy(), p[:, 2] - hb, atol=1e-4)
         np.testing.assert_allclose(env.obs_buf["amp"].numpy(), ref_amp(env, hb), atol=5e-4, rtol=1e-4)
         # the biped heading equals the scan's yaw for an upright robot

@@ -56,7 +56,7 @@ def test_walled_height_matches_mesh_ray_casts_at_walls(grid):
     assert ok.mean() > 0.99
     got = _lookup(grid).heights_at(np.stack([x, y], -1))
     assert np.abs(got[ok] - ray[ok]).max() < 1e-4
-    plain = grid.height_at(x, y)
+    plain = grid.height_at(x, y, walls=False)
     assert np.abs(plain[ok] - ray[ok]).max() > 0.02  # the ramps: what the walled lookup must not do
 
 

@@ -71,45 +71,61 @@ def _points_away_from_walls(grid, rng, count, margin_cells=2):
     return np.array(xs), np.array(ys)
 
 
-def _sampler_heights(grid, x, y):
-    hs = kh.HeightSampler.from_grid(grid, num_worlds=1, device=DEVICE)
+def _sampler_heights(grid, x, y, walls=True):
+    hs = kh.HeightSampler.from_grid(grid, num_worlds=1, device=DEVICE, walls=walls)
     pts = wp.array(np.stack([x, y, np.zeros_like(x)], -1)[None].astype(np.float32), dtype=wp.vec3, device=DEVICE)
     out = wp.zeros(pts.shape, dtype=float, device=DEVICE)
     hs.sample(pts, out)
     return out.numpy()[0]
 
 
+def _points_at_walls(grid, rng, count):
+    """Points within a cell of a moved (wall) vertex: where the mesh stands vertical and the grid ramps."""
+    mx, my = wall_offsets(grid.heights, grid.horizontal_scale, grid.wall_threshold)
+    moved = np.argwhere((mx != 0) | (my != 0))
+    assert len(moved) > 100  # the grid has walls
+    uv = moved[rng.integers(0, len(moved), count)] + rng.uniform(-1.0, 1.0, (count, 2))
+    return grid.origin[0] + uv[:, 0] * grid.horizontal_scale, grid.origin[1] + uv[:, 1] * grid.horizontal_scale
+
+
 def test_sample_heights_match_mesh_ray_casts(all_types_grid):
+    """The sampler (and its numpy twin) equals the collision mesh everywhere: away from walls and within a cell of
+    them, on every tile type."""
     grid = all_types_grid
     v, f = heightfield_to_mesh(grid.heights, grid.origin, grid.horizontal_scale, grid.wall_threshold, closed=False)
     rng = np.random.default_rng(0)
-    x, y = _points_away_from_walls(grid, rng, 600)
+    xa, ya = _points_away_from_walls(grid, rng, 600)
+    xw, yw = _points_at_walls(grid, rng, 600)
+    x, y = np.concatenate([xa, xw]), np.concatenate([ya, yw])
     ray = _ray_heights(v, f, x, y)
-    assert np.isfinite(ray).all()
+    ok = np.isfinite(ray)  # a ray exactly on a wall's line may slip between its faces
+    assert ok[:600].all() and ok.mean() > 0.99
     got = _sampler_heights(grid, x, y)
-    diff = np.abs(got - ray)
-    assert diff.max() < 0.01, diff.max()
-    # and the numpy reference agrees with the kernel
-    np.testing.assert_allclose(got, sample_height_np(grid.heights, grid.origin, grid.horizontal_scale, x, y), atol=1e-5)
+    assert np.abs(got[ok] - ray[ok]).max() < 1e-4
+    # and the numpy twin agrees with the kernel
+    np.testing.assert_allclose(got, grid.height_at(x, y), atol=2e-5)
     # every tile type was sampled
     n = grid.tile_cells
-    cols = ((y - grid.origin[1]) / grid.horizontal_scale - grid.border_cells) // n
+    cols = ((ya - grid.origin[1]) / grid.horizontal_scale - grid.border_cells) // n
     assert set(cols[(cols >= 0) & (cols < grid.cfg.num_cols)].astype(int)) == set(range(grid.cfg.num_cols))
 
 
-def test_walls_exist_and_differ_only_near_them(all_types_grid):
+def test_grid_triangle_lookup_differs_only_near_walls(all_types_grid):
+    """``walls=False`` (how the shipped policies trained) interpolates on the grid's own triangles: equal to the
+    mesh away from walls, off by up to the step height within a cell of them."""
     grid = all_types_grid
-    mx, my = wall_offsets(grid.heights, grid.horizontal_scale, grid.wall_threshold)
-    assert ((mx != 0) | (my != 0)).any()
-    # near walls the mesh is vertical while the grid ramps: differences are expected, bounded by the step
-    v, f = heightfield_to_mesh(grid.heights, grid.origin, grid.horizontal_scale, grid.wall_threshold, closed=False)
     rng = np.random.default_rng(1)
-    x = rng.uniform(*grid.extent[:2], 300)
-    y = rng.uniform(*grid.extent[2:], 300)
-    ray = _ray_heights(v, f, x, y)
-    got = _sampler_heights(grid, x, y)
-    ok = np.isfinite(ray)
-    assert np.abs(got[ok] - ray[ok]).max() <= np.ptp(grid.heights) + 1e-6
+    xa, ya = _points_away_from_walls(grid, rng, 300)
+    xw, yw = _points_at_walls(grid, rng, 300)
+    x, y = np.concatenate([xa, xw]), np.concatenate([ya, yw])
+    plain = _sampler_heights(grid, x, y, walls=False)
+    np.testing.assert_allclose(plain, sample_height_np(grid.heights, grid.origin, grid.horizontal_scale, x, y),
+                               atol=1e-5)
+    np.testing.assert_allclose(plain, grid.height_at(x, y, walls=False), atol=1e-5)
+    exact = _sampler_heights(grid, x, y)
+    np.testing.assert_allclose(plain[:300], exact[:300], atol=1e-5)
+    off = np.abs(plain[300:] - exact[300:])
+    assert off.max() > 0.02 and off.max() <= np.ptp(grid.heights) + 1e-6
 
 
 def test_clamps_outside_grid():

@@ -175,6 +175,11 @@ class EnvCfg:
     #: height grid instead (SimCfg.terrain_contacts, kernels/ground_overlap.py), so those bodies pass through the
     #: ground rather than rest on it. Evaluation and play judge with "all" (EvalCfg.terrain_contacts).
     terrain_contacts: str = "feet"
+    #: height scan, base height and feet heights read the terrain mesh's top sheet, vertical walls included
+    #: (kernels/heights.py); false: the height grid's own triangles, which ramp over one 0.1 m cell where the
+    #: mesh stands vertical (a step looks up to a cell nearer than it is), as the shipped policies trained (configs
+    #: saved before this field load with false: EnvCfg.from_saved)
+    height_walls: bool = True
     commands: CommandsCfg = field(default_factory=CommandsCfg)
     rewards: RewardsCfg = field(default_factory=RewardsCfg)
     randomization: RandomizationCfg = field(default_factory=RandomizationCfg)
@@ -211,6 +216,8 @@ class EnvCfg:
             raise ValueError(f"EnvCfg.terrain_contacts must be 'all' or 'feet', got {self.terrain_contacts!r}")
         if self.plane_contacts not in ("newton", "mujoco"):
             raise ValueError(f"EnvCfg.plane_contacts must be 'newton' or 'mujoco', got {self.plane_contacts!r}")
+        if not isinstance(self.height_walls, bool):
+            raise ValueError(f"EnvCfg.height_walls must be true or false, got {self.height_walls!r}")
         if not isinstance(self.merge_mesh_contacts, bool):
             raise ValueError(f"EnvCfg.merge_mesh_contacts must be true or false, got {self.merge_mesh_contacts!r}")
         if not 0.0 <= self.terrain_difficulty <= 1.0:
@@ -264,12 +271,14 @@ class EnvCfg:
         given, is told of each such field."""
         d = copy.deepcopy(d)
         for (group, name), value in _BEHAVIOUR_BEFORE_FIELD.items():
-            if isinstance(d.get(group), dict) and name not in d[group]:
-                d[group][name] = value
+            where = d if group is None else d.get(group)
+            if isinstance(where, dict) and name not in where:
+                where[name] = value
                 if log is not None:
-                    log(f"saved config predates env.{group}.{name}: {value} (as that run trained; the default for new "
-                        f"runs is {_to_plain(getattr(getattr(cls(), group), name))}, --set env.{group}.{name}=... "
-                        "changes it)")
+                    key = name if group is None else f"{group}.{name}"
+                    default = getattr(cls() if group is None else getattr(cls(), group), name)
+                    log(f"saved config predates env.{key}: {value} (as that run trained; the default for new "
+                        f"runs is {_to_plain(default)}, --set env.{key}=... changes it)")
         return cls.from_dict(d)
 
     def to_yaml(self, path: str | Path) -> None:
@@ -283,8 +292,9 @@ class EnvCfg:
         return cls.from_dict(data)
 
 
-#: (group, field) -> the value meaning "as before the field existed", for EnvCfg.from_saved
-_BEHAVIOUR_BEFORE_FIELD = {("randomization", "push_force"): [0.0, 0.0]}
+#: (group or None for EnvCfg's own fields, field) -> the value meaning "as before the field existed", for
+#: EnvCfg.from_saved
+_BEHAVIOUR_BEFORE_FIELD = {("randomization", "push_force"): [0.0, 0.0], (None, "height_walls"): False}
 
 
 def _to_plain(obj):

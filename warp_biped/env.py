@@ -104,7 +104,9 @@ class BipedEnv(VecEnv):
                 self.heights = HeightSampler(*PLANE_GRID, n, dev, offset=cfg.height_scan_offset)
                 self.origins_wp = z(n, dtype=wp.vec3)
             else:
-                self.heights = HeightSampler.from_grid(self.terrain.grid, n, dev, offset=cfg.height_scan_offset)
+                self.heights = HeightSampler.from_grid(
+                    self.terrain.grid, n, dev, walls=cfg.height_walls, offset=cfg.height_scan_offset
+                )
                 self.origins_wp = self.terrain.origins_wp
             self.default_q_wp = wp.array(robot.default_joint_pos("biped"), dtype=float)
             self.default_root_wp = wp.array(robot.default_root_pose("biped"), dtype=float)
