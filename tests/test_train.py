@@ -401,5 +401,12 @@ def test_latent_adaptation_through_the_cli_and_into_the_student(tmp_path, capsys
     assert tc.stage == "student" and "starts from the teacher's latent-adaptation module" in capsys.readouterr().out
     for k, v in runner.alg.student.memory_encoder.state_dict().items():
         assert torch.equal(v, module[k]), k
+    assert env.cfg.height_walls is True
+    # the student's env looks up heights as its teacher trained: a teacher saved before EnvCfg.height_walls, off
+    del ck["warp_biped"]["env_cfg"]["height_walls"]
+    old = tmp_path / "old_teacher.pt"
+    torch.save(ck, old)
+    env, *_ = train.build(_args(tmp_path / "s2", max_iterations=1, stage="student", teacher=str(old)))
+    assert env.cfg.height_walls is False
     plain = train.train(_args(tmp_path / "p", max_iterations=1))  # off by default: no module, no stored history
     assert plain.alg.adaptation is None and "history" not in plain.alg.storage.observations.keys()

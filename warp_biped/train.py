@@ -719,8 +719,9 @@ def build(args: argparse.Namespace):
             tck = read_stage_checkpoint(args.teacher, "--teacher", needs=FINETUNE_TEACHER_NEEDS if ft else ())
             tc = _from_plain(TrainCfg, tck["warp_biped"]["train_cfg"], "TrainCfg")
             tc.stage = args.stage
-            teacher_env = EnvCfg.from_dict(tck["warp_biped"]["env_cfg"])
+            teacher_env = EnvCfg.from_saved(tck["warp_biped"]["env_cfg"])
             env_cfg.terrain = teacher_env.terrain
+            env_cfg.height_walls = teacher_env.height_walls  # the teacher labels from the height scan it learned on
             if ft:  # before the env is built: fail fast
                 sck = read_stage_checkpoint(args.student, "--student", "student", needs=("student_state_dict",))
                 tc.memory_encoder_dims = tuple(sck["warp_biped"]["train_cfg"]["memory_encoder_dims"])
