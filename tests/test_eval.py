@@ -360,3 +360,21 @@ def test_oracle_latent_tool_reproduces_the_student_and_swaps_the_teacher_latent_
         assert (swapped - same).abs().max() > 1e-3
     with pytest.raises(ValueError, match="replace must be one of"):
         OraclePolicy(student, teacher, "height_scan")
+
+
+def test_eval_set_changes_the_checkpoint_env_config(monkeypatch, capsys):
+    """`eval --set env.FIELD=VALUE` edits the env config the eval starts from (the checkpoint's), leaving the
+    policy's own untouched; bad fields and values are errors naming them."""
+    got = {}
+    monkeypatch.setattr(ev, "run", lambda policy, cfg, out, parts, base, checkpoint: got.update(policy=policy,
+                                                                                                base=base))
+    ev.main(["--checkpoint", "teacher", "--device", "cpu", "--set", "env.height_walls=true",
+             "--set", "env.rewards.torques=-0.5"])
+    assert got["base"].height_walls is True and got["base"].rewards.torques == -0.5
+    assert got["policy"].env_cfg.height_walls is False  # the shipped teacher trained without walls
+    assert got["base"].kp == got["policy"].env_cfg.kp
+    for bad, name in (("env.height_walls=maybe", "height_walls"), ("env.nothing=1", "nothing"),
+                      ("train.seed=1", "env.<field>=VALUE")):
+        with pytest.raises(SystemExit):
+            ev.main(["--checkpoint", "teacher", "--device", "cpu", "--set", bad])
+        assert name in capsys.readouterr().err

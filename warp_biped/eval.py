@@ -2,6 +2,7 @@
 
     python -m warp_biped.eval --checkpoint runs/x/model.pt [--device cuda:0] [--num_envs 256] [--seconds 20]
         [--out eval_out] [--terrains uniform,wave] [--speeds 0.5,1.0] [--parts table,push,plots]
+        [--set env.height_walls=true ...]
 
 Protocol (fixed, written into results.json):
   * one env per terrain, every tile at `difficulty` (default 0.5), seed 0; the env's robots are split into one
@@ -33,6 +34,7 @@ Plots: see `warp_biped.plots`.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import math
@@ -422,6 +424,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--noise", action=argparse.BooleanOptionalAction, default=EvalCfg.noise)
     ap.add_argument("--randomization", action=argparse.BooleanOptionalAction, default=EvalCfg.randomization)
     ap.add_argument("--env_cfg", default=None, help="EnvCfg YAML to start from (default: the checkpoint's)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="env.FIELD=VALUE",
+                    help="change a field of the env config the eval starts from, as train --set does (repeatable; "
+                         "e.g. env.height_walls=true); the protocol's own settings still apply on top")
     ap.add_argument("--push_in_privileged", action=argparse.BooleanOptionalAction, default=EvalCfg.push_in_privileged,
                     help="the teacher's privileged observation reports the test push (default); "
                          "--no-push_in_privileged shows zeros there, as training without force pushes did")
@@ -452,6 +457,18 @@ def main(argv=None) -> dict:
     if a.collide_interval is not None and a.collide_interval < 0:
         ap.error(f"--collide_interval must be >= 0, got {a.collide_interval}")
     base = EnvCfg.from_yaml(a.env_cfg) if a.env_cfg else None
+    if a.overrides:
+        from warp_biped.train import apply_overrides
+
+        for o in a.overrides:
+            if not o.startswith("env.") or "=" not in o:
+                ap.error(f"--set expects env.<field>=VALUE, got {o!r}")
+        base = copy.deepcopy(base or getattr(policy, "env_cfg", None) or EnvCfg())  # not the policy's own
+        try:
+            apply_overrides(base, None, a.overrides)
+            base.validate()
+        except ValueError as e:
+            ap.error(str(e))
     return run(policy, cfg, a.out, a.parts, base, checkpoint=str(a.checkpoint))
 
 
