@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .heights import walled_cells, walled_height, walled_heights_at, window_max
+from .heights import Ground, ground_heights_at, make_ground, walled_height, window_max
 
 SAMPLE_SPACING = 0.02  #: m, largest gap between a shape's surface samples on its faces
 #: edges (box edges, cylinder rims) get samples this much closer: a terrain edge (a stair's nose, an obstacle's
@@ -138,13 +138,9 @@ def limb_contacts(
     body_radius: wp.array[float],
     sample_local: wp.array[wp.vec3],
     bodies_per_world: int,
-    heights: wp.array2d[float],
-    sheet: wp.array2d[wp.vec2],
-    walled: wp.array2d[wp.int32],
+    ground: Ground,
     block_top: wp.array2d[float],
     reach_top: wp.array2d[float],
-    origin: wp.vec2,
-    inv_scale: float,
     depth: wp.array[float],
 ):
     """One thread per world x body: how deep a sensed body's deepest sample lies below the ground (m, 0 if none).
@@ -157,8 +153,10 @@ def limb_contacts(
     b = w * bodies_per_world + lb
     xf = body_q[b]
     o = wp.transform_get_translation(xf)
-    nx = heights.shape[0]
-    ny = heights.shape[1]
+    nx = ground.heights.shape[0]
+    ny = ground.heights.shape[1]
+    origin = ground.origin
+    inv_scale = ground.inv_scale
     i = wp.clamp(int(wp.floor((o[0] - origin[0]) * inv_scale)), 0, nx - 2)
     j = wp.clamp(int(wp.floor((o[1] - origin[1]) * inv_scale)), 0, ny - 2)
     deepest = wp.float32(0.0)  # a dynamic variable: the loop below updates it
@@ -169,7 +167,7 @@ def limb_contacts(
             ci = wp.clamp(int(wp.floor((p[0] - origin[0]) * inv_scale)), 0, nx - 2)
             cj = wp.clamp(int(wp.floor((p[1] - origin[1]) * inv_scale)), 0, ny - 2)
             if p[2] < block_top[ci, cj]:
-                d = walled_height(heights, sheet, walled, origin, inv_scale, p[0], p[1]) - p[2]
+                d = walled_height(ground, p[0], p[1]) - p[2]
                 deepest = wp.max(deepest, d)
                 if deepest >= STOP_DEPTH:
                     break
@@ -208,13 +206,10 @@ class GroundOverlap:
                  stiffness: float = STAND_IN_STIFFNESS):
         heights, origin, scale, sheet = grid
         h = np.ascontiguousarray(np.asarray(heights, np.float32))
-        sheet, walled = walled_cells(h, origin, scale, sheet)
         self.device = device
         self.num_worlds = int(num_worlds)
         self.bodies_per_world = int(bodies_per_world)
         self.stiffness = float(stiffness)
-        self.origin = wp.vec2(float(origin[0]), float(origin[1]))
-        self.inv_scale = 1.0 / float(scale)
         self.shapes = list(shapes)
         body, local = body_samples(self.shapes)
         order = np.argsort(body, kind="stable")
@@ -224,12 +219,10 @@ class GroundOverlap:
         radius = np.zeros(bodies_per_world, np.float32)
         np.maximum.at(radius, body, np.linalg.norm(local, axis=1))
         # a body's samples reach at most `radius` from its origin: the cells within that, plus the 4 x 4 block
-        reach = int(np.ceil(float(radius.max()) * self.inv_scale))
+        reach = int(np.ceil(float(radius.max()) / float(scale)))
         with wp.ScopedDevice(device):
-            self.heights = wp.array(h, dtype=float)
-            self.sheet = wp.array(sheet, dtype=wp.vec2)
+            self.ground = make_ground(h, origin, scale, sheet, device)
             self.block_top = wp.array(block_top(h), dtype=float)
-            self.walled = wp.array(walled, dtype=wp.int32)
             self.reach_top = wp.array(window_max(h, -1 - reach, 2 + reach), dtype=float)
             self.body_start = wp.array(start, dtype=int)
             self.body_count = wp.array(count, dtype=int)
@@ -246,8 +239,7 @@ class GroundOverlap:
             limb_contacts,
             dim=(self.num_worlds, self.bodies_per_world),
             inputs=[body_q, self.body_start, self.body_count, self.body_radius, self.sample_local,
-                    self.bodies_per_world, self.heights, self.sheet, self.walled, self.block_top, self.reach_top,
-                    self.origin, self.inv_scale],
+                    self.bodies_per_world, self.ground, self.block_top, self.reach_top],
             outputs=[self.depth],
             device=self.device,
         )
@@ -271,7 +263,5 @@ class GroundOverlap:
         """Ground heights of the walled sheet at (M, 2) world points (host arrays in and out)."""
         pts = wp.array(np.asarray(xy, np.float32).reshape(-1, 2), dtype=wp.vec2, device=self.device)
         out = wp.zeros(len(pts), dtype=float, device=self.device)
-        wp.launch(walled_heights_at, dim=len(pts),
-                  inputs=[self.heights, self.sheet, self.walled, self.origin, self.inv_scale, pts], outputs=[out],
-                  device=self.device)
+        wp.launch(ground_heights_at, dim=len(pts), inputs=[self.ground, pts], outputs=[out], device=self.device)
         return out.numpy().copy()

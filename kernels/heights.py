@@ -84,25 +84,33 @@ def _cover(
     return l0 * heights[ia, ja] + l1 * heights[ib, jb] + l2 * heights[ic, jc]
 
 
+@wp.struct
+class Ground:
+    """The terrain as ``walled_height`` reads it, one argument for the kernels: the height grid, the mesh's
+    top-sheet vertex xy, the cells that need the walled search, the grid's origin and 1 / horizontal scale."""
+
+    heights: wp.array2d[float]
+    sheet: wp.array2d[wp.vec2]
+    walled: wp.array2d[wp.int32]
+    origin: wp.vec2
+    inv_scale: float
+
+
 @wp.func
-def walled_height(
-    heights: wp.array2d[float],
-    sheet: wp.array2d[wp.vec2],
-    walled: wp.array2d[wp.int32],
-    origin: wp.vec2,
-    inv_scale: float,
-    x: float,
-    y: float,
-) -> float:
-    """Height of the terrain mesh's top sheet at world (x, y): vertices at ``sheet`` (moved under walls), the
+def walled_height(g: Ground, x: float, y: float) -> float:
+    """Height of the terrain mesh's top sheet at world (x, y): vertices at ``g.sheet`` (moved under walls), the
     triangles of ``terrains/mesh.py`` (diagonal (i, j) - (i + 1, j + 1)). The highest covering triangle wins (on a
     wall's line both sides cover it); outside the grid, the clamped grid height. Cells with no moved vertex
-    within reach (``walled`` 0, most of them) take the grid's own triangles directly."""
+    within reach (``g.walled`` 0, most of them) take the grid's own triangles directly."""
+    heights = g.heights
+    sheet = g.sheet
+    origin = g.origin
+    inv_scale = g.inv_scale
     nx = heights.shape[0]
     ny = heights.shape[1]
     i0 = int(wp.floor((x - origin[0]) * inv_scale))
     j0 = int(wp.floor((y - origin[1]) * inv_scale))
-    if walled[wp.clamp(i0, 0, nx - 2), wp.clamp(j0, 0, ny - 2)] == 0:
+    if g.walled[wp.clamp(i0, 0, nx - 2), wp.clamp(j0, 0, ny - 2)] == 0:
         return terrain_height(heights, origin, inv_scale, x, y)
     best = float(NO_HEIGHT)
     for di in range(3):
@@ -119,13 +127,10 @@ def walled_height(
 
 
 @wp.kernel
-def walled_heights_at(
-    heights: wp.array2d[float], sheet: wp.array2d[wp.vec2], walled: wp.array2d[wp.int32], origin: wp.vec2,
-    inv_scale: float, points: wp.array[wp.vec2], out: wp.array[float],
-):
+def ground_heights_at(g: Ground, points: wp.array[wp.vec2], out: wp.array[float]):
     """``walled_height`` at each point (for tests and tools)."""
     k = wp.tid()
-    out[k] = walled_height(heights, sheet, walled, origin, inv_scale, points[k][0], points[k][1])
+    out[k] = walled_height(g, points[k][0], points[k][1])
 
 
 @wp.func
@@ -138,27 +143,19 @@ def quat_yaw(q: wp.quat) -> float:
 
 @wp.kernel
 def sample_heights(
-    grid: wp.array2d[float],
-    sheet: wp.array2d[wp.vec2],
-    walled: wp.array2d[wp.int32],
-    origin: wp.vec2,
-    inv_scale: float,
+    ground: Ground,
     points: wp.array2d[wp.vec3],
     heights: wp.array2d[float],
 ):
     """heights[w, k] = ground height (m) under world point points[w, k] (its z is ignored). dim = (worlds, points)."""
     w, k = wp.tid()
     p = points[w, k]
-    heights[w, k] = walled_height(grid, sheet, walled, origin, inv_scale, p[0], p[1])
+    heights[w, k] = walled_height(ground, p[0], p[1])
 
 
 @wp.kernel
 def feet_height(
-    grid: wp.array2d[float],
-    sheet: wp.array2d[wp.vec2],
-    walled: wp.array2d[wp.int32],
-    origin: wp.vec2,
-    inv_scale: float,
+    ground: Ground,
     foot_pos: wp.array2d[float],
     radius: float,
     height: wp.array2d[float],
@@ -168,16 +165,12 @@ def feet_height(
     w, f = wp.tid()
     x = foot_pos[w, 3 * f]
     y = foot_pos[w, 3 * f + 1]
-    height[w, f] = foot_pos[w, 3 * f + 2] - walled_height(grid, sheet, walled, origin, inv_scale, x, y) - radius
+    height[w, f] = foot_pos[w, 3 * f + 2] - walled_height(ground, x, y) - radius
 
 
 @wp.kernel
 def height_scan(
-    grid: wp.array2d[float],
-    sheet: wp.array2d[wp.vec2],
-    walled: wp.array2d[wp.int32],
-    origin: wp.vec2,
-    inv_scale: float,
+    ground: Ground,
     base_pos: wp.array[wp.vec3],
     base_quat: wp.array[wp.quat],
     scan_xy: wp.array[wp.vec2],
@@ -195,24 +188,20 @@ def height_scan(
     o = scan_xy[k]
     x = pos[0] + c * o[0] - s * o[1]
     y = pos[1] + s * o[0] + c * o[1]
-    h = walled_height(grid, sheet, walled, origin, inv_scale, x, y)
+    h = walled_height(ground, x, y)
     scan[w, k] = wp.clamp(pos[2] - h - offset, -clip, clip)
 
 
 @wp.kernel
 def base_height(
-    grid: wp.array2d[float],
-    sheet: wp.array2d[wp.vec2],
-    walled: wp.array2d[wp.int32],
-    origin: wp.vec2,
-    inv_scale: float,
+    ground: Ground,
     base_pos: wp.array[wp.vec3],
     height: wp.array[float],
 ):
     """height[w] = base_z - ground height under the base xy (m). dim = worlds."""
     w = wp.tid()
     pos = base_pos[w]
-    height[w] = pos[2] - walled_height(grid, sheet, walled, origin, inv_scale, pos[0], pos[1])
+    height[w] = pos[2] - walled_height(ground, pos[0], pos[1])
 
 
 def window_max(h: np.ndarray, lo: int, hi: int) -> np.ndarray:
@@ -243,6 +232,20 @@ def walled_cells(heights: np.ndarray, origin, horizontal_scale: float, sheet_xy)
     return np.ascontiguousarray(sheet), (window_max(moved, -1, 2) > 0).astype(np.int32)
 
 
+def make_ground(heights: np.ndarray, origin, horizontal_scale: float, sheet_xy=None, device=None) -> Ground:
+    """A device ``Ground`` of the height grid ``heights[i, j]`` at ``origin + (i, j) * horizontal_scale`` with the
+    mesh's top-sheet vertex xy ``sheet_xy`` (None: no walls, the grid's own triangles everywhere)."""
+    h = np.ascontiguousarray(np.asarray(heights, np.float32))
+    sheet, walled = walled_cells(h, origin, horizontal_scale, sheet_xy)
+    g = Ground()
+    g.heights = wp.array(h, dtype=float, device=device)
+    g.sheet = wp.array(sheet, dtype=wp.vec2, device=device)
+    g.walled = wp.array(walled, dtype=wp.int32, device=device)
+    g.origin = wp.vec2(float(origin[0]), float(origin[1]))
+    g.inv_scale = 1.0 / float(horizontal_scale)
+    return g
+
+
 class HeightSampler:
     """Device height grid plus preallocated outputs for ``num_worlds`` robots.
 
@@ -269,13 +272,8 @@ class HeightSampler:
     ):
         self.device = wp.get_device(device)
         self.num_worlds = int(num_worlds)
-        self.grid = wp.array(np.ascontiguousarray(heights, dtype=np.float32), dtype=float, device=self.device)
-        sheet, walled = walled_cells(heights, origin, horizontal_scale, sheet_xy)
-        self.sheet = wp.array(sheet, dtype=wp.vec2, device=self.device)
-        self.walled = wp.array(walled, dtype=wp.int32, device=self.device)
-        self.origin = wp.vec2(float(origin[0]), float(origin[1]))
+        self.ground = make_ground(heights, origin, horizontal_scale, sheet_xy, self.device)
         self.horizontal_scale = float(horizontal_scale)
-        self.inv_scale = 1.0 / self.horizontal_scale
         self.offset = float(offset)
         self.clip = float(clip)
         self.scan_xy = wp.array(scan_points_xy(), dtype=wp.vec2, device=self.device)
@@ -296,7 +294,7 @@ class HeightSampler:
         wp.launch(
             height_scan,
             dim=(self.num_worlds, self.num_points),
-            inputs=[self.grid, self.sheet, self.walled, self.origin, self.inv_scale, base_pos, base_quat, self.scan_xy,
+            inputs=[self.ground, base_pos, base_quat, self.scan_xy,
                     self.offset, self.clip],
             outputs=[self.scan_out],
             device=self.device,
@@ -307,7 +305,7 @@ class HeightSampler:
         wp.launch(
             base_height,
             dim=self.num_worlds,
-            inputs=[self.grid, self.sheet, self.walled, self.origin, self.inv_scale, base_pos],
+            inputs=[self.ground, base_pos],
             outputs=[self.base_height_out],
             device=self.device,
         )
@@ -318,7 +316,7 @@ class HeightSampler:
         wp.launch(
             feet_height,
             dim=(self.num_worlds, 2),
-            inputs=[self.grid, self.sheet, self.walled, self.origin, self.inv_scale, foot_pos, float(radius)],
+            inputs=[self.ground, foot_pos, float(radius)],
             outputs=[self.feet_height_out],
             device=self.device,
         )
@@ -328,7 +326,7 @@ class HeightSampler:
         wp.launch(
             sample_heights,
             dim=points.shape,
-            inputs=[self.grid, self.sheet, self.walled, self.origin, self.inv_scale, points],
+            inputs=[self.ground, points],
             outputs=[out],
             device=self.device,
         )

@@ -671,7 +671,7 @@ def test_height_walls_chooses_the_terrain_lookup():
     for walls in (True, False):
         env = BipedEnv(EnvCfg(num_envs=1, terrain="stairs", terrain_rows=1, terrain_cols=1, terrain_tile_size=4.0,
                               height_walls=walls, use_graph=False))
-        assert env.heights.walled.numpy().any() == walls
+        assert env.heights.ground.walled.numpy().any() == walls
 
 
 def test_bad_config_in_constructor_raises():
