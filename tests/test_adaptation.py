@@ -91,6 +91,10 @@ def test_no_regularization_before_the_ramp_or_outside_training():
     assert ad.current_coef() == pytest.approx(1.0)
     ad.updates_done = 50
     assert ad.current_coef() == pytest.approx(2.0)
+    # after a warm-up with the actor frozen, the ramp starts from 0 when the encoders first train
+    ad.ramp_start = 30
+    assert [ad.current_coef() for ad.updates_done in (0, 29, 30, 35, 40, 99)] == pytest.approx(
+        [0.0, 0.0, 0.0, 1.0, 2.0, 2.0])
     with torch.inference_mode():  # the rollout: nothing to hook, acts as before
         assert teacher(obs).shape == (obs.batch_size[0], 12)
     assert set(teacher.state_dict()) == set(make_teacher(obs).state_dict()), "the regularizer is not a submodule"
@@ -148,6 +152,7 @@ def test_ampppo_trains_saves_and_resumes_the_module_and_a_student_starts_from_it
     alg.update = lambda: losses.append(update()) or losses[-1]
     runner.learn(3)
     assert [d["roa_coef"] for d in losses] == [0.0, 0.5, 0.5]  # the weight each PPO update used
+    assert alg.adaptation.ramp_start == 0
     assert all(d["roa_latent_mse"] > 0 for d in losses)
     path = tmp_path / "model_2.pt"
     runner.save(str(path))
@@ -164,6 +169,24 @@ def test_ampppo_trains_saves_and_resumes_the_module_and_a_student_starts_from_it
     student.load(str(path))
     for k, v in student.alg.student.memory_encoder.state_dict().items():
         assert torch.equal(v, ck["adaptation_state_dict"]["module"][k]), k
+
+
+def test_adaptation_ramp_waits_for_the_critic_warmup():
+    """With the actor frozen for a fresh critic's warm-up, the module trains but the pull on the teacher's latent
+    ramps from 0 only once the actor trains (the first GPU try entered its first actor update at 0.25 of coef)."""
+    torch.manual_seed(0)
+    clips, fps = synthetic_clips()
+    cfg = teacher_train_cfg(MotionLibrary(clips, fps, dt=0.02))
+    cfg["algorithm"]["adaptation_cfg"] = {"coef": 0.5, "ramp_updates": 1}
+    cfg["algorithm"]["critic_warmup_updates"] = 2
+    runner = OnPolicyRunner(ToyBipedEnv(num_envs=16), cfg, log_dir=None, device="cpu")
+    losses = []
+    update = runner.alg.update
+    runner.alg.update = lambda: losses.append(update()) or losses[-1]
+    runner.learn(4)
+    assert [d["actor_frozen"] for d in losses] == [1.0, 1.0, 0.0, 0.0]
+    assert [d["roa_coef"] for d in losses] == [0.0, 0.0, 0.0, 0.5]
+    assert all(d["roa_latent_mse"] > 0 for d in losses)  # the module trains through the warm-up
 
 
 def test_cached_targets_give_the_update_of_per_mini_batch_estimates(monkeypatch):

@@ -9,7 +9,8 @@ teacher's latent toward it:
     adaptation loss     |l_hat - sg(l)|^2                  (trains h, its own optimizer, after each PPO update)
     regularization      coef * |l - sg(l_hat)|^2           (added to PPO's loss: trains the teacher's encoders)
 
-with coef ramped linearly from 0 over ``ramp_updates`` updates, so the teacher first keeps the latent it has and
+with coef ramped linearly from 0 over ``ramp_updates`` updates (after ``ramp_start`` updates with the actor frozen,
+if any), so the teacher first keeps the latent it has and
 then keeps only what the history can follow. ``match_scale`` pulls l toward l_hat rescaled to l's own per-dimension
 batch mean and spread instead (see ``rescaled``): a regression estimate spreads less than what it estimates, so the
 plain pull keeps shrinking the latent (measured: its variance ~140x smaller after 300 CPU iterations). The term
@@ -61,12 +62,14 @@ class LatentAdaptation:
         history_group: str = "history",
         max_grad_norm: float | None = 1.0,
         match_scale: bool = False,
+        ramp_start: int = 0,
     ) -> None:
         if not isinstance(teacher, TeacherModel):
             raise TypeError(f"latent adaptation needs a TeacherModel actor, got {type(teacher).__name__}")
         checks = {
             "coef": (coef, coef >= 0),
             "ramp_updates": (ramp_updates, isinstance(ramp_updates, int) and ramp_updates >= 0),
+            "ramp_start": (ramp_start, isinstance(ramp_start, int) and ramp_start >= 0),
             "learning_rate": (learning_rate, learning_rate > 0),
             "num_epochs": (num_epochs, isinstance(num_epochs, int) and num_epochs > 0),
             "num_mini_batches": (num_mini_batches, isinstance(num_mini_batches, int) and num_mini_batches > 0),
@@ -80,6 +83,10 @@ class LatentAdaptation:
         self.teacher = teacher
         self.history_group = history_group
         self.coef, self.ramp_updates = float(coef), ramp_updates
+        #: updates before the ramp begins: those with the teacher's actor frozen (a fresh critic's warm-up), so the
+        #: pull starts from 0 when the encoders first train (it once stood at 0.25 of coef by then, and that first
+        #: actor update's KL cut PPO's adaptive learning rate from 1e-3 to ~0 within the update)
+        self.ramp_start = ramp_start
         self.num_epochs, self.num_mini_batches = num_epochs, num_mini_batches
         self.max_grad_norm = max_grad_norm
         self.match_scale = bool(match_scale)
@@ -90,9 +97,12 @@ class LatentAdaptation:
         teacher.latent_regularizer = self  # a plain attribute (not a submodule): the teacher's state dict is unchanged
 
     def current_coef(self) -> float:
+        done = self.updates_done - self.ramp_start
+        if done < 0:
+            return 0.0
         if self.ramp_updates == 0:
             return self.coef
-        return self.coef * min(1.0, self.updates_done / self.ramp_updates)
+        return self.coef * min(1.0, done / self.ramp_updates)
 
     def estimate(self, history: torch.Tensor) -> torch.Tensor:
         """l_hat from a raw history (N, H, D), normalized with the teacher's proprio statistics."""

@@ -271,10 +271,12 @@ class AMPPPO(PPO):
         super().__init__(actor, critic, storage, **kwargs)
         self.adaptation: LatentAdaptation | None = None
         self._roa_targets: torch.Tensor | None = None  # l_hat per stored sample, refilled before each PPO update
-        if adaptation_cfg:
-            self.adaptation = LatentAdaptation(self._raw_actor, device=self.device, **adaptation_cfg)
         if not isinstance(critic_warmup_updates, int) or critic_warmup_updates < 0:
             raise ValueError(f"critic_warmup_updates must be an integer >= 0, got {critic_warmup_updates!r}")
+        if adaptation_cfg:
+            # the ramp begins once the actor trains: a warm-up's frozen updates train the module only
+            self.adaptation = LatentAdaptation(self._raw_actor, device=self.device,
+                                               **{"ramp_start": critic_warmup_updates, **adaptation_cfg})
         self.critic_warmup_updates = critic_warmup_updates
         self.updates_done = 0  # saved in checkpoints, so a resumed warm-up does not start over
         cfg = dict(amp_cfg or {})
