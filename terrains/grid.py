@@ -187,6 +187,7 @@ class TerrainGrid:
         self.tile_origins = origins
         self.wall_threshold = self._wall_threshold()
         self._mesh = None
+        self._sheet_xy = None
 
     def _wall_threshold(self) -> np.ndarray | None:
         """Per-vertex slope threshold of the mesh's walls (float32, shape of heights), or None (no walls)."""
@@ -231,10 +232,14 @@ class TerrainGrid:
 
     def sheet_xy(self) -> np.ndarray:
         """(nx, ny, 2) float32 xy of the mesh's top-sheet vertices (``terrains.mesh.sheet_xy``): the mesh's first
-        nx * ny vertices."""
-        from .mesh import sheet_xy
+        nx * ny vertices. Computed once (the sampler, the Simulator's limb contacts and every ``height_at`` call
+        read it); read-only."""
+        if self._sheet_xy is None:
+            from .mesh import sheet_xy
 
-        return sheet_xy(self.heights, self.origin, self.horizontal_scale, self.wall_threshold)
+            self._sheet_xy = sheet_xy(self.heights, self.origin, self.horizontal_scale, self.wall_threshold)
+            self._sheet_xy.flags.writeable = False
+        return self._sheet_xy
 
     def sim_grid(self) -> tuple:
         """``SimCfg.terrain_grid`` of this grid's mesh: (heights, origin, horizontal scale, sheet_xy())."""
