@@ -14,6 +14,8 @@
 #   cudaeval       eval/play on CUDA with the shipped student only
 #   measure3       eval/play on CUDA with the shipped student, then the env profile at 16,384 (~5-8 min fresh)
 #   tf32           training env-steps/s at 16,384 with FP32 matmuls, then with TF32 (same call, ~3 min warm)
+#   syncab         training env-steps/s at 16,384 with rsl-rl's per-step NaN check and episode logging (ten host
+#                  syncs a step), then with train.sync_free_rollout (the default; same call, ~3 min warm)
 #   rough:S,N      rough teacher for S seconds with N envs: resumed from this machine's last one, else from a carried
 #                  RO_INIT (a new run --init_from it, e.g. assets/a1/policies/teacher_policy.pt: actor only, fresh
 #                  critic after a warm-up), else a carried RO_TEACHER (default ckpt/teacher_rough_gpu.pt, a slim resume
@@ -83,12 +85,13 @@ cuda_eval_play() {  # eval limit, play limit, seconds, terrains, [eval args]: sh
   timeout "$2" python3 -m warp_biped.play --checkpoint student --device cuda --seconds "$3" \
     --out "$out/play_cuda.gif" 2>&1 | quiet | tail -n 3 | tee -a "$out/eval.log"
 }
-trainbench() {  # training env-steps/s (collection + learning): flat teacher, $1 envs, $2 iterations, [$4 precision]
-  local prec=${4:-high}
+trainbench() {  # training env-steps/s (collection + learning): flat teacher, $1 envs, $2 iterations, [$4 precision],
+  local prec=${4:-high} sync=${5:-true}  # [$5 train.sync_free_rollout]
   timeout "$3" python3 -m warp_biped.train --device cuda --terrain flat --num_envs "$1" --max_iterations "$2" \
-    --save_interval 1000 --log_root /tmp/trainbench_logs --set "train.cuda_matmul_precision=$prec" 2>&1 \
+    --save_interval 1000 --log_root /tmp/trainbench_logs --set "train.cuda_matmul_precision=$prec" \
+    --set "train.sync_free_rollout=$sync" 2>&1 \
     | grep -E "Steps per second|Collection time|Learning time|Error|Traceback" \
-    | tee "$out/trainbench_$1_$prec.log" | tail -n 6
+    | tee "$out/trainbench_$1_${prec}_sync_free_$sync.log" | tail -n 6
 }
 for stage in "$@"; do
   echo "== $stage $(date +%T)"
@@ -123,6 +126,7 @@ for stage in "$@"; do
   cudaeval) cuda_eval_play 420 150 3 uniform --num_envs 64 ;;  # small; a fresh H200 spent >190 s compiling
   measure3) cuda_eval_play 230 90 5 uniform,stairs; profile16k 200 ;;
   tf32) trainbench 16384 10 100 highest; trainbench 16384 10 100 high ;;
+  syncab) trainbench 16384 10 100 high false; trainbench 16384 10 100 high true ;;  # rsl-rl's per-step syncs, then none
   rough:*|student:*|finetune:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this machine
     IFS=, read -r secs envs <<< "${stage#*:}"
     name=${stage%%:*}; fg=/tmp/fg; mkdir -p "$fg/logs"

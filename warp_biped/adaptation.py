@@ -150,7 +150,7 @@ class LatentAdaptation:
         n = observations.batch_size[0]
         size = n // self.num_mini_batches
         coef = self.current_coef()  # the weight PPO's update of this iteration used
-        sums = {"latent_mse": 0.0, "terrain_mse": 0.0, "terrain_unexplained": 0.0, "action_gap": 0.0}
+        sums = dict.fromkeys(("latent_mse", "terrain_mse", "terrain_unexplained", "action_gap"), 0.0)  # on device
         d_terrain = self.teacher.terrain_latent_dim
         steps = 0
         for _ in range(self.num_epochs):
@@ -169,18 +169,19 @@ class LatentAdaptation:
                     nn.utils.clip_grad_norm_(self.module.parameters(), self.max_grad_norm)
                 self.optimizer.step()
                 with torch.no_grad():
-                    sums["latent_mse"] += float(loss)
+                    sums["latent_mse"] += loss.detach()
                     t_mse = (z_hat - z)[:, :d_terrain].pow(2).mean()
-                    sums["terrain_mse"] += float(t_mse)
+                    sums["terrain_mse"] += t_mse
                     # the share of the terrain latent's variance the history does not explain (1 - R^2)
-                    sums["terrain_unexplained"] += float(t_mse / z[:, :d_terrain].var(dim=0).mean().clamp_min(1e-8))
+                    sums["terrain_unexplained"] += t_mse / z[:, :d_terrain].var(dim=0).mean().clamp_min(1e-8)
                     # what the student would lose: the teacher's mean action on l_hat against on l (scale-free,
                     # unlike the latent errors, which shrink with the latent itself)
                     gap = self.teacher.act_on_latent(batch, z_hat) - self.teacher.act_on_latent(batch, z)
-                    sums["action_gap"] += float(gap.pow(2).mean())
+                    sums["action_gap"] += gap.pow(2).mean()
                 steps += 1
         self.updates_done += 1
-        out = {f"roa_{k}": v / steps for k, v in sums.items()}
+        means = (torch.stack([torch.as_tensor(v) for v in sums.values()]) / steps).tolist()  # the one host read
+        out = {f"roa_{k}": v for k, v in zip(sums, means)}
         out["roa_coef"] = coef
         return out
 

@@ -380,7 +380,7 @@ class AMPPPO(PPO):
 
     def update_discriminator(self) -> dict[str, float]:
         """A few discriminator steps on replay-buffer policy pairs against fresh reference pairs."""
-        sums: dict[str, float] = {}
+        sums: dict[str, torch.Tensor] = {}
         n = min(self.disc_mini_batch_size, len(self.replay_buffer))
         if n == 0:
             return {}
@@ -400,10 +400,11 @@ class AMPPPO(PPO):
             # Normalizer after the step, so the loss above saw the statistics the rewards were computed with
             self.discriminator.update_normalization(pol_s, pol_next, ref_s, ref_next)
             info["loss"] = loss.detach()
-            for k, v in info.items():
-                sums[k] = sums.get(k, 0.0) + float(v)
+            for k, v in info.items():  # summed on the device: one host read below, not one per mini-batch and key
+                sums[k] = sums.get(k, 0.0) + v.detach()
         m = max(self.disc_num_mini_batches, 1)
-        return {f"amp_{k}": v / m for k, v in sums.items()}
+        means = (torch.stack(list(sums.values())) / m).tolist()
+        return {f"amp_{k}": v for k, v in zip(sums, means)}
 
     def train_mode(self) -> None:
         super().train_mode()

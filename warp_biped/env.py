@@ -249,7 +249,7 @@ class BipedEnv(VecEnv):
         self.payload = t(self.payload_wp)
         self.mass_factors = t(self.mass_factors_wp)
         self.gain_factors = t(self.gain_factors_wp)
-        self._episode_log = {k: torch.zeros((), device=self.device) for k in rewards.REWARD_TERMS}
+        self._episode_means = torch.zeros(len(rewards.REWARD_TERMS), device=self.device)  # extras["episode"]
 
     # ------------------------------------------------------------------ VecEnv API
     @property
@@ -689,12 +689,11 @@ class BipedEnv(VecEnv):
         done = self.reset_buf.unsqueeze(1).float()
         count = done.sum()
         means = (self.episode_sums * done).sum(0) / count.clamp(min=1.0) / self.cfg.episode_length_s
-        any_done = count > 0
-        for k, name in enumerate(rewards.REWARD_TERMS):
-            self._episode_log[name] = torch.where(any_done, means[k], self._episode_log[name])
+        # a new tensor each step, not an in-place update: rsl-rl's logger keeps every step's dict until the log
+        self._episode_means = torch.where(count > 0, means, self._episode_means)
 
     def _episode_extras(self) -> dict:
-        out = dict(self._episode_log)
+        out = dict(zip(rewards.REWARD_TERMS, self._episode_means.unbind()))  # views: no kernel per term
         if self.terrain is not None:
             out["terrain_level"] = self.terrain.mean_level()  # curriculum progress (rsl-rl logs it per iteration)
             out.update(self.terrain.mean_level_by_type())
@@ -733,7 +732,7 @@ class BipedEnv(VecEnv):
         the same episodes, randomized properties and RNG streams."""
         out = {k: v.numpy().copy() for k, v in self._state_arrays().items()}  # .numpy() is a view on CPU: copy
         out["host_steps"] = self._host_steps
-        out["episode_log"] = {k: float(v) for k, v in self._episode_log.items()}
+        out["episode_log"] = dict(zip(rewards.REWARD_TERMS, self._episode_means.tolist()))
         if self.terrain is not None:
             out["curriculum_levels"] = self.terrain.curriculum.levels.cpu().numpy().copy()
             out["curriculum_origins"] = self.terrain.curriculum.env_origins.cpu().numpy().copy()
@@ -753,8 +752,9 @@ class BipedEnv(VecEnv):
                 raise ValueError(f"env state {k!r} has shape {v.shape}, this env needs {a.numpy().shape}")
             a.assign(wp.array(v, dtype=a.dtype, device=a.device))
         self._host_steps = int(state["host_steps"])
-        for k, v in state["episode_log"].items():
-            self._episode_log[k] = torch.tensor(v, device=self.device)
+        old = dict(zip(rewards.REWARD_TERMS, self._episode_means.tolist()))  # terms a saved state lacks keep theirs
+        self._episode_means = torch.tensor([state["episode_log"].get(k, old[k]) for k in rewards.REWARD_TERMS],
+                                           dtype=torch.float32, device=self.device)
         if self.terrain is not None:
             self.terrain.curriculum.levels.copy_(torch.as_tensor(state["curriculum_levels"]))
             self.terrain.curriculum.env_origins.copy_(torch.as_tensor(state["curriculum_origins"]))

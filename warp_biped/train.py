@@ -120,6 +120,9 @@ class TrainCfg:
     #: per env: ~370 MB at 16,384 envs, plus up to 25 MB) in a resume_state_<it>.pt beside them; older ones keep
     #: weights, optimizers and normalizers and resume with fresh episodes and an empty replay buffer. 0 keeps all.
     keep_resume_states: int = 1
+    #: rsl-rl's per-step NaN check and finished-episode logging each sync the host with the GPU (ten syncs a step);
+    #: on, the same checks and statistics run once per iteration instead (`warp_biped.rollout_checks`)
+    sync_free_rollout: bool = True
 
     def validate(self) -> None:
         if self.stage not in STAGES:
@@ -182,7 +185,7 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
         "num_steps_per_env": tc.num_steps_per_env,
         "save_interval": tc.save_interval,
         "logger": tc.logger,
-        "check_for_nan": True,
+        "check_for_nan": not tc.sync_free_rollout,  # else rollout_checks does it once per iteration
         "seed": tc.seed,
     }
     if tc.stage in ("teacher", "finetune"):
@@ -664,7 +667,7 @@ def build(args: argparse.Namespace):
     import warp as wp
     from rsl_rl.runners import DistillationRunner, OnPolicyRunner
 
-    from warp_biped import distributed
+    from warp_biped import distributed, rollout_checks
     from warp_biped.env import BipedEnv
 
     info = distributed.launch_info(getattr(args, "distributed", False))
@@ -760,6 +763,8 @@ def build(args: argparse.Namespace):
         log_dir.mkdir(parents=True, exist_ok=True)
     # other ranks get no log_dir, so rsl-rl's logger writes nothing there
     runner = runner_cls(env, copy.deepcopy(cfg), log_dir=str(log_dir) if info.is_main else None, device=env.device)
+    if tc.sync_free_rollout:
+        rollout_checks.install(runner)
     runner.meta = {"stage": tc.stage, "env_cfg": env_cfg.to_dict(), "train_cfg": _plain(tc)}
     if resume_path is not None and log_dir != resume_path.parent:
         runner.meta["resumed_from"] = str(resume_path)
