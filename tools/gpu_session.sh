@@ -126,7 +126,7 @@ for stage in "$@"; do
   cudaeval) cuda_eval_play 420 150 3 uniform --num_envs 64 ;;  # small; a fresh H200 spent >190 s compiling
   measure3) cuda_eval_play 230 90 5 uniform,stairs; profile16k 200 ;;
   tf32) trainbench 16384 10 100 highest; trainbench 16384 10 100 high ;;
-  syncab) trainbench 16384 10 100 high false; trainbench 16384 10 100 high true ;;  # rsl-rl's per-step syncs, then none
+  syncab) trainbench 16384 10 110 high false; trainbench 16384 10 110 high true ;;  # rsl-rl's per-step syncs, then none
   rough:*|student:*|finetune:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this machine
     IFS=, read -r secs envs <<< "${stage#*:}"
     name=${stage%%:*}; fg=/tmp/fg; mkdir -p "$fg/logs"
