@@ -16,6 +16,7 @@
 #   tf32           training env-steps/s at 16,384 with FP32 matmuls, then with TF32 (same call, ~3 min warm)
 #   syncab         training env-steps/s at 16,384 with rsl-rl's per-step NaN check and episode logging (ten host
 #                  syncs a step), then with train.sync_free_rollout (the default; same call, ~3 min warm)
+#   scale32k       training env-steps/s of the flat teacher at 32,768 envs, 8 iterations
 #   rough:S,N      rough teacher for S seconds with N envs: resumed from this machine's last one, else from a carried
 #                  RO_INIT (a new run --init_from it, e.g. assets/a1/policies/teacher_policy.pt: actor only, fresh
 #                  critic after a warm-up), else a carried RO_TEACHER (default ckpt/teacher_rough_gpu.pt, a slim resume
@@ -127,6 +128,7 @@ for stage in "$@"; do
   measure3) cuda_eval_play 230 90 5 uniform,stairs; profile16k 200 ;;
   tf32) trainbench 16384 10 100 highest; trainbench 16384 10 100 high ;;
   syncab) trainbench 16384 10 110 high false; trainbench 16384 10 110 high true ;;  # rsl-rl's per-step syncs, then none
+  scale32k) trainbench 32768 8 150 high true ;;  # does a larger batch of envs raise training env-steps/s?
   rough:*|student:*|finetune:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this machine
     IFS=, read -r secs envs <<< "${stage#*:}"
     name=${stage%%:*}; fg=/tmp/fg; mkdir -p "$fg/logs"
