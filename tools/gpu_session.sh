@@ -127,7 +127,9 @@ for stage in "$@"; do
   cudaeval) cuda_eval_play 420 150 3 uniform --num_envs 64 ;;  # small; a fresh H200 spent >190 s compiling
   measure3) cuda_eval_play 230 90 5 uniform,stairs; profile16k 200 ;;
   tf32) trainbench 16384 10 100 highest; trainbench 16384 10 100 high ;;
-  syncab) trainbench 16384 10 110 high false; trainbench 16384 10 110 high true ;;  # rsl-rl's per-step syncs, then none
+  syncab)  # rsl-rl's per-step syncs, then none (SYNCAB_ITERS, SYNCAB_LIMIT: iterations and seconds of each run)
+    trainbench 16384 "${SYNCAB_ITERS:-10}" "${SYNCAB_LIMIT:-110}" high false
+    trainbench 16384 "${SYNCAB_ITERS:-10}" "${SYNCAB_LIMIT:-110}" high true ;;
   scale32k) trainbench 32768 8 150 high true ;;  # does a larger batch of envs raise training env-steps/s?
   rough:*|student:*|finetune:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this machine
     IFS=, read -r secs envs <<< "${stage#*:}"
