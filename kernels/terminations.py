@@ -3,6 +3,8 @@
 import warp as wp
 
 NUM_BODIES = 17
+RR_CALF = wp.constant(11)  #: body indices within a world (robot.py's depth-first order)
+RL_CALF = wp.constant(15)
 
 #: Bits of `termination_cause` (several can fire in one step); eval reports falls by cause.
 CAUSE_CONTACT = wp.constant(1)  #: trunk, hip, thigh, calf or front foot touched something
@@ -19,6 +21,7 @@ def terminations(
     episode_length: wp.array[int],
     max_episode_length: int,
     contact_threshold: float,
+    rear_calf_threshold: float,
     min_base_height: float,
     max_tilt: float,
     terminated: wp.array[int],
@@ -27,16 +30,19 @@ def terminations(
     cause: wp.array[int],
 ):
     """Only the rear feet may touch the ground: a contact of the trunk, a hip, thigh or calf (any leg) or a front
-    foot ends the episode. Tilt = angle between the trunk's head axis and world up (gravity in the biped frame
-    is (0, 0, -1) when upright). `cause` gets the CAUSE_* bits that fired (0 when none)."""
+    foot ends the episode; the rear calves' threshold is `rear_calf_threshold` (TerminationCfg.rear_calf_force).
+    Tilt = angle between the trunk's head axis and world up (gravity in the biped frame is (0, 0, -1) when upright).
+    `cause` gets the CAUSE_* bits that fired (0 when none)."""
     w = wp.tid()
     c = 0
     base = w * NUM_BODIES
     for b in range(12):  # trunk, FR hip..foot, FL hip..foot, RR hip..calf (0..11 except the RR foot at 12)
-        if wp.length(contact_forces[base + b]) > contact_threshold:
+        limit = wp.where(b == RR_CALF, rear_calf_threshold, contact_threshold)
+        if wp.length(contact_forces[base + b]) > limit:
             c = c | CAUSE_CONTACT
     for b in range(13, 16):  # RL hip, thigh, calf
-        if wp.length(contact_forces[base + b]) > contact_threshold:
+        limit = wp.where(b == RL_CALF, rear_calf_threshold, contact_threshold)
+        if wp.length(contact_forces[base + b]) > limit:
             c = c | CAUSE_CONTACT
     if base_height[w] < min_base_height:
         c = c | CAUSE_LOW

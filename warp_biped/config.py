@@ -131,6 +131,11 @@ class TerminationCfg:
     min_base_height: float = 0.25  #: trunk origin above terrain [m]
     max_tilt: float = 1.0  #: angle between the trunk's head axis and world up [rad]
     contact_force: float = 1.0  #: a body "touches" above this force [N]
+    #: the rear calves end an episode above this force [N]; None: contact_force (the paper's rule, any touch). The
+    #: standing legs' shank boxes end 2 cm above the foot ball's bottom, so most falls on steps and stones are
+    #: rear-shin contacts: a diagnostic knob (`eval --set env.termination.rear_calf_force=1e9`) for how many of them
+    #: are grazes a robot walks through, not a rule to train or report Table II with
+    rear_calf_force: float | None = None
 
 
 @dataclass
@@ -229,6 +234,9 @@ class EnvCfg:
                 if isinstance(v, tuple) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v):
                     if v[0] > v[1]:
                         raise ValueError(f"EnvCfg.{cfg_name}.{f.name} range must be (low, high), got {v!r}")
+        rc = self.termination.rear_calf_force
+        if rc is not None and not (isinstance(rc, (int, float)) and rc >= 0):
+            raise ValueError(f"EnvCfg.termination.rear_calf_force must be None or >= 0 N, got {rc!r}")
         r = self.randomization
         if r.push_force[0] < 0:
             raise ValueError(f"EnvCfg.randomization.push_force must be >= 0 N, got {r.push_force!r}")

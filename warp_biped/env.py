@@ -437,6 +437,7 @@ class BipedEnv(VecEnv):
                 self.episode_length_wp,
                 self.max_episode_length,
                 t.contact_force,
+                t.contact_force if t.rear_calf_force is None else float(t.rear_calf_force),
                 t.min_base_height,
                 t.max_tilt,
             ],

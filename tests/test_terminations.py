@@ -1,0 +1,57 @@
+"""The termination kernel on synthetic contact forces: which bodies end an episode, at which force."""
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+import warp as wp
+from warp_biped.kernels import terminations as T
+
+from warp_biped.config import EnvCfg
+
+MJCF = Path(__file__).resolve().parents[1] / "assets" / "a1" / "a1.xml"
+
+
+def _body_names():
+    """Bodies in the MJCF's depth-first order (the order of a world's bodies in Newton and MuJoCo)."""
+    root = ET.parse(MJCF).getroot().find("worldbody")
+    return [b.get("name") for b in root.iter("body")]
+
+
+def _run(forces, contact=1.0, rear_calf=1.0):
+    n = forces.shape[0]
+    out = [wp.zeros(n, dtype=int, device="cpu") for _ in range(2)]
+    done = wp.zeros(n, dtype=wp.bool, device="cpu")
+    cause = wp.zeros(n, dtype=int, device="cpu")
+    up = np.tile([0.0, 0.0, -1.0], (n, 1)).astype(np.float32)
+    wp.launch(T.terminations, dim=n, device="cpu", inputs=[
+        wp.array(forces.reshape(-1, 3), dtype=wp.vec3, device="cpu"), wp.full(n, 0.5, dtype=float, device="cpu"),
+        wp.array(up, dtype=wp.vec3, device="cpu"), wp.zeros(n, dtype=int, device="cpu"), 1000,
+        contact, rear_calf, 0.25, 1.0], outputs=[*out, done, cause])
+    return out[0].numpy().copy()
+
+
+def test_every_body_but_the_rear_feet_ends_an_episode_and_the_rear_calves_have_their_own_threshold():
+    names = _body_names()
+    assert len(names) == T.NUM_BODIES
+    assert names.index("RR_calf") == T.RR_CALF and names.index("RL_calf") == T.RL_CALF
+    forces = np.zeros((T.NUM_BODIES, T.NUM_BODIES, 3), np.float32)
+    for w in range(T.NUM_BODIES):  # world w: 5 N on body w alone
+        forces[w, w, 2] = 5.0
+    allowed = {"RR_foot", "RL_foot"}
+    expect = np.array([0 if n in allowed else 1 for n in names])
+    np.testing.assert_array_equal(_run(forces), expect)  # the paper's rule: any touch above 1 N
+    # a 10 N threshold for the rear calves: their 5 N touch passes, every other forbidden body still ends it
+    calves = np.array([n in ("RR_calf", "RL_calf") for n in names])
+    np.testing.assert_array_equal(_run(forces, rear_calf=10.0), np.where(calves, 0, expect))
+    np.testing.assert_array_equal(_run(forces * 3.0, rear_calf=10.0), expect)  # 15 N: above it again
+
+
+def test_rear_calf_force_is_validated():
+    cfg = EnvCfg()
+    cfg.termination.rear_calf_force = -1.0
+    with pytest.raises(ValueError, match="rear_calf_force"):
+        cfg.validate()
+    cfg.termination.rear_calf_force = None
+    cfg.validate()
