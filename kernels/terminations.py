@@ -3,7 +3,7 @@
 import warp as wp
 
 NUM_BODIES = 17
-RR_CALF = wp.constant(11)  #: body indices within a world (robot.py's depth-first order)
+RR_CALF = wp.constant(11)  #: body indices within a world (the MJCF's depth-first order; tests/test_terminations.py)
 RL_CALF = wp.constant(15)
 
 #: Bits of `termination_cause` (several can fire in one step); eval reports falls by cause.

@@ -132,7 +132,7 @@ class TerminationCfg:
     max_tilt: float = 1.0  #: angle between the trunk's head axis and world up [rad]
     contact_force: float = 1.0  #: a body "touches" above this force [N]
     #: the rear calves end an episode above this force [N]; None: contact_force (the paper's rule, any touch). The
-    #: standing legs' shank boxes end 2 cm above the foot ball's bottom, so most falls on steps and stones are
+    #: standing legs' shank boxes end 2 cm above the foot ball's bottom, so most falls on steps and blocks are
     #: rear-shin contacts: a diagnostic knob (`eval --set env.termination.rear_calf_force=1e9`) for how many of them
     #: are grazes a robot walks through, not a rule to train or report Table II with
     rear_calf_force: float | None = None
