@@ -83,23 +83,14 @@ def _count_syncs(monkeypatch, fn, *args):
 
 
 def _rollout_steps(runner, env, steps):
-    """The body of rsl-rl's OnPolicyRunner.learn rollout loop (5.5.1), as the runner runs it."""
-    from rsl_rl.utils import check_nan
-
     obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(steps):
-            actions = runner.alg.act(obs)
-            obs, rewards, dones, extras = env.step(actions)
-            if runner.cfg.get("check_for_nan", True):
-                check_nan(obs, rewards, dones)
-            runner.alg.process_env_step(obs, rewards, dones, extras)
-            runner.logger.process_env_step(rewards, dones, extras, None)
+    for _ in range(steps):
+        obs = rollout_checks.rollout_step(runner, env, obs)
 
 
 @pytest.mark.parametrize("stage", ["teacher", "student"])
 def test_training_rollout_steps_make_no_host_sync(tmp_path, monkeypatch, stage):
-    argv = ["--log_root", str(tmp_path), "--num_envs", "4", "--num_steps_per_env", "4", "--max_iterations", "1",
+    argv = ["--log_root", str(tmp_path), "--num_envs", "4", "--num_steps_per_env", "8", "--max_iterations", "1",
             "--terrain", "rough"]  # with the curriculum and the height scan, on a small grid:
     argv += ["--set", "env.terrain_rows=2", "--set", "env.terrain_cols=6", "--set", "env.terrain_tile_size=4.0"]
     if stage == "student":
@@ -111,7 +102,7 @@ def test_training_rollout_steps_make_no_host_sync(tmp_path, monkeypatch, stage):
         env, runner, tc, _ = train.build(train.parse_args(argv + ["--set", f"train.sync_free_rollout={sync_free}"]))
         runner.logger.init_logging_writer()
         _rollout_steps(runner, env, 1)  # first step: Warp's graph capture and lazy initialisation
-        counts[sync_free] = _count_syncs(monkeypatch, _rollout_steps, runner, env, 3)
+        counts[sync_free] = _count_syncs(monkeypatch, _rollout_steps, runner, env, 3)  # steps 2-4 of 8
         runner.logger.stop_logging_writer()
     assert sum(counts[False].values()) >= 3 * 8, f"the counter sees rsl-rl's per-step syncs: {counts[False]}"
     assert sum(counts[True].values()) == 0, f"host syncs in a sync-free rollout: {dict(counts[True])}"

@@ -401,6 +401,65 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
     return {**main, "terrains": terrains, "device": opts.device}
 
 
+@register("rollout")
+def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
+    """The training rollout (not in the default set): env-steps/s of rsl-rl's rollout loop body (teacher policy and
+    critic inference, env step, AMP style reward, storage, logging; `rollout_checks.rollout_step`) with rsl-rl's
+    per-step NaN check and episode logging (ten host syncs a step) and with `train.sync_free_rollout`, against
+    `BipedEnv.step` alone on the same env, per --env_terrains entry ("plane" = the flat teacher)."""
+    import contextlib
+    import io
+    import tempfile
+
+    import torch
+    import warp as wp
+
+    from warp_biped import rollout_checks, train
+
+    terrains = {}
+    for terrain in opts.env_terrains:
+        rates = {}
+        for sync_free in (False, True):
+            argv = ["--device", opts.device, "--num_envs", str(n), "--max_iterations", "1",
+                    "--terrain", "flat" if terrain == "plane" else terrain, "--log_root", tempfile.mkdtemp(),
+                    "--set", f"train.sync_free_rollout={sync_free}"]
+            for kv in opts.env_set:
+                argv += ["--set", f"env.{kv}"]
+            with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the networks
+                env, runner, _, _ = train.build(train.parse_args(argv))
+            state = {"obs": env.get_observations()}
+
+            def step(runner=runner, env=env, state=state):
+                state["obs"] = rollout_checks.rollout_step(runner, env, state["obs"])
+
+            for _ in range(opts.warmup):
+                step()
+            windows = []
+            for _ in range(opts.repeat):
+                calls, el = _timed(step, wp.synchronize, opts.seconds / opts.repeat, batch=8)
+                windows.append(calls * n / el)
+            rates["rollout_sync_free" if sync_free else "rollout_rsl_rl_checks"] = _best_of(windows)
+            if sync_free:  # the env alone, same env and state, zero actions (as env_step)
+                actions = torch.zeros(n, env.num_actions, device=env.device)
+                windows = []
+                for _ in range(opts.repeat):
+                    calls, el = _timed(lambda env=env, a=actions: env.step(a), wp.synchronize,
+                                       opts.seconds / opts.repeat, batch=8)
+                    windows.append(calls * n / el)
+                rates["env_step_alone"] = _best_of(windows)
+            del env, runner
+        best = {k: v["best"] for k, v in rates.items()}
+        terrains[terrain] = {**{f"{k}_env_steps_per_s": v for k, v in best.items()}, "windows": rates,
+                             "sync_free_over_rsl_rl": best["rollout_sync_free"] / best["rollout_rsl_rl_checks"],
+                             "sync_free_over_env_alone": best["rollout_sync_free"] / best["env_step_alone"]}
+        print(f"  rollout N={n} {terrain}: rsl-rl's checks {best['rollout_rsl_rl_checks']:,.0f}, sync-free "
+              f"{best['rollout_sync_free']:,.0f}, env step alone {best['env_step_alone']:,.0f} env-steps/s", flush=True)
+    main = terrains.get("plane") or next(iter(terrains.values()))
+    return {"env_steps_per_s": main["rollout_sync_free_env_steps_per_s"],
+            "physics_steps_per_s": main["rollout_sync_free_env_steps_per_s"] * DECIMATION,
+            "base_height_end": float("nan"), "terrains": terrains, "device": opts.device}
+
+
 def run(opts: argparse.Namespace) -> dict:
     results: dict[str, dict[int, dict]] = {name: {} for name in opts.bench}
     for n in opts.num_worlds:
@@ -439,7 +498,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu", help="Warp device for the Simulator: cpu, cuda, cuda:<i>")
     p.add_argument("--num_worlds", type=int, nargs="+", default=None, help="world counts (default 64 256 1024)")
-    p.add_argument("--bench", nargs="+", default=None, choices=sorted(BENCHMARKS), help="default: all but env_profile")
+    p.add_argument("--bench", nargs="+", default=None, choices=sorted(BENCHMARKS),
+                   help="default: all but env_profile and rollout")
     p.add_argument("--seconds", type=float, default=None, help="timed wall-clock per measurement (default 3)")
     p.add_argument("--warmup", type=int, default=3, help="untimed env steps before timing")
     p.add_argument("--repeat", type=int, default=3, help="timed windows per measurement (best is reported)")
@@ -468,7 +528,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         opts.num_worlds = [16, 64] if opts.quick else [64, 256, 1024]
     if opts.seconds is None:
         opts.seconds = 3.0
-    opts.bench = opts.bench or [b for b in BENCHMARKS if b != "env_profile"]  # the profile is a diagnosis
+    opts.bench = opts.bench or [b for b in BENCHMARKS if b not in ("env_profile", "rollout")]  # diagnoses
     if any(n <= 0 for n in opts.num_worlds):
         p.error("--num_worlds must be positive")
     if opts.repeat <= 0 or opts.seconds <= 0:

@@ -17,6 +17,8 @@
 #   syncab         training env-steps/s at 16,384 with rsl-rl's per-step NaN check and episode logging (ten host
 #                  syncs a step), then with train.sync_free_rollout (the default; same call, ~3 min warm)
 #   scale32k       training env-steps/s of the flat teacher at 32,768 envs, 8 iterations
+#   rollout16k     bench_kernels --bench rollout at 16,384: the rollout loop with rsl-rl's per-step syncs, without
+#                  them, and BipedEnv.step alone, one env each (ROLLOUT_TERRAINS="plane rough"; ~2-4 min warm)
 #   rough:S,N      rough teacher for S seconds with N envs: resumed from this machine's last one, else from a carried
 #                  RO_INIT (a new run --init_from it, e.g. assets/a1/policies/teacher_policy.pt: actor only, fresh
 #                  critic after a warm-up), else a carried RO_TEACHER (default ckpt/teacher_rough_gpu.pt, a slim resume
@@ -131,6 +133,10 @@ for stage in "$@"; do
     trainbench 16384 "${SYNCAB_ITERS:-10}" "${SYNCAB_LIMIT:-110}" high false
     trainbench 16384 "${SYNCAB_ITERS:-10}" "${SYNCAB_LIMIT:-110}" high true ;;
   scale32k) trainbench 32768 8 150 high true ;;  # does a larger batch of envs raise training env-steps/s?
+  rollout16k)  # the rollout loop with and without rsl-rl's per-step syncs, and the env step alone (ROLLOUT_TERRAINS)
+    timeout "${BENCH_LIMIT:-240}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench rollout \
+      --env_terrains ${ROLLOUT_TERRAINS:-plane} --seconds 4 --repeat 2 --out "$out/bench_rollout_16k.json" 2>&1 \
+      | quiet | tee "$out/bench_rollout.log" ;;
   rough:*|student:*|finetune:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this machine
     IFS=, read -r secs envs <<< "${stage#*:}"
     name=${stage%%:*}; fg=/tmp/fg; mkdir -p "$fg/logs"

@@ -100,6 +100,29 @@ def defer_logger(logger) -> None:
     logger.log = types.MethodType(_deferred_log, logger)
 
 
+def rollout_step(runner, env, obs):
+    """One step of the rollout loop of rsl-rl 5.5.1's OnPolicyRunner.learn, as the runner runs it (act, env step,
+    the per-step NaN check when the runner's cfg asks for it, the algorithm's and the logger's book-keeping), plus
+    what the loop does once per iteration when the storage is full: for benchmarks and tests. Returns the new obs."""
+    from rsl_rl.utils import check_nan
+
+    alg = runner.alg
+    with torch.inference_mode():
+        actions = alg.act(obs)
+        obs, rewards, dones, extras = env.step(actions)
+        if runner.cfg.get("check_for_nan", True):
+            check_nan(obs, rewards, dones)
+        alg.process_env_step(obs, rewards, dones, extras)
+        runner.logger.process_env_step(rewards, dones, extras, None)
+        if alg.storage.step >= alg.storage.num_transitions_per_env:  # the iteration's end, without the update
+            if hasattr(runner, "nan_check"):
+                runner.nan_check.raise_if_nan()
+            if hasattr(runner.logger, "flush_episodes"):
+                runner.logger.flush_episodes()
+            alg.storage.clear()
+    return obs
+
+
 def install(runner) -> None:
     """Both deferrals on a built rsl-rl runner (OnPolicyRunner or DistillationRunner) whose cfg has
     check_for_nan False; the algorithm's process_env_step and compute_returns are wrapped for the NaN check."""
