@@ -134,7 +134,7 @@ for stage in "$@"; do
     trainbench 16384 "${SYNCAB_ITERS:-10}" "${SYNCAB_LIMIT:-110}" high true ;;
   scale32k) trainbench 32768 8 150 high true ;;  # does a larger batch of envs raise training env-steps/s?
   rollout16k)  # the rollout loop with and without rsl-rl's per-step syncs, and the env step alone (ROLLOUT_TERRAINS)
-    timeout "${BENCH_LIMIT:-240}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench rollout \
+    timeout "${BENCH_LIMIT:-280}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench rollout \
       --env_terrains ${ROLLOUT_TERRAINS:-plane} --seconds 4 --repeat 2 --out "$out/bench_rollout_16k.json" 2>&1 \
       | quiet | tee "$out/bench_rollout.log" ;;
   rough:*|student:*|finetune:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this machine
