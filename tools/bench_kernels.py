@@ -427,6 +427,7 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
                 argv += ["--set", f"env.{kv}"]
             with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the networks
                 env, runner, _, _ = train.build(train.parse_args(argv))
+                runner.logger.init_logging_writer()  # without a writer, rsl-rl's logger skips its per-step work
             state = {"obs": env.get_observations()}
 
             def step(runner=runner, env=env, state=state):
@@ -447,6 +448,7 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
                                        opts.seconds / opts.repeat, batch=8)
                     windows.append(calls * n / el)
                 rates["env_step_alone"] = _best_of(windows)
+            runner.logger.stop_logging_writer()
             del env, runner
         best = {k: v["best"] for k, v in rates.items()}
         terrains[terrain] = {**{f"{k}_env_steps_per_s": v for k, v in best.items()}, "windows": rates,
