@@ -80,7 +80,7 @@ def _flush(self) -> None:
         return
     vals = torch.stack(self._pending).cpu()  # (steps, 2, envs)
     self._pending.clear()
-    done = ~torch.isnan(vals[:, 0])  # (steps, envs): row-major order = steps in order, envs ascending
+    done = ~torch.isnan(vals[:, 1])  # (steps, envs) from the lengths; row-major = steps in order, envs ascending
     self.rewbuffer.extend(vals[:, 0][done].tolist())
     self.lenbuffer.extend(vals[:, 1][done].tolist())
 
