@@ -420,8 +420,9 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
     for terrain in opts.env_terrains:
         rates = {}
         for sync_free in (False, True):
+            logs = tempfile.TemporaryDirectory()  # the run folder and events the runner writes: removed after
             argv = ["--device", opts.device, "--num_envs", str(n), "--max_iterations", "1",
-                    "--terrain", "flat" if terrain == "plane" else terrain, "--log_root", tempfile.mkdtemp(),
+                    "--terrain", "flat" if terrain == "plane" else terrain, "--log_root", logs.name,
                     "--set", f"train.sync_free_rollout={sync_free}"]
             for kv in opts.env_set:
                 argv += ["--set", f"env.{kv}"]
@@ -450,6 +451,7 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
                 rates["env_step_alone"] = _best_of(windows)
             runner.logger.stop_logging_writer()
             del env, runner
+            logs.cleanup()
         best = {k: v["best"] for k, v in rates.items()}
         terrains[terrain] = {**{f"{k}_env_steps_per_s": v for k, v in best.items()}, "windows": rates,
                              "sync_free_over_rsl_rl": best["rollout_sync_free"] / best["rollout_rsl_rl_checks"],

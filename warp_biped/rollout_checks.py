@@ -34,7 +34,7 @@ class DeferredNaNCheck:
         items = [(f"observation group {k!r}", v) for k, v in obs.items()]
         items += [("rewards", rewards), ("dones", dones)]
         step = torch.stack([torch.isnan(v).any() for _, v in items])
-        if self.flags is None or self.flags.shape != step.shape:
+        if self.flags is None:
             self.names = [n for n, _ in items]
             self.flags = step
         else:
@@ -65,7 +65,7 @@ def _deferred_process_env_step(self, rewards, dones, extras, intrinsic_rewards=N
     self.cur_reward_sum += rewards
     self.cur_episode_length += 1
     done = dones > 0
-    nan = torch.full_like(self.cur_reward_sum, float("nan"))
+    nan = float("nan")
     self._pending.append(torch.stack([torch.where(done, self.cur_reward_sum, nan),
                                       torch.where(done, self.cur_episode_length, nan)]))
     keep = (~done).to(self.cur_reward_sum.dtype)
