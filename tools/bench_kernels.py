@@ -362,6 +362,21 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
             step()
         calls, el = _timed(step, wp.synchronize, opts.seconds, batch=10)
         graph_ms = 1e3 * el / calls
+        # the same step split in graph mode: the Simulator's own substep graph alone (physics, contact sensor,
+        # limb overlap), and the two MuJoCo model hand-overs env.step makes (shape every step, body every
+        # `inertia_update_interval` steps); the rest is the env's graphs, torch ops and host time
+        parts_ms = {}
+        for name, fn, b in (("physics (Simulator.step)", env.sim.step, 10),
+                            ("notify shape", lambda env=env: env.sim.notify_model_changed("shape"), 10),
+                            ("notify body", lambda env=env: env.sim.notify_model_changed("body"), 2)):
+            c, e = _timed(fn, wp.synchronize, min(opts.seconds, 1.0), batch=b)
+            parts_ms[name] = 1e3 * e / c
+        interval = env.cfg.randomization.inertia_update_interval
+        parts_ms["rest"] = (graph_ms - parts_ms["physics (Simulator.step)"] - parts_ms["notify shape"]
+                            - parts_ms["notify body"] / interval)
+        print(f"  env_profile N={n} {terrain}: graph-mode split of {graph_ms:.3f} ms/step: "
+              + ", ".join(f"{k} {v:.3f} ms" for k, v in parts_ms.items()) + f" (body every {interval} steps)",
+              flush=True)
         # the next steps run kernel by kernel, so each one is timed: the env's graphs and the Simulator's own
         # substep graph both off (a launched graph's kernels are invisible to the activity timer)
         env.cfg.use_graph = False
@@ -392,7 +407,8 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
               + ("" if results else " (no activity timing on this device)"), flush=True)
         for name, ms in top:
             print(f"      {ms:8.3f} ms  {name}")
-        terrains[terrain] = {"graph_ms_per_step": graph_ms, "eager_ms_per_step": eager_ms, "groups_ms": groups,
+        terrains[terrain] = {"graph_ms_per_step": graph_ms, "graph_parts_ms": parts_ms, "eager_ms_per_step": eager_ms,
+                             "groups_ms": groups,
                              "top_kernels_ms": dict(top), "env_steps_per_s": n / graph_ms * 1e3,
                              "physics_steps_per_s": n / graph_ms * 1e3 * DECIMATION,
                              "base_height_end": float(env.base_height.mean())}
