@@ -92,6 +92,10 @@ def test_soak_10k_random_steps_every_terrain_no_nan(env):
     bad = torch.zeros((), dtype=torch.bool)
     max_abs = torch.zeros(())
     resets = torch.zeros(N)
+    data = env.sim.solver.mjw_data
+    njmax, nconmax = env.cfg.constraint_budget()
+    assert (njmax, nconmax) == EnvCfg.CONSTRAINT_BUDGETS["feet"]  # the env's default contact mode
+    rows = contacts = 0
     for k in range(steps):
         if k % 97 == 0:
             env.push(torch.arange(0, N, 3), force=(60.0, -40.0, 20.0), duration=0.2, point=(0.05, 0.0, 0.1))
@@ -103,11 +107,18 @@ def test_soak_10k_random_steps_every_terrain_no_nan(env):
             bad |= ~torch.isfinite(v).all()
         max_abs = torch.maximum(max_abs, env.sim.joint_qd[:, :6].abs().max())
         resets += done.float()
+        # the feet-only constraint budget holds on every terrain, falls included (mujoco_warp drops rows past njmax;
+        # its contact pool is n x nconmax for all worlds together, so a per-world count under nconmax is a margin)
+        rows = max(rows, int(data.nefc.numpy().max()))
+        ncon = int(data.nacon.numpy()[0])
+        contacts = max(contacts, int(np.bincount(data.contact.worldid.numpy()[:ncon], minlength=N).max()))
         for v in extras["episode"].values():
             bad |= ~torch.isfinite(v).all()
         if k % 250 == 249:
             assert not bad, f"non-finite values by step {k}"
     assert not bad
+    assert 0 < rows < njmax, f"constraint rows per world reached {rows} of njmax {njmax}"
+    assert 0 < contacts <= nconmax, f"contacts in one world reached {contacts} (nconmax {nconmax})"
     assert float(max_abs) < 100.0, f"root velocity blew up: {float(max_abs)}"
     assert resets.sum() > 0 and (resets > 0).sum() >= N // 2, "random actions make robots fall and reset"
     assert math.isfinite(float(env.terrain.mean_level()))

@@ -80,7 +80,8 @@ fi
 newest() { python3 -c 'import sys; from warp_biped.train import newest_checkpoint as n; print(n(sys.argv[1]))' "$1"; }
 profile16k() {  # where the env step's time goes at 16,384 envs (kernels per group, launch/host gap)
   timeout "$1" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
-    --env_terrains plane rough --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet | tee "$out/profile.log"
+    --env_terrains ${PROFILE_TERRAINS:-plane rough} --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet \
+    | tee "$out/profile.log"
 }
 cuda_eval_play() {  # eval limit, play limit, seconds, terrains, [eval args]: shipped student, eval then a GIF
   timeout "$1" python3 -m warp_biped.eval --checkpoint student --device cuda --seconds "$3" --terrains "$4" \
@@ -111,7 +112,7 @@ for stage in "$@"; do
   profile) profile16k 200 ;;
   contacts16k)  # ENV_SET="collide_interval=2" (space-separated KEY=VALUE) measures EnvCfg overrides
     timeout "${BENCH_LIMIT:-560}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_step \
-      --env_terrains plane rough --seconds 2 --repeat 1 ${ENV_SET:+--env_set $ENV_SET} \
+      --env_terrains ${ENV_TERRAINS:-plane rough} --seconds 2 --repeat 1 ${ENV_SET:+--env_set $ENV_SET} \
       --out "$out/bench_env16k${ENV_SET:+_${ENV_SET//[^a-z0-9]/_}}.json" 2>&1 | quiet | tee -a "$out/bench.log" ;;
   options16k)
     timeout "${BENCH_LIMIT:-560}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench terrain_options \

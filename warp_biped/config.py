@@ -162,8 +162,13 @@ class EnvCfg:
     terrain_proportions: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_PROPORTIONS))
     height_scan_offset: float = 0.5  #: scan = base_z - h - offset, so a standing robot sees about 0
     use_graph: bool = True  #: capture the env step as graphs (CUDA and CPU); False runs every launch eagerly
-    njmax: int = 128  #: constraint rows per world: a fallen robot's contacts need more than 96
-    nconmax: int = 32
+    #: constraint rows and contacts per world (mujoco_warp's buffers; rows past njmax are dropped). None: sized
+    #: for `terrain_contacts`, see `constraint_budget`: "all" 128 / 32 (a fallen robot's contacts need more than
+    #: 96 rows), "feet" 48 / 16 (four feet never used more than 21 rows and 9 contacts in a 64-robot random-action
+    #: soak on the hardest rough grid; 6 / 2 walking on the plane). Many mujoco_warp solver kernels run one thread per
+    #: world x row, so unused rows still cost launches and memory.
+    njmax: int | None = None
+    nconmax: int | None = None
     solver_iterations: int = 20  #: mujoco_warp solver iterations per physics step (SimCfg)
     ls_iterations: int = 20  #: line-search iterations per solver iteration
     cone: str = "elliptic"  #: friction cone (SimCfg.cone says why not pyramidal)
@@ -198,6 +203,14 @@ class EnvCfg:
     def step_dt(self) -> float:
         return self.sim_dt * self.decimation
 
+    #: (njmax, nconmax) per terrain_contacts mode when the fields are None
+    CONSTRAINT_BUDGETS = {"all": (128, 32), "feet": (48, 16)}
+
+    def constraint_budget(self) -> tuple[int, int]:
+        """(njmax, nconmax) the simulator gets: the fields, or where None the budget of `terrain_contacts`."""
+        rows, contacts = self.CONSTRAINT_BUDGETS.get(self.terrain_contacts, self.CONSTRAINT_BUDGETS["all"])
+        return (rows if self.njmax is None else self.njmax, contacts if self.nconmax is None else self.nconmax)
+
     @property
     def max_episode_length(self) -> int:
         return int(math.ceil(self.episode_length_s / self.step_dt))
@@ -213,6 +226,8 @@ class EnvCfg:
             raise ValueError(f"EnvCfg.decimation must be a positive integer, got {self.decimation!r}")
         for name in ("njmax", "nconmax", "solver_iterations", "ls_iterations", "collide_interval"):
             v = getattr(self, name)
+            if v is None and name in ("njmax", "nconmax"):
+                continue
             if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
                 raise ValueError(f"EnvCfg.{name} must be a positive integer, got {v!r}")
         if self.cone not in ("elliptic", "pyramidal"):
