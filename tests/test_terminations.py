@@ -55,3 +55,28 @@ def test_rear_calf_force_is_validated():
         cfg.validate()
     cfg.termination.rear_calf_force = None
     cfg.validate()
+
+
+@pytest.mark.parametrize("rear_calf", [None, 10.0])
+def test_eval_forbidden_contacts_apply_the_kernels_thresholds(rear_calf):
+    """eval's falls-by-body list names a body only where the termination kernel would end the run on it."""
+    from types import SimpleNamespace
+
+    from warp_biped.eval import forbidden_contacts
+
+    names = _body_names()
+    forces = np.zeros((T.NUM_BODIES, T.NUM_BODIES, 3), np.float32)
+    for w in range(T.NUM_BODIES):
+        forces[w, w, 0] = 5.0
+    cfg = EnvCfg()
+    cfg.termination.rear_calf_force = rear_calf
+    sensor = SimpleNamespace(total_force=wp.array(forces.reshape(-1, 3), dtype=wp.vec3, device="cpu"))
+    env = SimpleNamespace(num_envs=T.NUM_BODIES, cfg=cfg, sim=SimpleNamespace(contact_sensor=sensor))
+    listed, touching = forbidden_contacts(env)
+    assert "RR_foot" not in listed and "RL_foot" not in listed
+    flags = touching().numpy()
+    limit = cfg.termination.contact_force
+    kernel = _run(forces, contact=limit, rear_calf=limit if rear_calf is None else rear_calf)
+    np.testing.assert_array_equal(flags.any(axis=1).astype(int), kernel)
+    for w, name in enumerate(names):  # and the body it names is the touching one
+        assert list(np.array(listed)[flags[w]]) == ([name] if kernel[w] else [])
