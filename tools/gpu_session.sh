@@ -5,10 +5,12 @@
 #   quick          plane env step at 4,096/16,384, rough at 4,096, a short eval + play on CUDA
 #   contacts16k    env step (plane, rough) at 16,384 with the plane's Newton contacts (391 s on a fresh H100, each
 #                  env ~170 s of build and compilation: give it a call of its own with BENCH_LIMIT=540, which also
-#                  warms the kernel cache for training; on a warm machine BENCH_LIMIT=150 is enough)
+#                  warms the kernel cache for training; on a warm machine BENCH_LIMIT=150 is enough);
+#                  ENV_SET="njmax=128 nconmax=32" measures EnvCfg overrides, ENV_TERRAINS="plane" picks the envs
 #   options16k     the plane's contacts (Newton vs MuJoCo's own), the mesh and the heightfield through Newton in
 #                  terrain_options at 16,384 (TERRAIN_MODES="..." picks others)
-#   profile        env step broken down into env kernels, physics kernels and launch/host overhead
+#   profile        env step broken down into env kernels, physics kernels and launch/host overhead, and in graph
+#                  mode into Simulator.step, MuJoCo's model hand-overs and the rest (PROFILE_TERRAINS="plane")
 #   measure        env profile (plane, rough) at 16,384 + training env-steps/s at 4,096 and 16,384, ~5 min
 #   measure2       eval/play on CUDA with the shipped student, then refgen throughput, 4-9 min
 #   cudaeval       eval/play on CUDA with the shipped student only
