@@ -164,9 +164,9 @@ class EnvCfg:
     use_graph: bool = True  #: capture the env step as graphs (CUDA and CPU); False runs every launch eagerly
     #: constraint rows and contacts per world (mujoco_warp's buffers; rows past njmax are dropped). None: sized
     #: for `terrain_contacts`, see `constraint_budget`: "all" 128 / 32 (a fallen robot's contacts need more than
-    #: 96 rows), "feet" 48 / 16 (four feet never used more than 21 rows and 9 contacts in a 64-robot random-action
-    #: soak on the hardest rough grid; 6 / 2 walking on the plane). Many mujoco_warp solver kernels run one thread per
-    #: world x row, so unused rows still cost launches and memory.
+    #: 96 rows), "feet" 48 / 16 (four feet used at most 21 rows and 9 contacts in random-action soaks of the rough
+    #: grid: 64 robots on its start levels, and the soak test's 8 on difficulty-1 tiles of every type; 6 / 2 walking
+    #: on the plane). Many mujoco_warp solver kernels run one thread per world x row, so unused rows still cost.
     njmax: int | None = None
     nconmax: int | None = None
     solver_iterations: int = 20  #: mujoco_warp solver iterations per physics step (SimCfg)
