@@ -54,6 +54,7 @@ class BipedEnv(VecEnv):
         self._host_steps = 0
 
         self.terrain = self._make_terrain(cfg)
+        njmax, nconmax = cfg.constraint_budget()
         sim_cfg = SimCfg(
             num_worlds=n,
             device=cfg.device,
@@ -62,8 +63,8 @@ class BipedEnv(VecEnv):
             kp=cfg.kp,
             kd=cfg.kd,
             pose="biped",
-            njmax=cfg.constraint_budget()[0],
-            nconmax=cfg.constraint_budget()[1],
+            njmax=njmax,
+            nconmax=nconmax,
             solver_iterations=cfg.solver_iterations,
             ls_iterations=cfg.ls_iterations,
             cone=cfg.cone,

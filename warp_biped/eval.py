@@ -202,10 +202,11 @@ def forbidden_contacts(env):
     forces = wp.to_torch(env.sim.contact_sensor.total_force).view(env.num_envs, len(ROBOT_BODIES), 3)
     idx = torch.tensor(keep, device=forces.device)
     # each body's own threshold, as the termination kernel applies them (the rear calves may have their own)
+    from warp_biped.kernels.terminations import RL_CALF, RR_CALF
+
     term = env.cfg.termination
     calf = term.contact_force if term.rear_calf_force is None else term.rear_calf_force
-    thr = torch.tensor([calf if ROBOT_BODIES[i] in ("RR_calf", "RL_calf") else term.contact_force for i in keep],
-                       device=forces.device)
+    thr = torch.tensor([calf if i in (RR_CALF, RL_CALF) else term.contact_force for i in keep], device=forces.device)
     return tuple(ROBOT_BODIES[i] for i in keep), lambda: forces.index_select(1, idx).norm(dim=-1) > thr
 
 
