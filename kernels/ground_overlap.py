@@ -17,10 +17,12 @@ answers that from the height grid the terrain mesh was built from:
   1 N contact threshold), which the terminations, the collision reward and the privileged collision flags read as
   before. Foot forces stay the solver's.
 
-The Simulator measures the depths on the poses its last substep starts from, the state whose contacts give the
-solver's (sensed) forces, and writes the stand-ins after the contact sensor's update, so both kinds of contact
-describe the same instant. One thread per world x body; ``GroundOverlap`` holds the device arrays, allocated once,
-so its calls can be graph-captured.
+The Simulator measures the depths on the pose every substep starts from and keeps each body's deepest
+(``SimCfg.limb_contacts_every_substep``; a shin that grazes a step's edge passes through it within a substep or
+two, since only the feet collide), and writes the stand-ins after the contact sensor's update. Without that flag
+it measures only the pose its last substep starts from, the state whose contacts give the solver's (sensed)
+forces, so both kinds of contact describe the same instant. One thread per world x body; ``GroundOverlap``
+holds the device arrays, allocated once, so its calls can be graph-captured.
 """
 
 from __future__ import annotations
@@ -141,9 +143,11 @@ def limb_contacts(
     ground: Ground,
     block_top: wp.array2d[float],
     reach_top: wp.array2d[float],
+    keep_deeper: int,
     depth: wp.array[float],
 ):
-    """One thread per world x body: how deep a sensed body's deepest sample lies below the ground (m, 0 if none).
+    """One thread per world x body: how deep a sensed body's deepest sample lies below the ground (m, 0 if none);
+    ``keep_deeper`` 1 keeps the depth already stored where it is deeper (the deepest over several poses).
     A body whose samples all lie higher than any ground within their reach is skipped whole (most bodies, most
     steps); then each sample below the highest vertex near it looks up the ground."""
     w, lb = wp.tid()
@@ -171,6 +175,8 @@ def limb_contacts(
                 deepest = wp.max(deepest, d)
                 if deepest >= STOP_DEPTH:
                     break
+    if keep_deeper != 0:
+        deepest = wp.max(deepest, depth[b])
     depth[b] = deepest
 
 
@@ -233,13 +239,14 @@ class GroundOverlap:
         self.sample_points = local
         self.num_samples = len(body)
 
-    def measure(self, body_q: wp.array) -> None:
-        """Each sensed body's depth below the ground from the poses ``body_q`` (world x body transforms)."""
+    def measure(self, body_q: wp.array, keep_deeper: bool = False) -> None:
+        """Each sensed body's depth below the ground from the poses ``body_q`` (world x body transforms);
+        ``keep_deeper``: the deeper of that and the depth the last ``measure`` left."""
         wp.launch(
             limb_contacts,
             dim=(self.num_worlds, self.bodies_per_world),
             inputs=[body_q, self.body_start, self.body_count, self.body_radius, self.sample_local,
-                    self.bodies_per_world, self.ground, self.block_top, self.reach_top],
+                    self.bodies_per_world, self.ground, self.block_top, self.reach_top, int(keep_deeper)],
             outputs=[self.depth],
             device=self.device,
         )

@@ -16,6 +16,7 @@ from warp_biped import robot
 wp.config.quiet = True
 FEET = [4, 8, 12, 16]
 LIMBS = [b for b in range(17) if b not in FEET]
+TRUNK_HALF_HEIGHT = 0.057  # m, the trunk box (assets/a1/a1.xml)
 
 
 @pytest.fixture(scope="module")
@@ -179,3 +180,49 @@ def test_feet_only_collides_the_feet_and_rejects_bad_config(grid):
 
     with pytest.raises(ValueError, match="EnvCfg.terrain_contacts.*'limbs'"):
         EnvCfg(terrain_contacts="limbs").validate()
+
+
+def _trunk_passes(grid, decimation, steps, every_substep=True):
+    """Upside-down robots on the grid's flat border whose trunks start 2-4 mm above or below the ground, moving
+    0.8 m/s up or down (only the feet collide, so a trunk passes through): per step, the trunk's stand-in force."""
+    from warp_biped.sim import SimCfg, Simulator
+
+    x0, _, y0, _ = grid.extent
+    offset, vz = np.meshgrid([-0.004, -0.002, 0.002, 0.004], [-0.8, 0.8])
+    n = offset.size
+    root = np.zeros((n, 7), np.float32)
+    root[:, 0], root[:, 1] = x0 + 0.25, y0 + 1.0 + 0.5 * np.arange(n)  # the border (x < 0) is flat at height 0
+    assert np.all(grid.height_at(root[:, 0], root[:, 1]) == 0.0)
+    root[:, 2] = TRUNK_HALF_HEIGHT + offset.ravel()
+    root[:, 3] = 1.0  # 180 degrees about x: the trunk's back faces the ground, the legs point up
+    vel = np.zeros((n, 6), np.float32)
+    vel[:, 2] = vz.ravel()
+    jp = np.tile(robot.default_joint_pos("quadruped"), (n, 1)).astype(np.float32)
+    sim = Simulator(SimCfg(num_worlds=n, device="cpu", use_graph=False, decimation=decimation,
+                           sim_dt=0.005, terrain_mesh=grid.mesh_arrays(), terrain_contacts="feet",
+                           terrain_grid=grid.sim_grid(), limb_contacts_every_substep=every_substep))
+    sim.set_targets(torch.from_numpy(jp))
+    sim.reset(torch.ones(n, dtype=torch.bool), root_pose=torch.from_numpy(root), root_vel=torch.from_numpy(vel),
+              joint_pos=torch.from_numpy(jp), joint_vel=torch.zeros(n, 12))
+    out = []
+    for _ in range(steps):
+        sim.step()
+        out.append(sim.contact_forces[:, 0, 2].numpy().copy())
+    return np.stack(out)
+
+
+def test_limb_contacts_keep_the_deepest_substep(grid):
+    """With only the feet colliding, a limb's contact is the deepest overlap over the poses every substep starts
+    from: one 4-substep step reports the largest of the four 1-substep steps' stand-in forces over the same
+    motion (the old rule, last substep only, reports the fourth, and misses trunks that cross the ground early)."""
+    fine = _trunk_passes(grid, 1, 4)  # (substeps, worlds)
+    coarse = _trunk_passes(grid, 4, 1)[0]
+    old = _trunk_passes(grid, 4, 1, every_substep=False)[0]
+    missed = (fine.max(0) > 1.0) & (fine[-1] < 1.0)
+    assert missed.sum() >= 2, fine  # the motion has grazes that the last substep does not see
+    np.testing.assert_allclose(coarse, fine.max(0), rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(old, fine[-1], rtol=1e-5, atol=1e-3)
+    with pytest.raises(ValueError, match="limb_contacts_every_substep"):
+        from warp_biped.sim import SimCfg
+
+        SimCfg(limb_contacts_every_substep="yes").validate()

@@ -185,6 +185,9 @@ class EnvCfg:
     #: height grid instead (SimCfg.terrain_contacts, kernels/ground_overlap.py), so those bodies pass through the
     #: ground rather than rest on it. Evaluation and play judge with "all" (EvalCfg.terrain_contacts).
     terrain_contacts: str = "feet"
+    #: "feet": a limb's ground contact is the deepest over every substep's pose, not the last substep's only
+    #: (SimCfg.limb_contacts_every_substep; false: as before 2026-12-17 17:00)
+    limb_contacts_every_substep: bool = True
     #: height scan, base height and feet heights read the terrain mesh's top sheet, vertical walls included
     #: (kernels/heights.py); false: the height grid's own triangles, which ramp over one 0.1 m cell where the
     #: mesh stands vertical (a step looks up to a cell nearer than it is), as the shipped policies trained (configs
@@ -236,10 +239,9 @@ class EnvCfg:
             raise ValueError(f"EnvCfg.terrain_contacts must be 'all' or 'feet', got {self.terrain_contacts!r}")
         if self.plane_contacts not in ("newton", "mujoco"):
             raise ValueError(f"EnvCfg.plane_contacts must be 'newton' or 'mujoco', got {self.plane_contacts!r}")
-        if not isinstance(self.height_walls, bool):
-            raise ValueError(f"EnvCfg.height_walls must be true or false, got {self.height_walls!r}")
-        if not isinstance(self.merge_mesh_contacts, bool):
-            raise ValueError(f"EnvCfg.merge_mesh_contacts must be true or false, got {self.merge_mesh_contacts!r}")
+        for name in ("height_walls", "merge_mesh_contacts", "limb_contacts_every_substep"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"EnvCfg.{name} must be true or false, got {getattr(self, name)!r}")
         if not 0.0 <= self.terrain_difficulty <= 1.0:
             raise ValueError(f"EnvCfg.terrain_difficulty must be in [0, 1], got {self.terrain_difficulty!r}")
         check_proportions(self.terrain_proportions, "EnvCfg.terrain_proportions")

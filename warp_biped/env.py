@@ -74,6 +74,7 @@ class BipedEnv(VecEnv):
             contact_gap=cfg.contact_gap,
             terrain_mesh=None if self.terrain is None else self.terrain.mesh_arrays(),
             terrain_contacts=cfg.terrain_contacts,
+            limb_contacts_every_substep=cfg.limb_contacts_every_substep,
             terrain_grid=None if self.terrain is None else self.terrain.grid.sim_grid(),
         )
         self.sim = Simulator(sim_cfg)

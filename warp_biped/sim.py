@@ -97,6 +97,10 @@ class SimCfg:
     #: privileged collision flags read, while such a body passes through the ground instead of resting on it).
     #: Any such contact ends a BipedEnv episode anyway; the terrain mesh then collides 4 shapes per robot, not 17.
     terrain_contacts: str = "all"
+    #: terrain_contacts "feet": a limb's ground contact is the deepest overlap over the poses every substep starts
+    #: from (a limb that only the height grid sees passes through an edge within a substep or two); False: the pose
+    #: the last substep starts from only, as before 2026-12-17 17:00, which missed such grazes
+    limb_contacts_every_substep: bool = True
     #: The height grid a terrain_mesh was built from, for terrain_contacts "feet": (heights (nx, ny), origin (2,),
     #: horizontal scale, the mesh's top-sheet vertex xy (nx, ny, 2) (moved under walls, terrains/mesh.py) or None).
     terrain_grid: tuple | None = field(default=None, repr=False)
@@ -124,6 +128,9 @@ class SimCfg:
                 raise ValueError(f"SimCfg.{name} must be 'newton' or 'mujoco', got {getattr(self, name)!r}")
         if self.terrain_contacts not in ("all", "feet"):
             raise ValueError(f"SimCfg.terrain_contacts must be 'all' or 'feet', got {self.terrain_contacts!r}")
+        if not isinstance(self.limb_contacts_every_substep, (bool, np.bool_)):
+            raise ValueError(f"SimCfg.limb_contacts_every_substep must be True or False, got "
+                             f"{self.limb_contacts_every_substep!r}")
         if self.terrain_contacts == "feet" and self.terrain_mesh is not None and self.terrain_grid is None:
             raise ValueError("SimCfg.terrain_contacts='feet' on a terrain_mesh needs terrain_grid (the grid it was "
                              "built from: heights, origin, horizontal scale, top-sheet xy)")
@@ -372,10 +379,11 @@ class Simulator:
                 device=self.device,
             )
             last = k == self.cfg.decimation - 1
-            if last and self._overlap is not None:
-                # terrain_contacts "feet": the limbs' ground contacts, found geometrically on the state whose
-                # contacts give the sensed solver forces (this substep's start), written after the sensor update
-                self._overlap.measure(s_in.body_q)
+            if self._overlap is not None and (last or self.cfg.limb_contacts_every_substep):
+                # terrain_contacts "feet": the limbs' ground contacts, found geometrically on this substep's start
+                # pose (the last substep's: the state whose contacts give the sensed solver forces), the deepest
+                # over the substeps kept, written after the sensor update
+                self._overlap.measure(s_in.body_q, keep_deeper=self.cfg.limb_contacts_every_substep and k > 0)
             if self._pipeline is not None and k % self.cfg.collide_interval == 0:
                 self._pipeline.collide(s_in, self.contacts)
                 if self._merge is not None:
