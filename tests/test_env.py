@@ -656,6 +656,10 @@ def test_saved_configs_keep_the_behaviour_of_fields_added_later():
     assert EnvCfg.from_saved(old, log=said.append).height_walls is False
     assert any("env.height_walls: False" in m for m in said)
     assert load_policy("student").env_cfg.height_walls is False
+    # feet-only limb contacts over every substep: new runs; saved runs judged the last substep only
+    assert EnvCfg().limb_contacts_every_substep
+    del old["limb_contacts_every_substep"]
+    assert EnvCfg.from_saved(old).limb_contacts_every_substep is False
 
 
 def test_physics_fields_reach_the_simulator():

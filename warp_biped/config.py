@@ -319,7 +319,11 @@ class EnvCfg:
 
 #: (group or None for EnvCfg's own fields, field) -> the value meaning "as before the field existed", for
 #: EnvCfg.from_saved
-_BEHAVIOUR_BEFORE_FIELD = {("randomization", "push_force"): [0.0, 0.0], (None, "height_walls"): False}
+_BEHAVIOUR_BEFORE_FIELD = {
+    ("randomization", "push_force"): [0.0, 0.0],
+    (None, "height_walls"): False,
+    (None, "limb_contacts_every_substep"): False,
+}
 
 
 def _to_plain(obj):
