@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # One GPU-machine session, in stages, each writing into $OUT as it goes (a call cut short still returns them).
 # usage (on the GPU machine, after the devpack setup): bash tools/gpu_session.sh STAGE...
+# A call whose machine is taken back returns nothing, not even what its stages wrote: give each measurement a
+# call of its own (STAGE bundle), chained at once while the machine is warm.
 #   bench          physics + full env step (plane, rough) at 4,096 and 16,384 worlds, terrain contact options
 #   quick          plane env step at 4,096/16,384, rough at 4,096, a short eval + play on CUDA
 #   contacts16k    env step (plane, rough) at 16,384 with the plane's Newton contacts (391 s on a fresh H100, each
