@@ -16,7 +16,6 @@ from warp_biped import robot
 wp.config.quiet = True
 FEET = [4, 8, 12, 16]
 LIMBS = [b for b in range(17) if b not in FEET]
-TRUNK_HALF_HEIGHT = 0.057  # m, the trunk box (assets/a1/a1.xml)
 
 
 @pytest.fixture(scope="module")
@@ -190,17 +189,19 @@ def _trunk_passes(grid, decimation, steps, every_substep=True):
     x0, _, y0, _ = grid.extent
     offset, vz = np.meshgrid([-0.004, -0.002, 0.002, 0.004], [-0.8, 0.8])
     n = offset.size
+    sim = Simulator(SimCfg(num_worlds=n, device="cpu", use_graph=False, decimation=decimation,
+                           sim_dt=0.005, terrain_mesh=grid.mesh_arrays(), terrain_contacts="feet",
+                           terrain_grid=grid.sim_grid(), limb_contacts_every_substep=every_substep))
+    ov = sim._overlap
+    trunk_half_height = ov.sample_points[ov.sample_body == 0, 2].max()  # the trunk box's top face, in its frame
     root = np.zeros((n, 7), np.float32)
     root[:, 0], root[:, 1] = x0 + 0.25, y0 + 1.0 + 0.5 * np.arange(n)  # the border (x < 0) is flat at height 0
     assert np.all(grid.height_at(root[:, 0], root[:, 1]) == 0.0)
-    root[:, 2] = TRUNK_HALF_HEIGHT + offset.ravel()
+    root[:, 2] = trunk_half_height + offset.ravel()
     root[:, 3] = 1.0  # 180 degrees about x: the trunk's back faces the ground, the legs point up
     vel = np.zeros((n, 6), np.float32)
     vel[:, 2] = vz.ravel()
     jp = np.tile(robot.default_joint_pos("quadruped"), (n, 1)).astype(np.float32)
-    sim = Simulator(SimCfg(num_worlds=n, device="cpu", use_graph=False, decimation=decimation,
-                           sim_dt=0.005, terrain_mesh=grid.mesh_arrays(), terrain_contacts="feet",
-                           terrain_grid=grid.sim_grid(), limb_contacts_every_substep=every_substep))
     sim.set_targets(torch.from_numpy(jp))
     sim.reset(torch.ones(n, dtype=torch.bool), root_pose=torch.from_numpy(root), root_vel=torch.from_numpy(vel),
               joint_pos=torch.from_numpy(jp), joint_vel=torch.zeros(n, 12))
