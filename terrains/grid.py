@@ -63,6 +63,8 @@ class TerrainCfg:
         (stairs, obstacles, stepping stones): 0.05 makes every rise above 5 mm per 0.1 m cell a wall, so a 5 cm
         stair is a step, not the 0.1 m ramp the general threshold leaves below 7.5 cm. None: use slope_threshold.
     seed: seeds every tile's rng (each tile its own stream from (seed, row, col)).
+    stone_pit_ramp: stepping-stone pits reach their full 0.5 m depth at this difficulty and are shallower below
+        it (``heightfields.pit_depth``); 0: full depth at every difficulty.
     """
 
     mode: str = "trimesh"
@@ -77,6 +79,7 @@ class TerrainCfg:
     slope_threshold: float | None = 0.75
     step_slope_threshold: float | None = 0.05
     seed: int = 0
+    stone_pit_ramp: float = 0.0
 
     def __post_init__(self) -> None:
         self.validate()
@@ -109,6 +112,8 @@ class TerrainCfg:
         check_proportions(self.proportions, "TerrainCfg.proportions")
         if self.difficulty is not None and not (0.0 <= self.difficulty <= 1.0):
             bad("difficulty", self.difficulty, "must be in [0, 1] or None")
+        if not (isinstance(self.stone_pit_ramp, (int, float)) and 0.0 <= self.stone_pit_ramp <= 1.0):
+            bad("stone_pit_ramp", self.stone_pit_ramp, "must be a difficulty in [0, 1]")
         for name in ("slope_threshold", "step_slope_threshold"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and v > 0):
@@ -176,7 +181,8 @@ class TerrainGrid:
         for r in range(R):
             for c in range(C):
                 rng = np.random.default_rng([cfg.seed, r, c])
-                tile = hf.generate(self.col_types[c], float(self.row_difficulty[r]), self.tile_size, s, rng)
+                tile = hf.generate(self.col_types[c], float(self.row_difficulty[r]), self.tile_size, s, rng,
+                                   pit_ramp=cfg.stone_pit_ramp)
                 if cfg.vertical_scale is not None:
                     tile = (np.round(tile / cfg.vertical_scale) * cfg.vertical_scale).astype(np.float32)
                 heights[b + r * n : b + (r + 1) * n, b + c * n : b + (c + 1) * n] = tile

@@ -8,7 +8,7 @@ the tile's local ground level (the stone top, the pyramid top or bottom, ...), s
 Tile borders sit at (or near) height 0, so neighbouring tiles of different types meet without big cliffs.
 
 ``difficulty`` is in [0, 1]; the quantities below are linear in it (``d``; stepping stones: the gap is 0.1 m for
-every d > 0):
+every d > 0, and the pit depth is quadratic in d below its ramp):
 
 | type              | parameter                          | d = 0        | d = 1        |
 |-------------------|------------------------------------|--------------|--------------|
@@ -16,12 +16,14 @@ every d > 0):
 | ``uniform``       | noise amplitude a, heights in ±a   | 0.01 m       | 0.05 m       |
 | ``wave``          | wave amplitude A (peak to mean)    | 0.0 m        | 0.2 m        |
 | ``stepping_stones``| stone side / gap between stones   | 1.575 / 0 m  | 0.075 / 0.1 m |
+|                   | pit depth (``pit_ramp`` r > 0)     | 0.5 (d / r)^2 m below d = r, 0.5 m from it on |
 | ``slope_up/down`` | pyramid slope (rise / run)         | 0.0          | 0.4          |
 | ``stairs_up/down``| step height (tread 0.3 m)          | 0.02 m       | 0.12 m       |
 | ``obstacles``     | max obstacle height h, ``|z|`` in [0.02, h] | 0.02 m | 0.12 m    |
 
 ``slope`` and ``stairs`` pick up or down with probability 1/2 from ``rng`` (a mixed type, as in the paper's
-Table II); the ``_up`` / ``_down`` names fix the direction. Stepping-stone pits are ``PIT_DEPTH`` deep.
+Table II); the ``_up`` / ``_down`` names fix the direction. Stepping-stone pits are ``PIT_DEPTH`` deep, or less
+below a difficulty ramp (``pit_depth``).
 """
 
 from __future__ import annotations
@@ -121,8 +123,22 @@ def wave(difficulty: float, size: float, horizontal_scale: float, rng: np.random
     return h.astype(np.float32)
 
 
-def stepping_stones(difficulty: float, size: float, horizontal_scale: float, rng: np.random.Generator) -> np.ndarray:
-    """Square stones with tops at 0 separated by pits ``PIT_DEPTH`` (0.5 m) deep.
+def pit_depth(difficulty: float, ramp: float = 0.0) -> float:
+    """Depth (m) of the stepping-stone pits at ``difficulty``: ``PIT_DEPTH`` (0.5 m) where ``ramp`` is 0 or
+    ``difficulty >= ramp``, else ``PIT_DEPTH * (difficulty / ramp)^2``. A ramp lets the curriculum's first gapped
+    levels have pits a misstep survives: with 0.5 m pits at every d > 0, trained teachers sat at stone level
+    ~0.3-0.5 of 0-9 (they froze at the first gaps and were demoted to the gap-free level 0)."""
+    if not ramp >= 0.0:
+        raise ValueError(f"pit ramp must be >= 0, got {ramp!r}")
+    if ramp == 0.0 or difficulty >= ramp:
+        return PIT_DEPTH
+    return PIT_DEPTH * (difficulty / ramp) ** 2
+
+
+def stepping_stones(
+    difficulty: float, size: float, horizontal_scale: float, rng: np.random.Generator, pit_ramp: float = 0.0
+) -> np.ndarray:
+    """Square stones with tops at 0 separated by pits ``pit_depth(difficulty, pit_ramp)`` deep (0.5 m by default).
 
     legged_gym's geometry, which the paper's code built on: stone side 1.5 (1.05 - d) m (1.575 -> 0.075 m), gap
     0.1 m for d > 0 and none at d = 0 (a flat level the curriculum can start from), both in whole cells (at least
@@ -136,7 +152,7 @@ def stepping_stones(difficulty: float, size: float, horizontal_scale: float, rng
     period = stone + gap
     idx = np.arange(n) % period
     on = idx >= gap  # each period starts with its gap, so the tile edge is a pit row
-    h = np.where(on[:, None] & on[None, :], 0.0, -PIT_DEPTH)
+    h = np.where(on[:, None] & on[None, :], 0.0, -pit_depth(difficulty, pit_ramp))
     h[_spawn_mask(n, horizontal_scale)] = 0.0
     return h.astype(np.float32)
 
@@ -245,11 +261,15 @@ TERRAIN_TYPES: tuple[str, ...] = tuple(GENERATORS)
 
 
 def generate(
-    name: str, difficulty: float, size: float, horizontal_scale: float, rng: np.random.Generator
+    name: str, difficulty: float, size: float, horizontal_scale: float, rng: np.random.Generator,
+    pit_ramp: float = 0.0,
 ) -> np.ndarray:
-    """Dispatch by type name; raises ValueError for an unknown name."""
+    """Dispatch by type name; raises ValueError for an unknown name. ``pit_ramp``: stepping stones only
+    (``pit_depth``)."""
     if name not in GENERATORS:
         raise ValueError(f"unknown terrain type {name!r}; known: {', '.join(TERRAIN_TYPES)}")
+    if name == "stepping_stones":
+        return stepping_stones(difficulty, size, horizontal_scale, rng, pit_ramp=pit_ramp)
     return GENERATORS[name](difficulty, size, horizontal_scale, rng)
 
 

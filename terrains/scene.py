@@ -20,7 +20,7 @@ MIXED_TYPES = ("slope", "stairs")
 class TerrainScene:
     def __init__(self, env_cfg):
         name = env_cfg.terrain
-        common = dict(tile_size=env_cfg.terrain_tile_size, seed=env_cfg.seed)
+        common = dict(tile_size=env_cfg.terrain_tile_size, seed=env_cfg.seed, stone_pit_ramp=env_cfg.stone_pit_ramp)
         if name == "rough":
             tcfg = TerrainCfg(num_rows=env_cfg.terrain_rows, num_cols=env_cfg.terrain_cols,
                               proportions=dict(env_cfg.terrain_proportions), **common)

@@ -660,6 +660,11 @@ def test_saved_configs_keep_the_behaviour_of_fields_added_later():
     assert EnvCfg().limb_contacts_every_substep
     del old["limb_contacts_every_substep"]
     assert EnvCfg.from_saved(old).limb_contacts_every_substep is False
+    # stepping-stone pits shallower on the first gapped levels: new runs; saved runs trained on 0.5 m pits
+    assert EnvCfg().stone_pit_ramp == 0.45
+    del old["stone_pit_ramp"]
+    assert EnvCfg.from_saved(old).stone_pit_ramp == 0.0
+    assert load_policy("teacher").env_cfg.stone_pit_ramp == 0.0
 
 
 def test_physics_fields_reach_the_simulator():
@@ -678,9 +683,24 @@ def test_height_walls_chooses_the_terrain_lookup():
         assert env.heights.ground.walled.numpy().any() == walls
 
 
+def test_stone_pit_ramp_reaches_the_terrain():
+    """EnvCfg.stone_pit_ramp shapes the env's stepping-stone tiles: shallow pits below the ramp's difficulty,
+    the full 0.5 m at and above it."""
+    from warp_biped.terrains import heightfields as hf
+    from warp_biped.terrains.scene import TerrainScene
+
+    for d, ramp in ((0.2, 0.45), (0.2, 0.0), (0.5, 0.45)):
+        grid = TerrainScene(EnvCfg(terrain="stepping_stones", terrain_difficulty=d, terrain_rows=1, terrain_cols=1,
+                                   terrain_tile_size=4.0, stone_pit_ramp=ramp)).grid
+        assert -grid.heights.min() == pytest.approx(hf.pit_depth(d, ramp), rel=1e-6)
+    assert hf.pit_depth(0.2, 0.45) < 0.1 < hf.pit_depth(0.2, 0.0) == hf.pit_depth(0.5, 0.45) == hf.PIT_DEPTH
+
+
 def test_bad_config_in_constructor_raises():
     with pytest.raises(ValueError, match="num_envs"):
         BipedEnv(EnvCfg(num_envs=0))
+    with pytest.raises(ValueError, match="stone_pit_ramp.*1.5"):
+        EnvCfg(stone_pit_ramp=1.5).validate()
     with pytest.raises(ValueError, match="friction"):
         EnvCfg(randomization=RandomizationCfg(friction=(1.0, 0.1))).validate()
 

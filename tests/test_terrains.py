@@ -84,6 +84,30 @@ def test_stepping_stones(d):
     assert stone in runs
 
 
+@pytest.mark.parametrize("d", (0.1, 0.2, 0.3, 0.45, 0.5, 1.0))
+def test_stepping_stone_pits_ramp_in_depth(d):
+    """With a ramp of 0.45 the pits are 0.5 (d / 0.45)^2 deep below it and 0.5 m from it on; the stones' layout is
+    the ramp-free tile's."""
+    deep = gen("stepping_stones", d)
+    h = hf.generate("stepping_stones", d, SIZE, SCALE, np.random.default_rng(0), pit_ramp=0.45)
+    want = hf.PIT_DEPTH * min(1.0, d / 0.45) ** 2
+    assert np.array_equal(h < 0, deep < 0)
+    assert float(-h.min()) == pytest.approx(want, rel=1e-6)
+    levels = np.unique(h)
+    assert len(levels) == 2 and levels[1] == 0.0 and levels[0] == pytest.approx(-want, rel=1e-6)
+
+
+def test_stone_pit_ramp_reaches_the_grid_rows():
+    cfg = TerrainCfg(num_rows=10, num_cols=1, tile_size=4.0, border_width=0.0, proportions={"stepping_stones": 1.0},
+                     stone_pit_ramp=0.45)
+    grid = TerrainGrid(cfg)
+    n = grid.tile_cells
+    depth = [-grid.heights[r * n : (r + 1) * n].min() for r in range(10)]
+    want = [hf.pit_depth(r / 9, 0.45) for r in range(10)]
+    assert depth[0] == 0.0 and np.allclose(depth[1:], want[1:], rtol=1e-6)
+    assert depth[1] < 0.05 < depth[2] < depth[3] < depth[4] < hf.PIT_DEPTH == depth[5] == depth[9]
+
+
 def test_stepping_stones_harder_means_more_pit():
     pit = [np.mean(gen("stepping_stones", d) < 0) for d in DIFFS]
     assert pit[0] < pit[1] < pit[2]
@@ -212,6 +236,8 @@ def test_plane_mode_and_quantisation():
         ("slope_threshold", -1.0),
         ("step_slope_threshold", 0.0),
         ("vertical_scale", 0.0),
+        ("stone_pit_ramp", -0.1),
+        ("stone_pit_ramp", 1.5),
     ],
 )
 def test_bad_config_raises(field, value):

@@ -160,6 +160,10 @@ class EnvCfg:
     #: "rough" only: type -> weight; the grid's columns are shared out in proportion (largest remainders), and a type
     #: left out gets none. `--set env.terrain_proportions="{stairs: 2, obstacles: 1}"` replaces the whole mapping.
     terrain_proportions: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_PROPORTIONS))
+    #: stepping-stone pits reach their full 0.5 m at this difficulty and are 0.5 (d / ramp)^2 m deep below it
+    #: (heightfields.pit_depth), so the curriculum's first gapped levels forgive a misstep; Table II's d = 0.5 is
+    #: unchanged. 0: 0.5 m at every d > 0 (configs saved before this field load with 0: EnvCfg.from_saved)
+    stone_pit_ramp: float = 0.45
     height_scan_offset: float = 0.5  #: scan = base_z - h - offset, so a standing robot sees about 0
     use_graph: bool = True  #: capture the env step as graphs (CUDA and CPU); False runs every launch eagerly
     #: constraint rows and contacts per world (mujoco_warp's buffers; rows past njmax are dropped). None: sized
@@ -244,6 +248,8 @@ class EnvCfg:
                 raise ValueError(f"EnvCfg.{name} must be true or false, got {getattr(self, name)!r}")
         if not 0.0 <= self.terrain_difficulty <= 1.0:
             raise ValueError(f"EnvCfg.terrain_difficulty must be in [0, 1], got {self.terrain_difficulty!r}")
+        if not (isinstance(self.stone_pit_ramp, (int, float)) and 0.0 <= self.stone_pit_ramp <= 1.0):
+            raise ValueError(f"EnvCfg.stone_pit_ramp must be a difficulty in [0, 1], got {self.stone_pit_ramp!r}")
         check_proportions(self.terrain_proportions, "EnvCfg.terrain_proportions")
         for cfg_name, sub in (("commands", self.commands), ("randomization", self.randomization)):
             for f in dataclasses.fields(sub):
@@ -323,6 +329,7 @@ _BEHAVIOUR_BEFORE_FIELD = {
     ("randomization", "push_force"): [0.0, 0.0],
     (None, "height_walls"): False,
     (None, "limb_contacts_every_substep"): False,
+    (None, "stone_pit_ramp"): 0.0,
 }
 
 
