@@ -78,6 +78,53 @@ def test_recorder_keeps_the_bodies_touching_at_each_fall():
     assert only_1["falls_by_body"] == {"RR_calf": 1, "RL_calf": 1} and only_1["falls_by"]["contact"] == 1
     with pytest.raises(ValueError, match=r"touching must be \(3, 3\)"):
         rec.update(cmd, cmd, torch.zeros(3), None, torch.zeros(3, 2, dtype=torch.bool))
+    assert "falls_by_ground" not in only_1  # no ground rise given
+
+
+def test_ground_rise_reads_the_terrain_along_the_heading():
+    """eval.ground_rise (from the height scan) equals h(0.3 m ahead) - h(0.3 m behind) on the numpy terrain,
+    for robots placed on the flanks of a stair pyramid (rising and falling ground) and on its flat top."""
+    import numpy as np
+
+    from warp_biped.config import EnvCfg, InitCfg, NoiseCfg
+    from warp_biped.env import BipedEnv
+
+    env = BipedEnv(EnvCfg(num_envs=4, terrain="stairs_up", terrain_difficulty=1.0, terrain_rows=1, terrain_cols=1,
+                          terrain_tile_size=4.0, use_graph=False, noise=NoiseCfg(enabled=False),
+                          init=InitCfg(random_yaw=False)))
+    grid = env.terrain.grid
+    centre = env.terrain.curriculum.tile_origins[0, 0].clone()
+    dx = torch.tensor([-1.25, 0.0, 0.95, 1.55])  # before the top (ground rises ahead), on it, past it (falls)
+    origins = centre.repeat(4, 1)
+    origins[:, 0] += dx
+    origins[:, 2] = torch.as_tensor(grid.height_at(origins[:, 0].numpy(), origins[:, 1].numpy()))
+    env.terrain._origins[:] = origins
+    env.reset()
+    obs = env.get_observations()
+    pos = env.sim.root_pose[:, :3].numpy().astype(np.float64)
+    yaw = ev.biped_heading(env.sim.root_pose[:, 3:7]).numpy().astype(np.float64)
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    ahead = grid.height_at(pos[:, 0] + 0.3 * c, pos[:, 1] + 0.3 * s_, walls=env.cfg.height_walls)
+    behind = grid.height_at(pos[:, 0] - 0.3 * c, pos[:, 1] - 0.3 * s_, walls=env.cfg.height_walls)
+    got = ev.ground_rise(obs, env).numpy()
+    np.testing.assert_allclose(got, ahead - behind, atol=2e-3)
+    assert got[0] > 0.1 and abs(got[1]) < 1e-3 and got[2] < -0.1 and got[3] < -0.1  # 0.12 m steps, 0.3 m treads
+
+
+def test_recorder_sorts_falls_by_the_ground_under_the_robot():
+    """The ground rise of the step a robot fell in decides: above +RISE_M ascending, below -RISE_M descending, else
+    level; the rises of later (reset) steps and of robots that do not fall do not count."""
+    rec = metrics.TrackingRecorder(5)
+    cmd = torch.ones(5)
+    r = metrics.TrackingRecorder.RISE_M
+    rec.update(cmd, cmd, torch.tensor([0, 0, 0, 0, 0]), ground_rise=torch.tensor([0.1, 0.1, 0.1, 0.1, 0.1]))
+    rec.update(cmd, cmd, torch.tensor([1, 1, 1, 0, 1]), ground_rise=torch.tensor([0.14, -2 * r, 0.5 * r, -0.3, -r]))
+    rec.update(cmd, cmd, torch.tensor([0, 0, 0, 0, 0]), ground_rise=torch.full((5,), -1.0))
+    got = rec.summary(slice(None), 1.0, DT)["falls_by_ground"]
+    assert got == {"ascending": 1, "descending": 1, "level": 2}
+    assert rec.summary(slice(3, 4), 1.0, DT)["falls_by_ground"] == {"ascending": 0, "descending": 0, "level": 0}
+    with pytest.raises(ValueError, match="ground_rise"):
+        rec.update(cmd, cmd, torch.zeros(5))
 
 
 def test_accuracy_floor_and_errors():
@@ -241,6 +288,7 @@ def test_eval_run_two_cells_table_json_push_plots(tmp_path):
     for c in cells.values():  # every contact fall names a body that touched, never a rear foot (they may touch)
         assert sum(c["falls_by_body"].values()) >= c["falls_by"]["contact"]
         assert not {"RR_foot", "RL_foot"} & set(c["falls_by_body"])
+        assert sum(c["falls_by_ground"].values()) == 3 - c["num_success"]
     assert any(ln.startswith("[push] plane") for ln in lines)
 
 

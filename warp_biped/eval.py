@@ -233,6 +233,27 @@ def _push_hidden(obs, cfg: EvalCfg):
 _PUSH_ENTRIES = _push_entries()
 
 
+def _scan_index(x: float, y: float) -> int:
+    from warp_biped.kernels.heights import scan_points_xy
+
+    pts = scan_points_xy()
+    k = int(((pts[:, 0] - x) ** 2 + (pts[:, 1] - y) ** 2).argmin())
+    if abs(pts[k, 0] - x) > 1e-4 or abs(pts[k, 1] - y) > 1e-4:
+        raise RuntimeError(f"the height scan has no point at ({x}, {y})")
+    return k
+
+
+#: height-scan points 0.3 m behind and ahead of the base on its heading line (the scan is in the heading frame)
+_SCAN_BEHIND, _SCAN_AHEAD = _scan_index(-0.3, 0.0), _scan_index(0.3, 0.0)
+
+
+def ground_rise(obs, env) -> torch.Tensor:
+    """(N,) h(0.3 m ahead) - h(0.3 m behind) [m] on each robot's heading line, from the height scan
+    (scan = base_z - h - offset, times its observation scale; eval keeps its noise off)."""
+    scan = obs["height_scan"]
+    return (scan[:, _SCAN_BEHIND] - scan[:, _SCAN_AHEAD]) / env.cfg.obs_scales.height_scan
+
+
 # ---------------------------------------------------------------------------------------------------- parts
 @torch.inference_mode()
 def evaluate_terrain(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None) -> dict[float, dict]:
@@ -247,8 +268,9 @@ def evaluate_terrain(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = N
     steps = int(round(cfg.seconds / env.step_dt))
     for _ in range(steps):
         hold_heading(env, cmd, cfg)
+        rise = ground_rise(obs, env)  # where this step starts: a robot that falls in it is reset by its end
         obs, _, _, _ = env.step(policy(obs))
-        rec.update(env.base_lin_vel[:, 0], cmd[:, 0], env.terminated_buf, env.termination_cause, touching())
+        rec.update(env.base_lin_vel[:, 0], cmd[:, 0], env.terminated_buf, env.termination_cause, touching(), rise)
     return {s: rec.summary(slice(b * n, (b + 1) * n), s, env.step_dt) for b, s in enumerate(speeds)}
 
 
@@ -369,6 +391,10 @@ def run(policy, cfg: EvalCfg, out: str | Path | None = None, parts=("table", "pu
             if bodies:
                 by_body = ", ".join(f"{k} {v}" for k, v in bodies.most_common())
                 log(f"[eval] {terrain}: contact falls by body {by_body}")
+            ground = sum((Counter(c.get("falls_by_ground", {})) for c in cells[terrain].values()), Counter())
+            if ground and terrain != "plane":
+                log(f"[eval] {terrain}: falls where the ground " + ", ".join(
+                    f"{k} {ground[k]}" for k in ("ascending", "descending", "level")))
         table = metrics.markdown_table(cells)
         log(table)
         res["table"] = {t: {str(s): c for s, c in row.items()} for t, row in cells.items()}

@@ -65,7 +65,13 @@ class TrackingRecorder:
     ended by termination in that step; their v_x is not counted (it belongs to the reset state) and they stay dead.
     `cause` (N,), optional, the env's `termination_cause` bits, is kept per robot for `summary`'s "falls_by".
     `touching` (N, B) bool, optional, the bodies in forbidden contact, is kept per robot at its fall for "falls_by_body"
-    (counts per name of `body_names`; one fall can count under several bodies)."""
+    (counts per name of `body_names`; one fall can count under several bodies). `ground_rise` (N,), optional, the
+    ground's rise [m] across a robot along its walking direction where the step began (eval: the height scan's
+    h(+0.3 m) - h(-0.3 m)), is kept at its fall for "falls_by_ground": ascending / descending where it rises or
+    falls by more than RISE_M, else level (given on every update or never)."""
+
+    #: ground rise [m] over the 0.6 m across a robot beyond which a fall counts as ascending or descending
+    RISE_M = 0.02
 
     def __init__(self, num_envs: int, device="cpu", body_names: tuple[str, ...] = ()):
         self.alive = torch.ones(num_envs, dtype=torch.bool, device=device)
@@ -78,6 +84,9 @@ class TrackingRecorder:
         self.body_names = tuple(body_names)
         #: bodies in forbidden contact at each robot's fall
         self.fall_touch = torch.zeros(num_envs, len(self.body_names), dtype=torch.bool, device=device)
+        #: ground rise under each robot at the start of the step it fell in (NaN until it falls, or none given)
+        self.fall_rise = torch.full((num_envs,), float("nan"), device=device)
+        self.has_rise = None  # set by the first update: whether ground_rise is recorded
         self.steps = 0
 
     def update(
@@ -87,7 +96,12 @@ class TrackingRecorder:
         terminated: torch.Tensor,
         cause: torch.Tensor | None = None,
         touching: torch.Tensor | None = None,
+        ground_rise: torch.Tensor | None = None,
     ) -> None:
+        if self.has_rise is None:
+            self.has_rise = ground_rise is not None
+        elif self.has_rise != (ground_rise is not None):
+            raise ValueError("ground_rise must be given on every update or on none")
         self.steps += 1
         died = self.alive & terminated.bool()
         self.fall_step[died] = self.steps
@@ -98,6 +112,8 @@ class TrackingRecorder:
                 raise ValueError(f"touching must be {tuple(self.fall_touch.shape)} (robots x body_names), "
                                  f"got {tuple(touching.shape)}")
             self.fall_touch = torch.where(died[:, None], touching.bool(), self.fall_touch)
+        if ground_rise is not None:
+            self.fall_rise = torch.where(died, ground_rise.to(self.fall_rise.dtype), self.fall_rise)
         self.alive &= ~died
         a = self.alive
         self.err_sum += torch.where(a, (v_x.double() - v_cmd.double()).abs(), torch.zeros_like(self.err_sum))
@@ -129,14 +145,20 @@ class TrackingRecorder:
     def fall_counts(self, ids: torch.Tensor | slice, fell: torch.Tensor) -> dict:
         """Among the robots `ids`, those with `fell` (bool, same length): falls per termination cause ("falls_by";
         one fall can count under several causes) and contact falls per body that touched ("falls_by_body"; only
-        bodies that did; empty without body_names)."""
+        bodies that did; empty without body_names) and, where ground rises were recorded, falls by the ground under
+        the robot ("falls_by_ground": ascending, descending, level)."""
         causes = self.fall_cause[ids][fell]
-        return {
+        out = {
             "falls_by": {name: int(((causes & bit) != 0).sum()) for bit, name in CAUSE_NAMES.items()},
             "falls_by_body": {
                 name: k for name, k in zip(self.body_names, self.fall_touch[ids][fell].sum(0).tolist()) if k
             },
         }
+        if self.has_rise:
+            rise = self.fall_rise[ids][fell]
+            up, down = int((rise > self.RISE_M).sum()), int((rise < -self.RISE_M).sum())
+            out["falls_by_ground"] = {"ascending": up, "descending": down, "level": int(rise.numel()) - up - down}
+        return out
 
 
 def push_summary(alive_at_push: torch.Tensor, fell_after: torch.Tensor, peak_dev: torch.Tensor) -> dict:
