@@ -660,11 +660,6 @@ def test_saved_configs_keep_the_behaviour_of_fields_added_later():
     assert EnvCfg().limb_contacts_every_substep
     del old["limb_contacts_every_substep"]
     assert EnvCfg.from_saved(old).limb_contacts_every_substep is False
-    # stepping-stone pits shallower on the first gapped levels: new runs; saved runs trained on 0.5 m pits
-    assert EnvCfg().stone_pit_ramp == 0.45
-    del old["stone_pit_ramp"]
-    assert EnvCfg.from_saved(old).stone_pit_ramp == 0.0
-    assert load_policy("teacher").env_cfg.stone_pit_ramp == 0.0
 
 
 def test_physics_fields_reach_the_simulator():

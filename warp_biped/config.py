@@ -161,9 +161,10 @@ class EnvCfg:
     #: left out gets none. `--set env.terrain_proportions="{stairs: 2, obstacles: 1}"` replaces the whole mapping.
     terrain_proportions: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_PROPORTIONS))
     #: stepping-stone pits reach their full 0.5 m at this difficulty and are 0.5 (d / ramp)^2 m deep below it
-    #: (heightfields.pit_depth), so the curriculum's first gapped levels forgive a misstep; Table II's d = 0.5 is
-    #: unchanged. 0: 0.5 m at every d > 0 (configs saved before this field load with 0: EnvCfg.from_saved)
-    stone_pit_ramp: float = 0.45
+    #: (heightfields.pit_depth), so the curriculum's first gapped levels forgive a misstep; a ramp <= 0.5 leaves
+    #: Table II's d = 0.5 unchanged. 0 (default): 0.5 m at every d > 0. A CPU A/B with 0.45 did worse at d = 0.5
+    #: (README, "Stepping stones")
+    stone_pit_ramp: float = 0.0
     height_scan_offset: float = 0.5  #: scan = base_z - h - offset, so a standing robot sees about 0
     use_graph: bool = True  #: capture the env step as graphs (CUDA and CPU); False runs every launch eagerly
     #: constraint rows and contacts per world (mujoco_warp's buffers; rows past njmax are dropped). None: sized
@@ -329,7 +330,6 @@ _BEHAVIOUR_BEFORE_FIELD = {
     ("randomization", "push_force"): [0.0, 0.0],
     (None, "height_walls"): False,
     (None, "limb_contacts_every_substep"): False,
-    (None, "stone_pit_ramp"): 0.0,
 }
 
 
