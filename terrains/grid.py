@@ -43,6 +43,15 @@ def check_proportions(props, where: str) -> None:
         raise ValueError(f"{where}: weights must sum to a positive value, got {props!r}")
 
 
+def check_difficulty(value, where: str, allow_none: bool = False) -> None:
+    """A difficulty in [0, 1] (TerrainCfg.difficulty / stone_pit_ramp, EnvCfg.terrain_difficulty / stone_pit_ramp):
+    a ValueError naming `where` and the value otherwise (None passes where `allow_none`)."""
+    if value is None and allow_none:
+        return
+    if isinstance(value, bool) or not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+        raise ValueError(f"{where} must be a difficulty in [0, 1]{' or None' if allow_none else ''}, got {value!r}")
+
+
 @dataclass
 class TerrainCfg:
     """Terrain configuration. Lengths in metres.
@@ -110,10 +119,8 @@ class TerrainCfg:
         if round(self.tile_size / self.horizontal_scale) < 4:
             bad("tile_size", self.tile_size, f"must span at least 4 cells of horizontal_scale={self.horizontal_scale}")
         check_proportions(self.proportions, "TerrainCfg.proportions")
-        if self.difficulty is not None and not (0.0 <= self.difficulty <= 1.0):
-            bad("difficulty", self.difficulty, "must be in [0, 1] or None")
-        if not (isinstance(self.stone_pit_ramp, (int, float)) and 0.0 <= self.stone_pit_ramp <= 1.0):
-            bad("stone_pit_ramp", self.stone_pit_ramp, "must be a difficulty in [0, 1]")
+        check_difficulty(self.difficulty, "TerrainCfg.difficulty", allow_none=True)
+        check_difficulty(self.stone_pit_ramp, "TerrainCfg.stone_pit_ramp")
         for name in ("slope_threshold", "step_slope_threshold"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and v > 0):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import yaml
 
-from warp_biped.terrains.grid import DEFAULT_PROPORTIONS, check_proportions
+from warp_biped.terrains.grid import DEFAULT_PROPORTIONS, check_difficulty, check_proportions
 
 
 @dataclass
@@ -247,10 +247,8 @@ class EnvCfg:
         for name in ("height_walls", "merge_mesh_contacts", "limb_contacts_every_substep"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EnvCfg.{name} must be true or false, got {getattr(self, name)!r}")
-        if not 0.0 <= self.terrain_difficulty <= 1.0:
-            raise ValueError(f"EnvCfg.terrain_difficulty must be in [0, 1], got {self.terrain_difficulty!r}")
-        if not (isinstance(self.stone_pit_ramp, (int, float)) and 0.0 <= self.stone_pit_ramp <= 1.0):
-            raise ValueError(f"EnvCfg.stone_pit_ramp must be a difficulty in [0, 1], got {self.stone_pit_ramp!r}")
+        check_difficulty(self.terrain_difficulty, "EnvCfg.terrain_difficulty")
+        check_difficulty(self.stone_pit_ramp, "EnvCfg.stone_pit_ramp")
         check_proportions(self.terrain_proportions, "EnvCfg.terrain_proportions")
         for cfg_name, sub in (("commands", self.commands), ("randomization", self.randomization)):
             for f in dataclasses.fields(sub):
