@@ -29,6 +29,7 @@ REWARD_TERMS = (
     "arm_pose",
     "termination",
     "feet_clearance",
+    "alive",
 )
 NUM_TERMS = len(REWARD_TERMS)
 
@@ -153,6 +154,9 @@ def reward_terms(
                 speed = wp.tanh(speed / params[6])
             low += gap * gap * speed
     r[14] = low
+    # 1 on every step that does not end in a termination (a time-out counts as alive): a scale of -upright
+    # cancels the upright term's survival bonus, leaving its tilt shaping
+    r[15] = 1.0 - float(terminated[w])
     s = 0.0
     for k in range(NUM_TERMS):
         x = r[k] * scales[k]

@@ -477,6 +477,24 @@ def test_state_saved_before_the_force_push_timer_resumes(env):
         env.load_state_dict({k: v for k, v in old.items() if k != "env.next_kick_wp"})
 
 
+def test_state_saved_with_fewer_reward_terms_resumes(env):
+    """A resume state from before the last reward term (alive) loads its episode sums, the new column at 0; a
+    state with other column counts is refused."""
+    env.reset()
+    for _ in range(3):
+        env.step(torch.zeros(N, 12))
+    state = env.state_dict()
+    sums = state["env.episode_sums_wp"].copy()
+    assert sums.shape == (N, len(REWARD_TERMS)) and np.abs(sums[:, :-1]).max() > 0
+    old = dict(state, **{k: state[k][:, :-1].copy() for k in ("env.terms_wp", "env.episode_sums_wp")})
+    env.load_state_dict(old)
+    np.testing.assert_array_equal(env.episode_sums.numpy()[:, :-1], sums[:, :-1])
+    np.testing.assert_array_equal(env.episode_sums.numpy()[:, -1], 0.0)
+    wider = dict(state, **{"env.episode_sums_wp": np.zeros((N, len(REWARD_TERMS) + 1), np.float32)})
+    with pytest.raises(ValueError, match="episode_sums"):
+        env.load_state_dict(wider)
+
+
 def test_timeout_is_time_out_not_terminated(env):
     env.reset()
     env.step(torch.zeros(N, 12))

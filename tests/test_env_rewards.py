@@ -31,6 +31,7 @@ def env():
     rnd = RandomizationCfg(inertia_update_interval=1, restitution=(0.0, 0.0))
     cfg = EnvCfg(num_envs=N, seed=7, noise=NoiseCfg(enabled=False), randomization=rnd)
     cfg.rewards.feet_clearance = -50.0  # off by default: on here so the numpy comparison sees it
+    cfg.rewards.alive = -0.5  # (likewise)
     return BipedEnv(cfg)
 
 
@@ -93,6 +94,7 @@ def ref_terms(env, cmd, last_dq, last_a, first_air, terminated) -> np.ndarray:
         "arm_pose": ((q[:, :6] - q0[:6]) ** 2).sum(1),
         "termination": terminated.astype(np.float64),
         "feet_clearance": (swing * np.maximum(rw.clearance_target - sole, 0.0) ** 2 * speed).sum(1),
+        "alive": 1.0 - terminated.astype(np.float64),
     }
     return np.stack([raw[name] * getattr(rw, name) * dt for name in REWARD_TERMS], axis=1)
 
@@ -125,6 +127,12 @@ def test_every_term_matches_numpy_over_a_rollout(env):
         np.testing.assert_allclose(
             env.reward_terms.numpy()[:, T["termination"]],
             np.where(term, env.cfg.rewards.termination * env.step_dt, 0.0),
+            atol=1e-8,
+        )
+        # and only they lose the alive term: a time-out (and every reset world that did not fall) keeps it
+        np.testing.assert_allclose(
+            env.reward_terms.numpy()[:, T["alive"]],
+            np.where(term, 0.0, env.cfg.rewards.alive * env.step_dt),
             atol=1e-8,
         )
         assert not (term & extras["time_outs"].numpy().astype(bool)).any()

@@ -52,7 +52,7 @@ class RewardsCfg:
     termination: float = -5.0  #: on a non-timeout termination
     #: sum over rear feet in swing of max(clearance_target - sole height above the ground under it, 0)^2 x foot
     #: speed in xy: a low foot moving forward is what trips on a step's or block's edge (the rear shins end most
-    #: stairs/obstacle runs, README). 0: off, as the shipped policies were trained; not yet tried in training
+    #: stairs/obstacle runs, README). 0: off, as the shipped policies were trained (one GPU try and a CPU A/B, README)
     feet_clearance: float = 0.0
     base_height_target: float = 0.47  #: trunk-origin height above the terrain [m]
     soft_joint_limit: float = 0.9  #: fraction of the joint range inside which joint_limits is zero
@@ -62,6 +62,11 @@ class RewardsCfg:
     #: and the one teacher trained with the term walked slowly, README); s > 0 = tanh(speed / s), which saturates
     #: above ~s m/s
     clearance_speed_scale: float = 0.0
+    #: per second on every step that does not end in a termination. upright (1.0) pays every upright step, so with
+    #: the task terms a robot standing still at a 1 m/s command earns 2.05 of perfect walking's 3.0 per second; a
+    #: CPU continuation on stepping stones with upright = 0 walked (Acc 25-52 %) where the control stood (README).
+    #: alive = -upright keeps upright's tilt shaping without the bonus. 0: as the shipped pair trained
+    alive: float = 0.0
     only_positive_rewards: bool = False  #: clip the total at 0 (legged_gym's option)
 
 

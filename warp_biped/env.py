@@ -709,6 +709,9 @@ class BipedEnv(VecEnv):
 
     #: state arrays newer than some saved states (resume checkpoints of earlier versions), restored when present
     _STATE_ADDED_LATER = ("env.next_force_wp",)
+    #: per-term arrays, columns in REWARD_TERMS order, which grows only at its end: a state saved with fewer terms
+    #: loads with the newer terms at 0
+    _STATE_PER_TERM = ("env.terms_wp", "env.episode_sums_wp")
 
     def _state_arrays(self) -> dict:
         """Every device array that carries state from one step to the next (env, simulator, solver)."""
@@ -751,6 +754,8 @@ class BipedEnv(VecEnv):
             raise ValueError(f"env state is missing {missing[:5]}{'...' if len(missing) > 5 else ''}")
         for k, a in arrays.items():
             v = np.asarray(state[k])
+            if k in self._STATE_PER_TERM and v.ndim == 2 and v.shape[0] == a.shape[0] and v.shape[1] < a.shape[1]:
+                v = np.concatenate([v, np.zeros((v.shape[0], a.shape[1] - v.shape[1]), v.dtype)], axis=1)
             if v.shape != a.numpy().shape:
                 raise ValueError(f"env state {k!r} has shape {v.shape}, this env needs {a.numpy().shape}")
             a.assign(wp.array(v, dtype=a.dtype, device=a.device))
