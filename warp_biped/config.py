@@ -63,7 +63,7 @@ class RewardsCfg:
     #: above ~s m/s
     clearance_speed_scale: float = 0.0
     #: per second on every step that does not end in a termination. upright (1.0) pays every upright step, so with
-    #: the task terms a robot standing still at a 1 m/s command earns 2.05 of perfect walking's 3.0 per second; a
+    #: the task terms a robot standing still at a 1 m/s command (no yaw) earns 2.05 of perfect walking's 3.0 a second; a
     #: CPU continuation on stepping stones with upright = 0 walked (Acc 25-52 %) where the control stood (README).
     #: alive = -upright keeps upright's tilt shaping without the bonus. 0: as the shipped pair trained
     alive: float = 0.0
