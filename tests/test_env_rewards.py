@@ -288,3 +288,10 @@ def test_episode_log_is_the_mean_of_finished_episodes(env):
 def test_clearance_speed_scale_must_not_be_negative():
     with pytest.raises(ValueError, match="clearance_speed_scale"):
         EnvCfg(rewards=RewardsCfg(clearance_speed_scale=-0.5)).validate()
+
+
+@pytest.mark.parametrize("name", ["alive", "upright", "clearance_target"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_reward_fields_must_be_finite(name, value):
+    with pytest.raises(ValueError, match=f"rewards.{name} must be a finite number"):
+        EnvCfg(rewards=RewardsCfg(**{name: value})).validate()

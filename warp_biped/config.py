@@ -12,7 +12,7 @@ import dataclasses
 import math
 import types
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import yaml
@@ -273,6 +273,10 @@ class EnvCfg:
             )
         if not r.push_force_duration[0] > 0:
             raise ValueError(f"EnvCfg.randomization.push_force_duration must be > 0 s, got {r.push_force_duration!r}")
+        for f in fields(self.rewards):  # a NaN scale would only surface as NaN rewards in the first rollout
+            v = getattr(self.rewards, f.name)
+            if not isinstance(v, bool) and isinstance(v, (int, float)) and not math.isfinite(v):
+                raise ValueError(f"EnvCfg.rewards.{f.name} must be a finite number, got {v!r}")
         if not self.rewards.clearance_speed_scale >= 0:
             raise ValueError("EnvCfg.rewards.clearance_speed_scale must be >= 0 m/s (0: linear in the foot speed), "
                              f"got {self.rewards.clearance_speed_scale!r}")
