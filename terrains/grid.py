@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from warp_biped.checks import check_number
+
 from . import heightfields as hf
 
 MODES = ("plane", "trimesh", "heightfield")
@@ -105,26 +107,19 @@ class TerrainCfg:
         if self.mode not in MODES:
             bad("mode", self.mode, f"must be one of {MODES}")
         for name in ("tile_size", "horizontal_scale"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                bad(name, v, "must be a finite number > 0")
-        if self.vertical_scale is not None and not (self.vertical_scale > 0):
-            bad("vertical_scale", self.vertical_scale, "must be > 0 or None")
-        if not (math.isfinite(self.border_width) and self.border_width >= 0):
-            bad("border_width", self.border_width, "must be >= 0")
+            check_number(getattr(self, name), f"TerrainCfg.{name}", 0, low_open=True)
+        check_number(self.vertical_scale, "TerrainCfg.vertical_scale", 0, low_open=True, allow_none=True)
+        check_number(self.border_width, "TerrainCfg.border_width", 0)
         for name in ("num_rows", "num_cols"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, np.integer)) and v >= 1):
-                bad(name, v, "must be an integer >= 1")
+            check_number(getattr(self, name), f"TerrainCfg.{name}", 1, integer=True)
+        check_number(self.seed, "TerrainCfg.seed", 0, integer=True)
         if round(self.tile_size / self.horizontal_scale) < 4:
             bad("tile_size", self.tile_size, f"must span at least 4 cells of horizontal_scale={self.horizontal_scale}")
         check_proportions(self.proportions, "TerrainCfg.proportions")
         check_difficulty(self.difficulty, "TerrainCfg.difficulty", allow_none=True)
         check_difficulty(self.stone_pit_ramp, "TerrainCfg.stone_pit_ramp")
         for name in ("slope_threshold", "step_slope_threshold"):
-            v = getattr(self, name)
-            if v is not None and not (isinstance(v, (int, float)) and v > 0):
-                bad(name, v, "must be > 0 or None")
+            check_number(getattr(self, name), f"TerrainCfg.{name}", 0, low_open=True, allow_none=True)
 
     def replace(self, **changes) -> TerrainCfg:
         return dataclasses.replace(self, **changes)

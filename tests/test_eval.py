@@ -426,3 +426,27 @@ def test_eval_set_changes_the_checkpoint_env_config(monkeypatch, capsys):
         with pytest.raises(SystemExit):
             ev.main(["--checkpoint", "teacher", "--device", "cpu", "--set", bad])
         assert name in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--num_envs", "0"], "--num_envs must be an integer >= 1"),
+        (["--seconds", "nan"], "--seconds must be a finite number > 0, got nan"),
+        (["--speeds", "1.0,0"], "--speeds entry must be a finite number > 0, got 0.0"),
+        (["--difficulty", "1.5"], r"--difficulty must be a difficulty in \[0, 1\], got 1.5"),
+        (["--terrains", "uniform,stair"], r"--terrains: unknown terrain\(s\) \['stair'\]"),
+        (["--seed", "-1"], "--seed must be an integer >= 0"),
+    ],
+)
+def test_bad_eval_flags_are_refused_before_the_policy_loads(flags, message, monkeypatch, capsys):
+    """A typo costs nothing: the flags are checked before the checkpoint loads or any env builds (a bad terrain
+    name used to surface only when its env was built, after the earlier terrains' cells had run)."""
+    import re
+
+    monkeypatch.setattr("warp_biped.policies.load_policy", lambda *a, **k: pytest.fail("the policy was loaded"))
+    with pytest.raises(SystemExit):
+        ev.main(["--checkpoint", "teacher", "--device", "cpu", *flags])
+    assert re.search(message, capsys.readouterr().err)
+    with pytest.raises(ValueError, match="EvalCfg.push_duration"):  # the API checks too
+        ev.run(None, ev.EvalCfg(push_duration=0.0))

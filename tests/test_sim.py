@@ -212,6 +212,10 @@ def test_external_wrench_impulse(sim):
         ({"device": "tpu"}, ValueError, "tpu"),
         ({"model_file": "/nonexistent/a1.xml"}, FileNotFoundError, "does not exist"),
         ({"collide_interval": 0}, ValueError, "collide_interval"),
+        ({"kd": float("nan")}, ValueError, "SimCfg.kd must be a finite number >= 0, got nan"),
+        ({"sim_dt": float("inf")}, ValueError, "SimCfg.sim_dt"),
+        ({"ground_friction": -1.0}, ValueError, "SimCfg.ground_friction"),
+        ({"mesh_contact_cluster_deg": 95.0}, ValueError, r"mesh_contact_cluster_deg must be .* in \(0, 90\]"),
     ],
 )
 def test_bad_config_raises(overrides, exc, match):

@@ -238,6 +238,11 @@ def test_plane_mode_and_quantisation():
         ("vertical_scale", 0.0),
         ("stone_pit_ramp", -0.1),
         ("stone_pit_ramp", 1.5),
+        ("tile_size", float("inf")),
+        ("border_width", float("nan")),
+        ("slope_threshold", float("nan")),
+        ("num_rows", 2.5),
+        ("seed", -1),
     ],
 )
 def test_bad_config_raises(field, value):

@@ -1,5 +1,7 @@
 """Training CLI on the CPU: a short teacher run learns, resume reproduces an uninterrupted run, bad input."""
 
+import functools
+
 import pytest
 import torch
 
@@ -79,6 +81,43 @@ def test_bad_cli_values_are_clear_errors(tmp_path, capsys):
     with pytest.raises(ValueError, match="not a warp_biped training checkpoint"):
         train.read_checkpoint(junk)
     assert train.main(["--log_root", str(tmp_path), "--resume", "--load_run", "nothing"]) == 2
+
+
+@pytest.mark.parametrize(
+    "path, value, match",
+    [
+        ("ppo.learning_rate", float("nan"), "TrainCfg.ppo.learning_rate must be a finite number, got nan"),
+        ("ppo.learning_rate", -1e-3, "TrainCfg.ppo.learning_rate must be a finite number > 0"),
+        ("ppo.gamma", 1.5, r"TrainCfg.ppo.gamma must be a finite number in \[0, 1\]"),
+        ("ppo.num_mini_batches", 0, "TrainCfg.ppo.num_mini_batches must be an integer >= 1"),
+        ("ppo.schedule", "cosine", "TrainCfg.ppo.schedule"),
+        ("ppo.entropy_coef", -0.01, "TrainCfg.ppo.entropy_coef"),
+        ("amp.mini_batch_size", 0, "TrainCfg.amp.mini_batch_size"),
+        ("amp.grad_penalty_coef", float("inf"), "TrainCfg.amp.grad_penalty_coef"),
+        ("amp.hidden_dims", (), "TrainCfg.amp.hidden_dims must be a non-empty list of positive integers"),
+        ("actor_hidden_dims", (256, 0), "TrainCfg.actor_hidden_dims"),
+        ("init_noise_std", 0.0, "TrainCfg.init_noise_std"),
+        ("student_learning_rate", -1.0, "TrainCfg.student_learning_rate"),
+        ("reconstruction_coef", -1.0, "TrainCfg.reconstruction_coef"),
+        ("adaptation.learning_rate", float("nan"), "TrainCfg.adaptation.learning_rate"),
+        ("seed", -2, "TrainCfg.seed"),
+    ],
+)
+def test_bad_train_config_values_raise_naming_the_field(path, value, match):
+    """Every TrainCfg number is checked before the env builds (these were accepted before 2026-12-18: a NaN or
+    negative learning rate surfaced only as NaN weights or a diverging run)."""
+    tc = train.TrainCfg()
+    *groups, name = path.split(".")
+    setattr(functools.reduce(getattr, groups, tc), name, value)
+    with pytest.raises(ValueError, match=match):
+        tc.validate()
+    train.TrainCfg().validate()  # the defaults pass
+
+
+def test_bad_train_override_is_refused_before_the_env_builds(tmp_path):
+    with pytest.raises(ValueError, match="TrainCfg.ppo.learning_rate must be a finite number > 0, got -0.001"):
+        train.build(_args(tmp_path / "a", max_iterations=1, overrides=["train.ppo.learning_rate=-0.001"]))
+    assert not (tmp_path / "a").exists() or not any((tmp_path / "a").rglob("*.pt")), "nothing written"
 
 
 def test_interrupt_mid_save_keeps_the_last_checkpoint_and_says_how_to_resume(tmp_path, capsys, monkeypatch):

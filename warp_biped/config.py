@@ -17,7 +17,12 @@ from pathlib import Path
 
 import yaml
 
+from warp_biped.checks import check_all_finite, check_number, check_range, is_number
 from warp_biped.terrains.grid import DEFAULT_PROPORTIONS, check_difficulty, check_proportions
+from warp_biped.terrains.heightfields import TERRAIN_TYPES
+
+#: what EnvCfg.terrain may name: the plane, the curriculum grid of all types, or one type
+ENV_TERRAINS = ("plane", "rough", *TERRAIN_TYPES)
 
 
 @dataclass
@@ -229,69 +234,95 @@ class EnvCfg:
         return int(math.ceil(self.episode_length_s / self.step_dt))
 
     def validate(self) -> None:
+        check_all_finite(self, "EnvCfg")  # NaN / inf anywhere; the bounds below are per field
         if not isinstance(self.num_envs, int) or isinstance(self.num_envs, bool) or self.num_envs <= 0:
             raise ValueError(f"EnvCfg.num_envs must be a positive integer, got {self.num_envs!r}")
-        for name in ("episode_length_s", "sim_dt", "action_scale", "kp", "terrain_tile_size", "contact_gap"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"EnvCfg.{name} must be a positive number, got {v!r}")
-        if not isinstance(self.decimation, int) or self.decimation <= 0:
-            raise ValueError(f"EnvCfg.decimation must be a positive integer, got {self.decimation!r}")
-        for name in ("njmax", "nconmax", "solver_iterations", "ls_iterations", "collide_interval"):
-            v = getattr(self, name)
-            if v is None and name in ("njmax", "nconmax"):
-                continue
-            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
-                raise ValueError(f"EnvCfg.{name} must be a positive integer, got {v!r}")
+        check_number(self.seed, "EnvCfg.seed", 0, integer=True)
+        for name in ("episode_length_s", "sim_dt", "action_scale", "clip_actions", "kp", "terrain_tile_size",
+                     "contact_gap"):
+            check_number(getattr(self, name), f"EnvCfg.{name}", 0, low_open=True)
+        check_number(self.kd, "EnvCfg.kd", 0)
+        check_number(self.height_scan_offset, "EnvCfg.height_scan_offset")
+        for name in ("decimation", "terrain_rows", "terrain_cols", "solver_iterations", "ls_iterations",
+                     "collide_interval"):
+            check_number(getattr(self, name), f"EnvCfg.{name}", 1, integer=True)
+        for name in ("njmax", "nconmax"):
+            check_number(getattr(self, name), f"EnvCfg.{name}", 1, integer=True, allow_none=True)
+        if self.terrain not in ENV_TERRAINS:
+            raise ValueError(f"EnvCfg.terrain must be one of {', '.join(ENV_TERRAINS)}, got {self.terrain!r}")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"EnvCfg.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
         if self.terrain_contacts not in ("all", "feet"):
             raise ValueError(f"EnvCfg.terrain_contacts must be 'all' or 'feet', got {self.terrain_contacts!r}")
         if self.plane_contacts not in ("newton", "mujoco"):
             raise ValueError(f"EnvCfg.plane_contacts must be 'newton' or 'mujoco', got {self.plane_contacts!r}")
-        for name in ("height_walls", "merge_mesh_contacts", "limb_contacts_every_substep"):
+        for name in ("height_walls", "merge_mesh_contacts", "limb_contacts_every_substep", "use_graph",
+                     "terrain_curriculum"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EnvCfg.{name} must be true or false, got {getattr(self, name)!r}")
         check_difficulty(self.terrain_difficulty, "EnvCfg.terrain_difficulty")
         check_difficulty(self.stone_pit_ramp, "EnvCfg.stone_pit_ramp")
         check_proportions(self.terrain_proportions, "EnvCfg.terrain_proportions")
-        for cfg_name, sub in (("commands", self.commands), ("randomization", self.randomization)):
-            for f in dataclasses.fields(sub):
-                v = getattr(sub, f.name)
-                if isinstance(v, tuple) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v):
-                    if v[0] > v[1]:
-                        raise ValueError(f"EnvCfg.{cfg_name}.{f.name} range must be (low, high), got {v!r}")
-        rc = self.termination.rear_calf_force
-        if rc is not None and not (isinstance(rc, (int, float)) and rc >= 0):
-            raise ValueError(f"EnvCfg.termination.rear_calf_force must be None or >= 0 N, got {rc!r}")
-        r = self.randomization
-        if r.push_force[0] < 0:
-            raise ValueError(f"EnvCfg.randomization.push_force must be >= 0 N, got {r.push_force!r}")
-        if not 0.0 <= r.push_force_fraction <= 1.0:
-            raise ValueError(
-                f"EnvCfg.randomization.push_force_fraction must be in [0, 1], got {r.push_force_fraction!r}"
-            )
-        if not r.push_force_duration[0] > 0:
-            raise ValueError(f"EnvCfg.randomization.push_force_duration must be > 0 s, got {r.push_force_duration!r}")
-        for f in fields(self.rewards):  # a NaN scale would only surface as NaN rewards in the first rollout
-            v = getattr(self.rewards, f.name)
-            if not isinstance(v, bool) and isinstance(v, (int, float)) and not math.isfinite(v):
-                raise ValueError(f"EnvCfg.rewards.{f.name} must be a finite number, got {v!r}")
-        if not self.rewards.clearance_speed_scale >= 0:
+        self._validate_commands()
+        self._validate_rewards()
+        self._validate_randomization()
+        for name in ("lin_vel", "ang_vel", "gravity", "joint_pos", "joint_vel", "height_scan"):
+            check_number(getattr(self.noise, name), f"EnvCfg.noise.{name}", 0)
+        for f in fields(self.obs_scales):
+            check_number(getattr(self.obs_scales, f.name), f"EnvCfg.obs_scales.{f.name}", 0, low_open=True)
+        check_number(self.init.joint_pos_noise, "EnvCfg.init.joint_pos_noise", 0)
+        check_number(self.init.base_vel_noise, "EnvCfg.init.base_vel_noise", 0)
+        check_number(self.init.reference_state_init, "EnvCfg.init.reference_state_init", 0, 1)
+        t = self.termination
+        check_number(t.min_base_height, "EnvCfg.termination.min_base_height")
+        check_number(t.max_tilt, "EnvCfg.termination.max_tilt", 0, low_open=True)  # > pi: never
+        check_number(t.contact_force, "EnvCfg.termination.contact_force", 0)
+        check_number(t.rear_calf_force, "EnvCfg.termination.rear_calf_force", 0, allow_none=True)
+
+    def _validate_commands(self) -> None:
+        c = self.commands
+        for name in ("lin_vel_x", "lin_vel_y", "ang_vel_yaw"):
+            check_range(getattr(c, name), f"EnvCfg.commands.{name}")
+        check_number(c.resampling_time, "EnvCfg.commands.resampling_time", 0, low_open=True)
+        check_number(c.zero_below, "EnvCfg.commands.zero_below", 0)
+        if c.fixed is not None and not (isinstance(c.fixed, (tuple, list)) and len(c.fixed) == 3
+                                        and all(is_number(v) for v in c.fixed)):
+            raise ValueError(f"EnvCfg.commands.fixed must be None or (v_x, v_y, yaw rate), got {c.fixed!r}")
+
+    def _validate_rewards(self) -> None:
+        r = self.rewards  # the scales may take either sign (a user's choice); the targets below may not
+        for f in fields(r):
+            if f.name != "only_positive_rewards":
+                check_number(getattr(r, f.name), f"EnvCfg.rewards.{f.name}")
+        check_number(r.base_height_target, "EnvCfg.rewards.base_height_target", 0, low_open=True)
+        check_number(r.soft_joint_limit, "EnvCfg.rewards.soft_joint_limit", 0, 1, low_open=True)
+        check_number(r.air_time_target, "EnvCfg.rewards.air_time_target", 0)
+        check_number(r.clearance_target, "EnvCfg.rewards.clearance_target", 0)
+        if not r.clearance_speed_scale >= 0:
             raise ValueError("EnvCfg.rewards.clearance_speed_scale must be >= 0 m/s (0: linear in the foot speed), "
-                             f"got {self.rewards.clearance_speed_scale!r}")
+                             f"got {r.clearance_speed_scale!r}")
+
+    def _validate_randomization(self) -> None:
+        r = self.randomization
+        w = "EnvCfg.randomization"
+        check_range(r.link_mass, f"{w}.link_mass", 0, low_open=True)
+        check_range(r.payload, f"{w}.payload", 0)
+        check_range(r.friction, f"{w}.friction", 0)
+        check_range(r.restitution, f"{w}.restitution", 0, 1)
+        check_range(r.kp_factor, f"{w}.kp_factor", 0, low_open=True)
+        check_range(r.kd_factor, f"{w}.kd_factor", 0)
+        check_range(r.push_interval, f"{w}.push_interval", 0, low_open=True)
+        check_range(r.push_force, f"{w}.push_force", 0)
+        check_range(r.push_force_duration, f"{w}.push_force_duration", 0, low_open=True)
+        for name in ("payload_offset", "push_vel_xy", "push_force_point"):
+            check_number(getattr(r, name), f"{w}.{name}", 0)
+        check_number(r.push_force_fraction, f"{w}.push_force_fraction", 0, 1)
+        check_number(r.inertia_update_interval, f"{w}.inertia_update_interval", 1, integer=True)
+        check_range(r.push_force_interval, f"{w}.push_force_interval", 0)
         fi = r.push_force_interval
-        if fi != (0.0, 0.0) and not 0 < fi[0] <= fi[1]:
+        if tuple(fi) != (0.0, 0.0) and not 0 < fi[0] <= fi[1]:
             raise ValueError("EnvCfg.randomization.push_force_interval must be (0, 0) (force pushes at kick events) "
                              f"or 0 < lo <= hi seconds, got {fi!r}")
-        if not r.push_force_point >= 0:
-            raise ValueError(f"EnvCfg.randomization.push_force_point must be >= 0 m, got {r.push_force_point!r}")
-        if self.commands.resampling_time <= 0:
-            raise ValueError(f"EnvCfg.commands.resampling_time must be > 0, got {self.commands.resampling_time!r}")
-        if not 0.0 <= self.init.reference_state_init <= 1.0:
-            raise ValueError(
-                f"EnvCfg.init.reference_state_init must be in [0, 1], got {self.init.reference_state_init}"
-            )
 
     # ------------------------------------------------------------------ YAML
     def to_dict(self) -> dict:

@@ -47,7 +47,9 @@ import numpy as np
 import torch
 
 from warp_biped import metrics
-from warp_biped.config import EnvCfg
+from warp_biped.checks import check_number
+from warp_biped.config import ENV_TERRAINS, EnvCfg
+from warp_biped.terrains.grid import check_difficulty
 
 RR_FOOT, RL_FOOT = 12, 16  # body indices within a world (robot.py's depth-first order)
 
@@ -90,6 +92,29 @@ class EvalCfg:
     plot_terrains: tuple[str, ...] = ("uniform", "obstacles")
     plot_envs: int = 4
     plot_seconds: float = 8.0
+
+    def validate(self, prefix: str = "EvalCfg.") -> None:
+        """A ValueError naming the field (`prefix` + name: the CLI passes "--") and the bad value."""
+        check_number(self.num_envs, f"{prefix}num_envs", 1, integer=True, allow_none=True)
+        check_number(self.seed, f"{prefix}seed", 0, integer=True)
+        check_difficulty(self.difficulty, f"{prefix}difficulty")
+        for name in ("seconds", "push_duration", "recover_s", "pre_push_window_s", "plot_seconds"):
+            check_number(getattr(self, name), f"{prefix}{name}", 0, low_open=True)
+        for name in ("push_force", "push_time", "margin_m", "heading_gain", "push_speed"):
+            check_number(getattr(self, name), f"{prefix}{name}", 0)
+        for name in ("start_rows", "plot_envs"):
+            check_number(getattr(self, name), f"{prefix}{name}", 1, integer=True)
+        check_number(self.collide_interval, f"{prefix}collide_interval", 1, integer=True, allow_none=True)
+        if self.terrain_contacts not in ("all", "feet"):
+            raise ValueError(f"{prefix}terrain_contacts must be 'all' or 'feet', got {self.terrain_contacts!r}")
+        if not self.speeds:
+            raise ValueError(f"{prefix}speeds must name at least one speed")
+        for v in self.speeds:
+            check_number(v, f"{prefix}speeds entry", 0, low_open=True)  # Acc is relative to it
+        for name in ("terrains", "push_terrains", "plot_terrains"):
+            unknown = [t for t in getattr(self, name) if t not in ENV_TERRAINS]
+            if unknown:
+                raise ValueError(f"{prefix}{name}: unknown terrain(s) {unknown}; known: {', '.join(ENV_TERRAINS)}")
 
     def robots_per_cell(self) -> int:
         if self.num_envs is not None:
@@ -362,6 +387,7 @@ def _jsonable(x):
 def run(policy, cfg: EvalCfg, out: str | Path | None = None, parts=("table", "push", "plots"),
         base: EnvCfg | None = None, checkpoint: str | None = None, log=print) -> dict:
     """Runs the requested parts; writes table.md, results.json (and plots) under `out` if given."""
+    cfg.validate()
     torch.manual_seed(cfg.seed)
     if base is None:
         base = getattr(policy, "env_cfg", None)  # the checkpoint's training env config (gains, scales, ...)
@@ -475,18 +501,22 @@ def main(argv=None) -> dict:
     bad = set(a.parts) - {"table", "push", "plots"}
     if bad:
         ap.error(f"--parts: unknown {sorted(bad)}")
-    from warp_biped.policies import load_policy
-
-    try:
-        policy = load_policy(a.checkpoint, a.device)
-    except ValueError as e:
-        raise SystemExit(f"eval: cannot use {a.checkpoint}: {e}") from e
     cfg = EvalCfg(device=a.device, num_envs=a.num_envs, seconds=a.seconds, terrains=a.terrains, speeds=a.speeds,
                   difficulty=a.difficulty, seed=a.seed, noise=a.noise, randomization=a.randomization,
                   collide_interval=a.collide_interval or None, push_in_privileged=a.push_in_privileged,
                   terrain_contacts=a.terrain_contacts)
     if a.collide_interval is not None and a.collide_interval < 0:
         ap.error(f"--collide_interval must be >= 0, got {a.collide_interval}")
+    try:
+        cfg.validate(prefix="--")  # before the policy loads: a typo costs nothing
+    except ValueError as e:
+        ap.error(str(e))
+    from warp_biped.policies import load_policy
+
+    try:
+        policy = load_policy(a.checkpoint, a.device)
+    except ValueError as e:
+        raise SystemExit(f"eval: cannot use {a.checkpoint}: {e}") from e
     base = EnvCfg.from_yaml(a.env_cfg) if a.env_cfg else None
     if a.overrides:
         from warp_biped.train import apply_overrides

@@ -11,7 +11,6 @@ graphs) and never synchronises with the host. Views stay valid for the simulator
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +19,7 @@ import numpy as np
 import warp as wp
 
 from warp_biped import robot
+from warp_biped.checks import check_number
 from warp_biped.kernels import actuation, contacts, ground_overlap
 from warp_biped.kernels.heights import PLANE_GRID
 from warp_biped.paths import A1_XML
@@ -106,23 +106,15 @@ class SimCfg:
     terrain_grid: tuple | None = field(default=None, repr=False)
 
     def validate(self) -> None:
-        if not isinstance(self.num_worlds, (int, np.integer)) or self.num_worlds <= 0:
-            raise ValueError(f"SimCfg.num_worlds must be a positive integer, got {self.num_worlds!r}")
+        check_number(self.num_worlds, "SimCfg.num_worlds", 1, integer=True)
         for name in ("sim_dt", "kp", "contact_gap"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"SimCfg.{name} must be a positive number, got {v!r}")
-        if self.kd < 0:
-            raise ValueError(f"SimCfg.kd must be >= 0, got {self.kd!r}")
-        ints = ("decimation", "njmax", "nconmax", "solver_iterations", "ls_iterations", "triangle_pairs_per_world",
-                "collide_interval")
-        for name in ints:
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v <= 0:
-                raise ValueError(f"SimCfg.{name} must be a positive integer, got {v!r}")
-        d = self.mesh_contact_cluster_deg
-        if not (isinstance(d, (int, float)) and 0.0 < d <= 90.0):
-            raise ValueError(f"SimCfg.mesh_contact_cluster_deg must be in (0, 90] degrees, got {d!r}")
+            check_number(getattr(self, name), f"SimCfg.{name}", 0, low_open=True)
+        check_number(self.kd, "SimCfg.kd", 0)
+        check_number(self.ground_friction, "SimCfg.ground_friction", 0)
+        for name in ("decimation", "njmax", "nconmax", "solver_iterations", "ls_iterations",
+                     "triangle_pairs_per_world", "collide_interval"):
+            check_number(getattr(self, name), f"SimCfg.{name}", 1, integer=True)
+        check_number(self.mesh_contact_cluster_deg, "SimCfg.mesh_contact_cluster_deg", 0, 90, low_open=True)
         for name in ("plane_contacts", "heightfield_contacts"):
             if getattr(self, name) not in ("newton", "mujoco"):
                 raise ValueError(f"SimCfg.{name} must be 'newton' or 'mujoco', got {getattr(self, name)!r}")

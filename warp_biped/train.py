@@ -27,6 +27,7 @@ from pathlib import Path
 
 import yaml
 
+from warp_biped.checks import check_all_finite, check_number, check_positive_ints
 from warp_biped.config import EnvCfg, _coerce, _from_plain
 from warp_biped.config import _to_plain as _plain
 from warp_biped.paths import MOTIONS_DIR, default_motion_files
@@ -125,8 +126,32 @@ class TrainCfg:
     sync_free_rollout: bool = True
 
     def validate(self) -> None:
+        check_all_finite(self, "TrainCfg")
         if self.stage not in STAGES:
             raise ValueError(f"TrainCfg.stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
+        check_number(self.seed, "TrainCfg.seed", 0, integer=True)
+        for name in ("actor_hidden_dims", "critic_hidden_dims", "memory_encoder_dims"):
+            check_positive_ints(getattr(self, name), f"TrainCfg.{name}")
+        check_positive_ints(self.amp.hidden_dims, "TrainCfg.amp.hidden_dims")
+        for name in ("init_noise_std", "student_learning_rate", "finetune_learning_rate"):
+            check_number(getattr(self, name), f"TrainCfg.{name}", 0, low_open=True)
+        check_number(self.reconstruction_coef, "TrainCfg.reconstruction_coef", 0)
+        p = self.ppo
+        for name in ("learning_rate", "clip_param", "value_loss_coef", "max_grad_norm", "desired_kl"):
+            check_number(getattr(p, name), f"TrainCfg.ppo.{name}", 0, low_open=True)
+        check_number(p.entropy_coef, "TrainCfg.ppo.entropy_coef", 0)
+        for name in ("gamma", "lam"):
+            check_number(getattr(p, name), f"TrainCfg.ppo.{name}", 0, 1)
+        for name in ("num_learning_epochs", "num_mini_batches"):
+            check_number(getattr(p, name), f"TrainCfg.ppo.{name}", 1, integer=True)
+        if p.schedule not in ("adaptive", "fixed"):
+            raise ValueError(f"TrainCfg.ppo.schedule must be 'adaptive' or 'fixed', got {p.schedule!r}")
+        a = self.amp
+        for name in ("style_reward_weight", "grad_penalty_coef"):
+            check_number(getattr(a, name), f"TrainCfg.amp.{name}", 0)
+        check_number(a.learning_rate, "TrainCfg.amp.learning_rate", 0, low_open=True)
+        for name in ("num_mini_batches", "mini_batch_size", "replay_buffer_size"):
+            check_number(getattr(a, name), f"TrainCfg.amp.{name}", 1, integer=True)
         for name in ("max_iterations", "num_steps_per_env", "save_interval"):
             v = getattr(self, name)
             if not isinstance(v, int) or v <= 0:
