@@ -120,6 +120,29 @@ def test_bad_train_override_is_refused_before_the_env_builds(tmp_path):
     assert not (tmp_path / "a").exists() or not any((tmp_path / "a").rglob("*.pt")), "nothing written"
 
 
+def test_missing_cuda_device_is_a_clear_error_in_every_cli(monkeypatch, capsys):
+    """--device cuda on a machine without one names the flag and the way out, before anything loads (it used to
+    surface as Warp's "Invalid device identifier" in train and as a checkpoint that "could not be read" in eval)."""
+    from warp_biped import eval as ev
+    from warp_biped import play
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr("warp_biped.policies.load_policy", lambda *a, **k: pytest.fail("the policy was loaded"))
+    for main, extra in ((train.parse_args, []), (ev.main, ["--checkpoint", "student"]),
+                        (play.main, ["--checkpoint", "student"])):
+        with pytest.raises(SystemExit):
+            main(["--device", "cuda:0", *extra])
+        assert "--device cuda:0: torch sees no CUDA device on this machine; use --device cpu" in capsys.readouterr().err
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    with pytest.raises(SystemExit):
+        train.parse_args(["--device", "cuda:2"])
+    assert "this machine has 2 CUDA device(s), cuda:0 to cuda:1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.parse_args(["--device", "gpu"])
+    assert "--device must be cpu, cuda or cuda:<index>, got 'gpu'" in capsys.readouterr().err
+
+
 def test_interrupt_mid_save_keeps_the_last_checkpoint_and_says_how_to_resume(tmp_path, capsys, monkeypatch):
     """Ctrl-C (or a time limit's SIGINT) during the third checkpoint write: exit code 130, no half-written file, and
     the message names the newest complete checkpoint and the --resume flags, which then continue the run."""

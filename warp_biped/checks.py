@@ -73,3 +73,28 @@ def check_all_finite(obj, where: str) -> None:
             raise ValueError(f"{name} must be a finite number, got {v!r}")
         elif isinstance(v, (tuple, list)) and any(is_number(x) and not math.isfinite(x) for x in v):
             raise ValueError(f"{name} must hold finite numbers, got {v!r}")
+
+
+def check_device(device, flag: str = "--device") -> None:
+    """'cpu', 'cuda' or 'cuda:<i>' that this machine has, for torch (the policy, PPO) as for Warp (the env): a
+    ValueError naming `flag` and the value otherwise, before anything loads (a missing GPU used to surface as a
+    checkpoint that "could not be read" or as Warp's "Invalid device identifier")."""
+    import torch
+
+    if not isinstance(device, str) or not (device in ("cpu", "cuda") or device.startswith("cuda:")):
+        raise ValueError(f"{flag} must be cpu, cuda or cuda:<index>, got {device!r}")
+    if device == "cpu":
+        return
+    index = device.partition(":")[2] or "0"
+    if not index.isdigit():
+        raise ValueError(f"{flag} must be cpu, cuda or cuda:<index>, got {device!r}")
+    if not torch.cuda.is_available():
+        raise ValueError(f"{flag} {device}: torch sees no CUDA device on this machine; use {flag} cpu")
+    count = torch.cuda.device_count()
+    if int(index) >= count:
+        raise ValueError(f"{flag} {device}: this machine has {count} CUDA device(s), cuda:0 to cuda:{count - 1}")
+    import warp as wp
+
+    wp.init()
+    if not wp.is_cuda_available():
+        raise ValueError(f"{flag} {device}: torch sees CUDA but Warp found no CUDA driver; use {flag} cpu")

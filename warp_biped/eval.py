@@ -47,7 +47,7 @@ import numpy as np
 import torch
 
 from warp_biped import metrics
-from warp_biped.checks import check_number
+from warp_biped.checks import check_device, check_number
 from warp_biped.config import ENV_TERRAINS, EnvCfg
 from warp_biped.terrains.grid import check_difficulty
 
@@ -508,6 +508,7 @@ def main(argv=None) -> dict:
     if a.collide_interval is not None and a.collide_interval < 0:
         ap.error(f"--collide_interval must be >= 0, got {a.collide_interval}")
     try:
+        check_device(a.device)
         cfg.validate(prefix="--")  # before the policy loads: a typo costs nothing
     except ValueError as e:
         ap.error(str(e))

@@ -20,6 +20,8 @@ import torch
 import warp as wp
 
 from warp_biped import eval as ev
+from warp_biped.checks import check_device, check_number
+from warp_biped.config import ENV_TERRAINS
 
 
 def spread_robots(env, spacing: float = 1.0, search: float = 0.6, flat_tol: float = 0.01) -> None:
@@ -96,6 +98,18 @@ def main(argv=None) -> dict:
     ap.add_argument("--push", action="store_true", help="push every robot (100 N, 0.1 s) at t = 2 s")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
+    try:  # before the policy loads
+        check_device(a.device)
+        if a.terrain not in ENV_TERRAINS:
+            raise ValueError(f"--terrain must be one of {', '.join(ENV_TERRAINS)}, got {a.terrain!r}")
+        check_number(a.speed, "--speed", 0)
+        for name in ("seconds", "fps"):
+            check_number(getattr(a, name), f"--{name}", 0, low_open=True)
+        for name in ("num_envs", "width", "height"):
+            check_number(getattr(a, name), f"--{name}", 1, integer=True)
+        check_number(a.seed, "--seed", 0, integer=True)
+    except ValueError as e:
+        ap.error(str(e))
     torch.set_num_threads(1)
     wp.config.log_level = wp.LOG_WARNING  # not a line per loaded kernel module
     from warp_biped.policies import load_policy

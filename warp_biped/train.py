@@ -27,7 +27,7 @@ from pathlib import Path
 
 import yaml
 
-from warp_biped.checks import check_all_finite, check_number, check_positive_ints
+from warp_biped.checks import check_all_finite, check_device, check_number, check_positive_ints
 from warp_biped.config import EnvCfg, _coerce, _from_plain
 from warp_biped.config import _to_plain as _plain
 from warp_biped.paths import MOTIONS_DIR, default_motion_files
@@ -522,8 +522,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         v = getattr(a, name)
         if v is not None and v <= 0:
             p.error(f"--{name} must be a positive integer, got {v}")
-    if a.device != "cpu" and a.device != "cuda" and not a.device.startswith("cuda:"):
-        p.error(f"--device must be cpu, cuda or cuda:<index>, got {a.device!r}")
+    try:
+        check_device(a.device)
+    except ValueError as e:
+        p.error(str(e))
     if a.stage == "student" and not a.teacher and not a.resume:
         p.error("--stage student needs --teacher PATH (a teacher checkpoint), or --resume")
     if a.stage == "finetune" and not a.resume and not (a.teacher and a.student):
