@@ -33,3 +33,17 @@ def test_profile_sorts_cuda_kernel_records_into_ours_and_physics():
     assert bench.is_own_kernel("policy_obs_b86a7603", own)
     assert not bench.is_own_kernel("forward kernel _tile_cholesky_solve_block__locals__kernel_3b5b000c", own)
     assert not bench.is_own_kernel("forward kernel update_geom_properties_kernel_004f626e", own)
+
+
+def test_bad_bench_flags_are_clear_errors(capsys):
+    import pytest
+
+    bench = _load_bench()
+    for flags, message in ((["--seconds", "nan"], "--seconds must be a finite number > 0, got nan"),
+                           (["--num_worlds", "64", "0"], "--num_worlds entry must be an integer >= 1, got 0"),
+                           (["--env_terrains", "stair"], "--env_terrains: unknown ['stair']"),
+                           (["--collide_intervals", "0"], "--collide_intervals entry")):
+        with pytest.raises(SystemExit):
+            bench.parse_args(flags)
+        assert message in capsys.readouterr().err
+    assert bench.parse_args(["--quick"]).num_worlds == [16, 64]

@@ -549,10 +549,24 @@ def parse_args(argv=None) -> argparse.Namespace:
     if opts.seconds is None:
         opts.seconds = 3.0
     opts.bench = opts.bench or [b for b in BENCHMARKS if b not in ("env_profile", "rollout")]  # diagnoses
-    if any(n <= 0 for n in opts.num_worlds):
-        p.error("--num_worlds must be positive")
-    if opts.repeat <= 0 or opts.seconds <= 0:
-        p.error("--repeat and --seconds must be positive")
+    from warp_biped.checks import check_number
+    from warp_biped.config import ENV_TERRAINS
+
+    try:
+        for n in opts.num_worlds:
+            check_number(n, "--num_worlds entry", 1, integer=True)
+        check_number(opts.seconds, "--seconds", 0, low_open=True)
+        check_number(opts.terrain_tile, "--terrain_tile", 0, low_open=True)
+        check_number(opts.warmup, "--warmup", 0, integer=True)
+        for name in ("repeat", "mj_threads", "terrain_rows", "terrain_cols", "terrain_njmax"):
+            check_number(getattr(opts, name), f"--{name}", 1, integer=True)
+        for k in opts.collide_intervals:
+            check_number(k, "--collide_intervals entry", 1, integer=True)
+        bad = [t for t in opts.env_terrains if t not in ENV_TERRAINS]
+        if bad:
+            raise ValueError(f"--env_terrains: unknown {bad}; known: {', '.join(ENV_TERRAINS)}")
+    except ValueError as e:
+        p.error(str(e))
     return opts
 
 
