@@ -573,6 +573,22 @@ def test_step_rejects_wrong_action_shapes(env):
             env.step(bad)
 
 
+def test_push_and_set_commands_reject_bad_values_naming_them(env):
+    """Host-side API calls check what they are given (a NaN duration used to fail inside round() with no name)."""
+    for kwargs, match in (({"env_ids": [N]}, "env ids"), ({"duration": float("nan")}, "duration"),
+                          ({"duration": 0.0}, "duration"), ({"force": (100.0, 0.0)}, "force must be 3 finite"),
+                          ({"point": (0.0, float("inf"), 0.0)}, "point must be 3 finite")):
+        with pytest.raises(ValueError, match=f"push: {match}"):
+            env.push(**{"env_ids": [0], **kwargs})
+    for bad in (torch.zeros(N, 2), torch.zeros(N + 1, 3), torch.zeros(4)):
+        with pytest.raises(ValueError, match="set_commands: expected"):
+            env.set_commands(bad)
+    before = env.commands.clone()
+    env.set_commands((0.5, 0.0, 0.0))  # one command for every env is fine
+    close(env.commands, np.tile([0.5, 0.0, 0.0], (N, 1)))
+    env.commands.copy_(before)
+
+
 def test_yaml_round_trip(tmp_path):
     cfg = EnvCfg(num_envs=7, terrain="stairs", seed=11)
     cfg.commands.fixed = (0.5, 0.0, 0.1)

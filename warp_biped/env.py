@@ -26,6 +26,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from warp_biped import robot
+from warp_biped.checks import check_number
 from warp_biped.config import EnvCfg
 from warp_biped.kernels import actuation, observations, randomization, resets, rewards, terminations
 from warp_biped.kernels.amp_frames import AMP_DIM, amp_frame_kernel
@@ -776,17 +777,26 @@ class BipedEnv(VecEnv):
         ids = torch.as_tensor(env_ids, device=self.device, dtype=torch.long).reshape(-1)
         if ids.numel() and (ids.min() < 0 or ids.max() >= self.num_envs):
             raise ValueError(f"push: env ids must be in [0, {self.num_envs}), got {ids.tolist()}")
-        if duration <= 0:
-            raise ValueError(f"push: duration must be > 0 s, got {duration}")
+        check_number(duration, "push: duration [s]", 0, low_open=True)
+        vecs = {}
+        for name, v in (("force", force), ("point", point)):
+            t = torch.as_tensor(v, dtype=torch.float32).reshape(-1).cpu()  # a host API call: the copy is fine
+            if t.numel() != 3 or not torch.isfinite(t).all():
+                raise ValueError(f"push: {name} must be 3 finite numbers (x, y, z), got {v!r}")
+            vecs[name] = t.to(self.device)
         steps = max(1, int(round(duration / self.step_dt)))
-        wp.to_torch(self.push_force_wp)[ids] = torch.tensor(force, dtype=torch.float32, device=self.device)
-        wp.to_torch(self.push_point_wp)[ids] = torch.tensor(point, dtype=torch.float32, device=self.device)
+        wp.to_torch(self.push_force_wp)[ids] = vecs["force"]
+        wp.to_torch(self.push_point_wp)[ids] = vecs["point"]
         wp.to_torch(self.push_steps_left_wp)[ids] = steps
 
     def set_commands(self, commands) -> None:
         """Overwrites the commands (N, 3) now (they are still resampled at the resampling time unless
         EnvCfg.commands.fixed is set)."""
-        self.commands.copy_(torch.as_tensor(commands, dtype=torch.float32, device=self.device).expand(self.num_envs, 3))
+        c = torch.as_tensor(commands, dtype=torch.float32, device=self.device)
+        if c.shape not in ((3,), (1, 3), (self.num_envs, 3)):
+            raise ValueError(f"set_commands: expected (v_x, v_y, yaw rate) as (3,) or ({self.num_envs}, 3), "
+                             f"got shape {tuple(c.shape)}")
+        self.commands.copy_(c.expand(self.num_envs, 3))
 
 
 @wp.kernel
