@@ -8,6 +8,7 @@ from pathlib import Path
 
 import warp as wp
 
+from warp_biped.checks import check_number
 from warp_biped.paths import MOTIONS_DIR
 
 
@@ -23,6 +24,12 @@ def main(argv=None):
     ap.add_argument("--bench-sizes", nargs="+", type=int, default=[1, 16, 128])
     ap.add_argument("--bench-json", default=None)
     args = ap.parse_args(argv)
+    try:
+        check_number(args.max_iter, "--max-iter", 1, integer=True)
+        for n in args.bench_sizes:
+            check_number(n, "--bench-sizes entry", 1, integer=True)
+    except ValueError as e:
+        ap.error(str(e))
     wp.config.quiet = True
     wp.init()
     if args.bench:
@@ -34,14 +41,17 @@ def main(argv=None):
     from .formulation import build_problem
     from .solver import solve_gaits
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     speeds = args.speeds or [None] * len(args.gaits)
     if len(speeds) != len(args.gaits):
         ap.error("--speeds needs one value per gait")
-    for gait, speed in zip(args.gaits, speeds):
+    try:  # every problem before any solve: a bad second gait must not leave the first one's clip rewritten
+        problems = [build_problem(gait, speed, mu=args.mu) for gait, speed in zip(args.gaits, speeds)]
+    except ValueError as e:
+        ap.error(str(e))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for gait, prob in zip(args.gaits, problems):
         t0 = time.perf_counter()
-        prob = build_problem(gait, speed, mu=args.mu)
         (x,), (info,) = solve_gaits([prob], device=args.device, max_iter=args.max_iter)
         path = out / f"{gait}.npz"
         save_clip(path, clip_from_solution(prob, x))

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from warp_biped.checks import check_number
+
 from .srbd import SRBDModel, a1_biped_model
 
 T_TOTAL = 2.4
@@ -205,6 +207,8 @@ def build_problem(gait: str, speed: float | None = None, mu: float = 0.8, model:
     """The problem for one gait; speed defaults to GAITS[gait][4]."""
     if gait not in GAITS:
         raise ValueError(f"unknown gait {gait!r}: expected one of {sorted(GAITS)}")
+    check_number(speed, f"{gait} speed [m/s] (forward)", 0, allow_none=True)
+    check_number(mu, "mu (friction coefficient)", 0, low_open=True)
     model = model or a1_biped_model()
     speed = float(GAITS[gait][4] if speed is None else speed)
     if gait == "stand":

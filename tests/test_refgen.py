@@ -119,6 +119,25 @@ def test_nonconvergence_raises_naming_gait():
         solve_gaits([build_problem("fast_run")], max_iter=1)
 
 
+def test_bad_refgen_values_are_refused_before_any_clip_is_written(tmp_path, capsys):
+    """`--speeds -1` once solved a backward "walk" and overwrote the shipped clip; a bad second gait failed only
+    after the first one's clip was rewritten."""
+    from warp_biped.refgen.__main__ import main
+
+    with pytest.raises(ValueError, match=r"walk speed \[m/s\] \(forward\) must be a finite number >= 0 or None, got -1"):
+        build_problem("walk", -1.0)
+    with pytest.raises(ValueError, match="mu .* must be a finite number > 0, got nan"):
+        build_problem("walk", mu=float("nan"))
+    for flags, message in ((["--gaits", "walk", "--speeds", "-1"], "walk speed"),
+                           (["--gaits", "walk", "hop"], "unknown gait 'hop'"),
+                           (["--gaits", "walk", "--mu", "nan"], "mu (friction coefficient)"),
+                           (["--max-iter", "0"], "--max-iter must be an integer >= 1")):
+        with pytest.raises(SystemExit):
+            main(["--out", str(tmp_path / "clips"), *flags])
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "clips").exists(), "nothing written"
+
+
 def test_stand_converges():
     _, (info,) = solve_gaits([build_problem("stand")])
     assert info.converged

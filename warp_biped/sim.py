@@ -577,6 +577,10 @@ def main(argv=None) -> None:
     p.add_argument("--kp", type=float, default=80.0, help="PD stiffness; Kp 20 (Table I) cannot hold a static pose")
     p.add_argument("--kd", type=float, default=1.0)
     a = p.parse_args(argv)
+    try:
+        check_number(a.seconds, "--seconds", 0, low_open=True)
+    except ValueError as e:
+        p.error(str(e))
     torch.set_num_threads(min(4, os.cpu_count() or 1))
     wp.config.log_level = wp.LOG_WARNING  # Warp 1.19: quiet was replaced by log_level
     t0 = time.perf_counter()
