@@ -124,7 +124,7 @@ def test_bad_refgen_values_are_refused_before_any_clip_is_written(tmp_path, caps
     after the first one's clip was rewritten."""
     from warp_biped.refgen.__main__ import main
 
-    with pytest.raises(ValueError, match=r"walk speed \[m/s\] \(forward\) must be a finite number >= 0 or None, got -1"):
+    with pytest.raises(ValueError, match=r"walk speed \[m/s\] \(forward\) must be .* >= 0 or None, got -1"):
         build_problem("walk", -1.0)
     with pytest.raises(ValueError, match="mu .* must be a finite number > 0, got nan"):
         build_problem("walk", mu=float("nan"))

@@ -19,6 +19,7 @@ import argparse
 import copy
 import dataclasses
 import datetime
+import importlib.util
 import os
 import sys
 import typing
@@ -209,7 +210,9 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
     common = {
         "num_steps_per_env": tc.num_steps_per_env,
         "save_interval": tc.save_interval,
-        "logger": tc.logger,
+        # rsl-rl 5.5's dict form (its plain "wandb" string is deprecated and leaves the project unnamed)
+        "logger": tc.logger if tc.logger == "tensorboard" else {"class_name": "WandbLogWriter",
+                                                                 "project_name": tc.experiment},
         "check_for_nan": not tc.sync_free_rollout,  # else rollout_checks does it once per iteration
         "seed": tc.seed,
     }
@@ -526,6 +529,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         check_device(a.device)
     except ValueError as e:
         p.error(str(e))
+    if a.logger == "wandb" and importlib.util.find_spec("wandb") is None:
+        p.error("--logger wandb needs the wandb package (pip install wandb), or use --logger tensorboard")
     if a.stage == "student" and not a.teacher and not a.resume:
         p.error("--stage student needs --teacher PATH (a teacher checkpoint), or --resume")
     if a.stage == "finetune" and not a.resume and not (a.teacher and a.student):
