@@ -450,3 +450,15 @@ def test_bad_eval_flags_are_refused_before_the_policy_loads(flags, message, monk
     assert re.search(message, capsys.readouterr().err)
     with pytest.raises(ValueError, match="EvalCfg.push_duration"):  # the API checks too
         ev.run(None, ev.EvalCfg(push_duration=0.0))
+
+
+def test_bad_env_cfg_file_is_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("kp: [1\n")
+    for path, message in ((tmp_path / "none.yaml", "--env_cfg: EnvCfg YAML .*none.yaml' does not exist"),
+                          (bad, "--env_cfg: .*bad.yaml: not valid YAML")):
+        with pytest.raises(SystemExit):
+            ev.main(["--checkpoint", "student", "--device", "cpu", "--env_cfg", str(path)])
+        import re
+
+        assert re.search(message, capsys.readouterr().err)

@@ -356,7 +356,13 @@ class EnvCfg:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> EnvCfg:
-        data = yaml.safe_load(Path(path).read_text())
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"EnvCfg YAML {str(path)!r} does not exist")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as e:
+            raise ValueError(f"{path}: not valid YAML ({e})") from e
         if not isinstance(data, dict):
             raise ValueError(f"{path}: expected a mapping of EnvCfg fields, got {type(data).__name__}")
         return cls.from_dict(data)

@@ -518,7 +518,10 @@ def main(argv=None) -> dict:
         policy = load_policy(a.checkpoint, a.device)
     except ValueError as e:
         raise SystemExit(f"eval: cannot use {a.checkpoint}: {e}") from e
-    base = EnvCfg.from_yaml(a.env_cfg) if a.env_cfg else None
+    try:
+        base = EnvCfg.from_yaml(a.env_cfg) if a.env_cfg else None
+    except (OSError, ValueError) as e:
+        ap.error(f"--env_cfg: {e}")
     if a.overrides:
         from warp_biped.train import apply_overrides
 
