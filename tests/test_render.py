@@ -48,6 +48,24 @@ def test_write_video_types(tmp_path):
         write_video([], tmp_path / "y.gif")
 
 
+def test_play_refuses_an_unwritable_video_type_before_it_simulates(tmp_path, monkeypatch, capsys):
+    """`play --out x.avi` used to simulate and render the whole clip, then fail in write_video."""
+    import importlib.util
+
+    from warp_biped import play
+
+    monkeypatch.setattr("warp_biped.policies.load_policy", lambda *a, **k: pytest.fail("the policy was loaded"))
+    with pytest.raises(SystemExit):
+        play.main(["--checkpoint", "student", "--device", "cpu", "--out", str(tmp_path / "x.avi")])
+    assert "unknown video type '.avi'" in capsys.readouterr().err
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "imageio" else real(name, *a))
+    with pytest.raises(SystemExit):
+        play.main(["--checkpoint", "student", "--device", "cpu", "--out", str(tmp_path / "x.mp4")])
+    assert ".mp4 needs imageio + imageio-ffmpeg" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir()), "nothing written"
+
+
 class ZeroPolicy:
     def __call__(self, obs):
         return torch.zeros(obs["policy"].shape[0], 12, device=obs["policy"].device)

@@ -108,6 +108,9 @@ def main(argv=None) -> dict:
         for name in ("num_envs", "width", "height"):
             check_number(getattr(a, name), f"--{name}", 1, integer=True)
         check_number(a.seed, "--seed", 0, integer=True)
+        from warp_biped.render import check_video_path  # first MuJoCo import (GL off), as in play()
+
+        check_video_path(a.out)
     except ValueError as e:
         ap.error(str(e))
     torch.set_num_threads(1)

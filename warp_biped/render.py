@@ -265,6 +265,22 @@ class MatplotlibRenderer:
         self.fig.clear()
 
 
+VIDEO_TYPES = (".gif", ".mp4", ".webm", ".mkv")
+
+
+def check_video_path(path: str | Path) -> None:
+    """A ValueError unless write_video can write `path` (its type, and imageio-ffmpeg for the non-GIF ones): play
+    checks this before it simulates and renders."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in VIDEO_TYPES:
+        raise ValueError(f"unknown video type {suffix!r} of {str(path)!r}; use .gif (or .mp4 with imageio-ffmpeg)")
+    if suffix != ".gif":
+        import importlib.util
+
+        if importlib.util.find_spec("imageio") is None or importlib.util.find_spec("imageio_ffmpeg") is None:
+            raise ValueError(f"{suffix} needs imageio + imageio-ffmpeg (not installed); use .gif")
+
+
 def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 25.0) -> Path:
     """GIF with Pillow (which merges identical consecutive frames into one longer frame); .mp4 only where imageio
     with its ffmpeg plugin is installed."""
