@@ -101,6 +101,9 @@ def test_bad_cli_values_are_clear_errors(tmp_path, capsys):
         ("reconstruction_coef", -1.0, "TrainCfg.reconstruction_coef"),
         ("adaptation.learning_rate", float("nan"), "TrainCfg.adaptation.learning_rate"),
         ("seed", -2, "TrainCfg.seed"),
+        ("run_name", "../../elsewhere", r"TrainCfg.run_name \(a folder name\) may hold only"),
+        ("run_name", "a b", "TrainCfg.run_name"),
+        ("experiment", "", "TrainCfg.experiment .* must not be empty"),
     ],
 )
 def test_bad_train_config_values_raise_naming_the_field(path, value, match):

@@ -21,6 +21,7 @@ import dataclasses
 import datetime
 import importlib.util
 import os
+import re
 import sys
 import typing
 from dataclasses import dataclass, field
@@ -131,6 +132,12 @@ class TrainCfg:
         if self.stage not in STAGES:
             raise ValueError(f"TrainCfg.stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
         check_number(self.seed, "TrainCfg.seed", 0, integer=True)
+        for name in ("experiment", "run_name"):  # they name folders under the log root
+            v = getattr(self, name)
+            if not isinstance(v, str) or not re.fullmatch(r"[A-Za-z0-9._-]*", v) or v in (".", "..") \
+                    or (name == "experiment" and not v):
+                raise ValueError(f"TrainCfg.{name} (a folder name) may hold only letters, digits, '.', '_' and "
+                                 f"'-'{' and must not be empty' if name == 'experiment' else ''}, got {v!r}")
         for name in ("actor_hidden_dims", "critic_hidden_dims", "memory_encoder_dims"):
             check_positive_ints(getattr(self, name), f"TrainCfg.{name}")
         check_positive_ints(self.amp.hidden_dims, "TrainCfg.amp.hidden_dims")
