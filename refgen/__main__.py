@@ -32,6 +32,11 @@ def main(argv=None):
         ap.error(str(e))
     wp.config.quiet = True
     wp.init()
+    try:
+        wp.get_device(args.device)
+    except (RuntimeError, ValueError) as e:
+        avail = ", ".join(str(d) for d in wp.get_devices())
+        ap.error(f"--device {args.device}: not available here ({e}); available: {avail}")
     if args.bench:
         from .bench import run_benchmark
 
