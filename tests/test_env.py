@@ -752,6 +752,10 @@ def test_stone_pit_ramp_reaches_the_terrain():
 def test_bad_config_in_constructor_raises():
     with pytest.raises(ValueError, match="num_envs"):
         BipedEnv(EnvCfg(num_envs=0))
+    cfg = EnvCfg()
+    cfg.noise.enabled = "no"  # set in code, not through YAML (whose loader checks types)
+    with pytest.raises(ValueError, match="EnvCfg.noise.enabled must be true or false, got 'no'"):
+        cfg.validate()
     with pytest.raises(ValueError, match="stone_pit_ramp.*1.5"):
         EnvCfg(stone_pit_ramp=1.5).validate()
     with pytest.raises(ValueError, match="friction"):

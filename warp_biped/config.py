@@ -260,6 +260,11 @@ class EnvCfg:
                      "terrain_curriculum"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"EnvCfg.{name} must be true or false, got {getattr(self, name)!r}")
+        for where, group, name in (("rewards", self.rewards, "only_positive_rewards"),
+                                   ("randomization", self.randomization, "enabled"),
+                                   ("noise", self.noise, "enabled"), ("init", self.init, "random_yaw")):
+            if not isinstance(getattr(group, name), bool):
+                raise ValueError(f"EnvCfg.{where}.{name} must be true or false, got {getattr(group, name)!r}")
         check_difficulty(self.terrain_difficulty, "EnvCfg.terrain_difficulty")
         check_difficulty(self.stone_pit_ramp, "EnvCfg.stone_pit_ramp")
         check_proportions(self.terrain_proportions, "EnvCfg.terrain_proportions")
@@ -292,7 +297,7 @@ class EnvCfg:
     def _validate_rewards(self) -> None:
         r = self.rewards  # the scales may take either sign (a user's choice); the targets below may not
         for f in fields(r):
-            if f.name != "only_positive_rewards":
+            if f.type not in ("bool", bool):  # only_positive_rewards is a switch
                 check_number(getattr(r, f.name), f"EnvCfg.rewards.{f.name}")
         check_number(r.base_height_target, "EnvCfg.rewards.base_height_target", 0, low_open=True)
         check_number(r.soft_joint_limit, "EnvCfg.rewards.soft_joint_limit", 0, 1, low_open=True)
