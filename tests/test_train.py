@@ -104,6 +104,7 @@ def test_bad_cli_values_are_clear_errors(tmp_path, capsys):
         ("run_name", "../../elsewhere", r"TrainCfg.run_name \(a folder name\) may hold only"),
         ("run_name", "a b", "TrainCfg.run_name"),
         ("experiment", "", "TrainCfg.experiment .* must not be empty"),
+        ("adaptation.enabled", "yes", "TrainCfg.adaptation.enabled must be true or false"),
     ],
 )
 def test_bad_train_config_values_raise_naming_the_field(path, value, match):

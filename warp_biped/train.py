@@ -132,6 +132,12 @@ class TrainCfg:
         if self.stage not in STAGES:
             raise ValueError(f"TrainCfg.stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
         check_number(self.seed, "TrainCfg.seed", 0, integer=True)
+        for where, group, name in ((None, self, "amp_enabled"), (None, self, "init_at_random_ep_len"),
+                                   (None, self, "sync_free_rollout"), ("adaptation", self.adaptation, "enabled"),
+                                   ("adaptation", self.adaptation, "match_scale")):
+            if not isinstance(getattr(group, name), bool):
+                key = name if where is None else f"{where}.{name}"
+                raise ValueError(f"TrainCfg.{key} must be true or false, got {getattr(group, name)!r}")
         for name in ("experiment", "run_name"):  # they name folders under the log root
             v = getattr(self, name)
             if not isinstance(v, str) or not re.fullmatch(r"[A-Za-z0-9._-]*", v) or v in (".", "..") \
