@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
+import re
 
 import numpy as np
 import pytest
@@ -844,3 +846,32 @@ def test_reference_state_init_starts_from_clip_frames():
         _, _, done, _ = e.step(torch.zeros(8, 12))
         done_any |= done
     assert not done_any.any(), "a clip start is a valid state"
+
+
+def _numeric_fields(obj, prefix=""):
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            yield from _numeric_fields(v, f"{prefix}{f.name}.")
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            yield f"{prefix}{f.name}", None
+        elif isinstance(v, tuple) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            yield f"{prefix}{f.name}", len(v)
+
+
+@pytest.mark.parametrize("make", ["env", "train"])
+def test_nan_in_any_numeric_config_field_is_refused_by_name(make):
+    """Every number of EnvCfg and TrainCfg, present and future: NaN in it (or in one entry of a tuple) fails
+    validate with the field's path in the message."""
+    from warp_biped.train import TrainCfg
+
+    cls, prefix = (EnvCfg, "EnvCfg") if make == "env" else (TrainCfg, "TrainCfg")
+    names = list(_numeric_fields(cls()))
+    assert len(names) > (60 if make == "env" else 30)
+    for path, length in names:
+        cfg = cls()
+        *groups, name = path.split(".")
+        owner = functools.reduce(getattr, groups, cfg)
+        setattr(owner, name, float("nan") if length is None else (float("nan"),) + getattr(owner, name)[1:])
+        with pytest.raises(ValueError, match=re.escape(f"{prefix}.{path} ")):
+            cfg.validate()
