@@ -10,6 +10,7 @@ import warp as wp
 
 from warp_biped.checks import check_number
 from warp_biped.paths import MOTIONS_DIR
+from warp_biped.sim import resolve_device
 
 
 def main(argv=None):
@@ -33,10 +34,9 @@ def main(argv=None):
     wp.config.quiet = True
     wp.init()
     try:
-        wp.get_device(args.device)
-    except (RuntimeError, ValueError) as e:
-        avail = ", ".join(str(d) for d in wp.get_devices())
-        ap.error(f"--device {args.device}: not available here ({e}); available: {avail}")
+        resolve_device(args.device)
+    except ValueError as e:
+        ap.error(f"--device {args.device}: not available here ({e})")
     if args.bench:
         from .bench import run_benchmark
 

@@ -41,7 +41,7 @@ def test_bad_bench_flags_are_clear_errors(capsys):
     bench = _load_bench()
     for flags, message in ((["--seconds", "nan"], "--seconds must be a finite number > 0, got nan"),
                            (["--num_worlds", "64", "0"], "--num_worlds entry must be an integer >= 1, got 0"),
-                           (["--env_terrains", "stair"], "--env_terrains: unknown ['stair']"),
+                           (["--env_terrains", "stair"], "--env_terrains: unknown terrain(s) ['stair']"),
                            (["--collide_intervals", "0"], "--collide_intervals entry")):
         with pytest.raises(SystemExit):
             bench.parse_args(flags)

@@ -550,7 +550,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         opts.seconds = 3.0
     opts.bench = opts.bench or [b for b in BENCHMARKS if b not in ("env_profile", "rollout")]  # diagnoses
     from warp_biped.checks import check_number
-    from warp_biped.config import ENV_TERRAINS
+    from warp_biped.config import check_terrains
 
     try:
         for n in opts.num_worlds:
@@ -562,9 +562,7 @@ def parse_args(argv=None) -> argparse.Namespace:
             check_number(getattr(opts, name), f"--{name}", 1, integer=True)
         for k in opts.collide_intervals:
             check_number(k, "--collide_intervals entry", 1, integer=True)
-        bad = [t for t in opts.env_terrains if t not in ENV_TERRAINS]
-        if bad:
-            raise ValueError(f"--env_terrains: unknown {bad}; known: {', '.join(ENV_TERRAINS)}")
+        check_terrains(opts.env_terrains, "--env_terrains")
     except ValueError as e:
         p.error(str(e))
     return opts

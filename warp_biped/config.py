@@ -25,6 +25,18 @@ from warp_biped.terrains.heightfields import TERRAIN_TYPES
 ENV_TERRAINS = ("plane", "rough", *TERRAIN_TYPES)
 
 
+def check_terrains(names, where: str) -> None:
+    """`names` (one name, or a sequence of them) are ENV_TERRAINS entries: a ValueError naming `where` and the
+    unknown ones otherwise."""
+    if isinstance(names, str):
+        if names not in ENV_TERRAINS:
+            raise ValueError(f"{where} must be one of {', '.join(ENV_TERRAINS)}, got {names!r}")
+        return
+    unknown = [t for t in names if t not in ENV_TERRAINS]
+    if unknown:
+        raise ValueError(f"{where}: unknown terrain(s) {unknown}; known: {', '.join(ENV_TERRAINS)}")
+
+
 @dataclass
 class CommandsCfg:
     lin_vel_x: tuple[float, float] = (0.0, 2.0)  #: forward speed range [m/s]
@@ -248,8 +260,7 @@ class EnvCfg:
             check_number(getattr(self, name), f"EnvCfg.{name}", 1, integer=True)
         for name in ("njmax", "nconmax"):
             check_number(getattr(self, name), f"EnvCfg.{name}", 1, integer=True, allow_none=True)
-        if self.terrain not in ENV_TERRAINS:
-            raise ValueError(f"EnvCfg.terrain must be one of {', '.join(ENV_TERRAINS)}, got {self.terrain!r}")
+        check_terrains(self.terrain, "EnvCfg.terrain")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"EnvCfg.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
         if self.terrain_contacts not in ("all", "feet"):

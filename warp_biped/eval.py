@@ -48,7 +48,7 @@ import torch
 
 from warp_biped import metrics
 from warp_biped.checks import check_device, check_number
-from warp_biped.config import ENV_TERRAINS, EnvCfg
+from warp_biped.config import EnvCfg, check_terrains
 from warp_biped.terrains.grid import check_difficulty
 
 RR_FOOT, RL_FOOT = 12, 16  # body indices within a world (robot.py's depth-first order)
@@ -112,9 +112,7 @@ class EvalCfg:
         for v in self.speeds:
             check_number(v, f"{prefix}speeds entry", 0, low_open=True)  # Acc is relative to it
         for name in ("terrains", "push_terrains", "plot_terrains"):
-            unknown = [t for t in getattr(self, name) if t not in ENV_TERRAINS]
-            if unknown:
-                raise ValueError(f"{prefix}{name}: unknown terrain(s) {unknown}; known: {', '.join(ENV_TERRAINS)}")
+            check_terrains(getattr(self, name), f"{prefix}{name}")
 
     def robots_per_cell(self) -> int:
         if self.num_envs is not None:

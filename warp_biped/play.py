@@ -21,7 +21,7 @@ import warp as wp
 
 from warp_biped import eval as ev
 from warp_biped.checks import check_device, check_number
-from warp_biped.config import ENV_TERRAINS
+from warp_biped.config import check_terrains
 
 
 def spread_robots(env, spacing: float = 1.0, search: float = 0.6, flat_tol: float = 0.01) -> None:
@@ -100,8 +100,7 @@ def main(argv=None) -> dict:
     a = ap.parse_args(argv)
     try:  # before the policy loads
         check_device(a.device)
-        if a.terrain not in ENV_TERRAINS:
-            raise ValueError(f"--terrain must be one of {', '.join(ENV_TERRAINS)}, got {a.terrain!r}")
+        check_terrains(a.terrain, "--terrain")
         check_number(a.speed, "--speed", 0)
         for name in ("seconds", "fps"):
             check_number(getattr(a, name), f"--{name}", 0, low_open=True)

@@ -287,6 +287,7 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 25.0) -
     path = Path(path)
     if not frames:
         raise ValueError("write_video: no frames")
+    check_video_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     suffix = path.suffix.lower()
     if suffix == ".gif":
@@ -302,11 +303,7 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 25.0) -
         imgs = [im.quantize(palette=pal, dither=Image.Dither.NONE) for im in imgs]
         imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(round(1000.0 / fps)), loop=0)
         return path
-    if suffix in (".mp4", ".webm", ".mkv"):
-        try:
-            import imageio.v3 as iio
-        except ImportError as e:
-            raise RuntimeError(f"write_video: {suffix} needs imageio + imageio-ffmpeg (not installed); use .gif") from e
-        iio.imwrite(path, np.stack(frames), fps=fps)
-        return path
-    raise ValueError(f"write_video: unknown video type {suffix!r}; use .gif (or .mp4 with imageio-ffmpeg)")
+    import imageio.v3 as iio  # the other VIDEO_TYPES; check_video_path made sure it is installed
+
+    iio.imwrite(path, np.stack(frames), fps=fps)
+    return path
