@@ -570,9 +570,12 @@ def test_reset_of_some_envs_leaves_others_bit_identical():
 
 # ---------------------------------------------------------------------- API and config
 def test_step_rejects_wrong_action_shapes(env):
-    for bad in (torch.zeros(N, 11), torch.zeros(N + 1, 12), torch.zeros(12), np.zeros((N, 12), np.float32)):
-        with pytest.raises(ValueError, match="actions"):
+    for bad in (torch.zeros(N, 11), torch.zeros(N + 1, 12), torch.zeros(12)):
+        with pytest.raises(ValueError, match=rf"must be a torch.Tensor .*torch.Tensor of shape \({bad.shape[0]}"):
             env.step(bad)
+    # a numpy array of the right shape: the message names its type, not only a shape that looks right
+    with pytest.raises(ValueError, match=r"got a numpy.ndarray of shape"):
+        env.step(np.zeros((N, 12), np.float32))
 
 
 def test_push_and_set_commands_reject_bad_values_naming_them(env):
@@ -727,6 +730,10 @@ def test_physics_fields_reach_the_simulator():
     env = BipedEnv(EnvCfg(num_envs=1, contact_gap=0.012, collide_interval=2, use_graph=False))
     assert env.sim.cfg.contact_gap == 0.012 and env.sim.cfg.collide_interval == 2
     np.testing.assert_allclose(env.sim.model.shape_gap.numpy(), 0.012)
+    # use_graph=False is eager all the way down: the substeps too (a tool reads the solver between them)
+    env.step(torch.zeros(1, 12))
+    env.step(torch.zeros(1, 12))
+    assert env.sim.cfg.use_graph is False and env.sim._graph is None and env._graphs is None
 
 
 def test_height_walls_chooses_the_terrain_lookup():

@@ -77,6 +77,7 @@ class BipedEnv(VecEnv):
             terrain_contacts=cfg.terrain_contacts,
             limb_contacts_every_substep=cfg.limb_contacts_every_substep,
             terrain_grid=None if self.terrain is None else self.terrain.grid.sim_grid(),
+            use_graph=cfg.use_graph,  # False: the substeps run eagerly too (debugging, per-substep reads)
         )
         self.sim = Simulator(sim_cfg)
         self.wp_device = self.sim.device
@@ -311,8 +312,10 @@ class BipedEnv(VecEnv):
 
     def step(self, actions: torch.Tensor):
         if not isinstance(actions, torch.Tensor) or tuple(actions.shape) != (self.num_envs, NUM_ACTIONS):
-            shape = tuple(actions.shape) if hasattr(actions, "shape") else type(actions).__name__
-            raise ValueError(f"actions must be a tensor of shape ({self.num_envs}, {NUM_ACTIONS}), got {shape}")
+            kind = type(actions).__module__ + "." + type(actions).__qualname__
+            shape = f" of shape {tuple(actions.shape)}" if hasattr(actions, "shape") else ""
+            raise ValueError(f"actions must be a torch.Tensor of shape ({self.num_envs}, {NUM_ACTIONS}), got a "
+                             f"{kind}{shape}")
         self._actions_raw.copy_(actions)
         self._sync_runtime_flags()
         # two graphs per step (CUDA and CPU): physics through rewards, then resets through observations; between

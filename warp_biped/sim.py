@@ -260,10 +260,13 @@ class Simulator:
                 cone=cfg.cone,
                 use_mujoco_contacts=not newton_contacts,
             )
-            # falls and piles of contacts hit the line-search limit; that is not an error worth a line per step
+            # falls and piles of contacts hit the line-search limit, and a low `solver_iterations` cap is hit by
+            # design (tools/solver_iterations.py counts how often): neither is an error worth a line per world and
+            # substep (mujoco_warp prints them from the kernels)
             import mujoco_warp as mjw
 
-            self.solver.mjw_model.opt.warn_overflow &= ~int(mjw.OverflowType.LS_ITERATIONS)
+            quiet = mjw.OverflowType.LS_ITERATIONS | mjw.OverflowType.ITERATIONS
+            self.solver.mjw_model.opt.warn_overflow &= ~int(quiet)
             self.state_0, self.state_1 = model.state(), model.state()
             self.control = model.control()
             newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
