@@ -25,6 +25,7 @@ def test_summary_against_numpy():
     assert s["batch_loop_mean"] == pytest.approx((4 + 1 + 4) / 3) and s["batch_loop_max"] == 4
     assert s["at_cap_share"] == pytest.approx(2 / 9)
     assert s["batch_over_mean"] == pytest.approx(3.0 / (19 / 9))
+    assert s["histogram"] == [0, 4, 2, 1, 2]
 
 
 @pytest.mark.parametrize("cap", [20, 2])

@@ -9,10 +9,11 @@
 #                  env ~170 s of build and compilation: give it a call of its own with BENCH_LIMIT=540, which also
 #                  warms the kernel cache for training; on a warm machine BENCH_LIMIT=150 is enough);
 #                  ENV_SET="njmax=128 nconmax=32" measures EnvCfg overrides, ENV_TERRAINS="plane" picks the envs
-#   solver16k      the solver-iteration cap at 16,384: env step (ENV_TERRAINS, default plane rough) at
-#                  SOLVER_CAPS (default "20 4 2": EnvCfg.solver_iterations), then the shipped teacher's per-substep
-#                  solver counts on the plane (tools/solver_iterations.py, 20 steps at 16,384: the CUDA loop runs
-#                  as long as the slowest world); ~3-4 min warm
+#   solver16k      the solver-iteration cap at 16,384: env step (ENV_TERRAINS, default plane rough) at each of
+#                  SOLVER_CAPS (default "20 4 2": EnvCfg.solver_iterations); ~3-4 min warm for the defaults, so
+#                  split it (ENV_TERRAINS=plane SOLVER_CAPS="20 4", ...) into calls of ~2 min
+#   counts16k      the shipped teacher's per-substep solver counts on the plane at 16,384 (tools/solver_iterations.py,
+#                  20 steps, eager: the CUDA loop runs as long as the slowest world), ~1-2 min warm
 #   options16k     the plane's contacts (Newton vs MuJoCo's own), the mesh and the heightfield through Newton in
 #                  terrain_options at 16,384 (TERRAIN_MODES="..." picks others)
 #   profile        env step broken down into env kernels, physics kernels and launch/host overhead, and in graph
@@ -127,7 +128,8 @@ for stage in "$@"; do
       timeout "${BENCH_LIMIT:-150}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_step \
         --env_terrains ${ENV_TERRAINS:-plane rough} --seconds 2 --repeat 1 --env_set solver_iterations=$cap \
         --out "$out/bench_env16k_solver_iterations_$cap.json" 2>&1 | quiet | tee -a "$out/bench_solver.log"
-    done
+    done ;;
+  counts16k)
     timeout "${BENCH_LIMIT:-150}" python3 tools/solver_iterations.py --device cuda --num_envs 16384 --steps 20 \
       --terrains plane --out "$out/solver_counts_16k.json" 2>&1 | quiet | tee -a "$out/bench_solver.log" ;;
   options16k)

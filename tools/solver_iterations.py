@@ -69,6 +69,8 @@ def summarize(counts, cap: int) -> dict:
         "batch_loop_max": int(per_substep_max.max()),
         # the GPU loop's work against the worlds' own: how much of it is waiting for the slowest world
         "batch_over_mean": float(per_substep_max.mean() / max(c.mean(), 1e-9)),
+        # world-substeps per count 0..cap: the tail sets what a larger batch's slowest world will need
+        "histogram": np.bincount(c.ravel().clip(0, cap), minlength=cap + 1).tolist(),
     }
 
 
