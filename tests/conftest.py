@@ -1,6 +1,9 @@
 """Shared fixtures. SolverMuJoCo's first compile takes minutes on a cold cache, so the tests share one Simulator
 (built once per session) and reset it to a known state before each use."""
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -44,3 +47,17 @@ def sim(_shared_sim):
     restore_defaults(_shared_sim)
     yield _shared_sim
     restore_defaults(_shared_sim)
+
+
+@pytest.fixture(scope="session")
+def load_tool():
+    """`load_tool("bench_kernels")`: tools/<name>.py as a module (the tools are scripts, not installed)."""
+
+    def load(name: str):
+        path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load

@@ -1,31 +1,21 @@
 """tools/bench_kernels.py: every registered name runs a benchmark function (a misplaced decorator once registered
 a config helper as "env_profile", which only failed on the GPU machine)."""
 
-import importlib.util
 import inspect
-from pathlib import Path
 
 
-def _load_bench():
-    path = Path(__file__).resolve().parents[1] / "tools" / "bench_kernels.py"
-    spec = importlib.util.spec_from_file_location("bench_kernels", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_every_registered_benchmark_takes_n_and_opts():
-    bench = _load_bench()
+def test_every_registered_benchmark_takes_n_and_opts(load_tool):
+    bench = load_tool("bench_kernels")
     assert {"sim", "env_step", "env_profile", "terrain_options", "mujoco_c"} <= set(bench.BENCHMARKS)
     for name, fn in bench.BENCHMARKS.items():
         assert fn.__name__.startswith("bench_"), f"{name!r} is registered to {fn.__name__}"
         assert list(inspect.signature(fn).parameters) == ["n", "opts"], f"{name!r}: {inspect.signature(fn)}"
 
 
-def test_profile_sorts_cuda_kernel_records_into_ours_and_physics():
+def test_profile_sorts_cuda_kernel_records_into_ours_and_physics(load_tool):
     """Names as the activity timer reported them on an H200: the env's kernels count as ours, mujoco_warp's not
     (a prefix mismatch once put every kernel under physics and the env at 0.000 ms)."""
-    bench = _load_bench()
+    bench = load_tool("bench_kernels")
     own = bench._own_kernel_names()
     assert {"push_history", "policy_obs", "pd_torques", "find_deepest"} <= own
     assert bench.is_own_kernel("forward kernel push_history_8abf7738", own)
@@ -35,10 +25,10 @@ def test_profile_sorts_cuda_kernel_records_into_ours_and_physics():
     assert not bench.is_own_kernel("forward kernel update_geom_properties_kernel_004f626e", own)
 
 
-def test_bad_bench_flags_are_clear_errors(capsys):
+def test_bad_bench_flags_are_clear_errors(load_tool, capsys):
     import pytest
 
-    bench = _load_bench()
+    bench = load_tool("bench_kernels")
     for flags, message in ((["--seconds", "nan"], "--seconds must be a finite number > 0, got nan"),
                            (["--num_worlds", "64", "0"], "--num_worlds entry must be an integer >= 1, got 0"),
                            (["--env_terrains", "stair"], "--env_terrains: unknown terrain(s) ['stair']"),

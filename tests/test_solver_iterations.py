@@ -1,23 +1,12 @@
 """tools/solver_iterations.py: it reads every substep's solver counts (not only the last substep's) and a cap bounds
 them; its summary takes the batch's loop count as the slowest world's, as mujoco_warp's CUDA loop runs."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 
-def _load_tool():
-    path = Path(__file__).resolve().parents[1] / "tools" / "solver_iterations.py"
-    spec = importlib.util.spec_from_file_location("solver_iterations", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_summary_against_numpy():
-    tool = _load_tool()
+def test_summary_against_numpy(load_tool):
+    tool = load_tool("solver_iterations")
     counts = np.array([[1, 2, 4], [1, 1, 1], [3, 4, 2]])
     s = tool.summarize(counts, cap=4)
     assert s["substeps"] == 3 and s["worlds"] == 3
@@ -29,8 +18,8 @@ def test_summary_against_numpy():
 
 
 @pytest.mark.parametrize("cap", [20, 2])
-def test_counts_every_substep_and_the_cap_bounds_them(cap):
-    tool = _load_tool()
+def test_counts_every_substep_and_the_cap_bounds_them(load_tool, cap):
+    tool = load_tool("solver_iterations")
     steps, n = 4, 8
     r = tool.main(["--num_envs", str(n), "--steps", str(steps), "--terrains", "plane",
                    "--set", f"solver_iterations={cap}"])["plane"]
@@ -42,8 +31,8 @@ def test_counts_every_substep_and_the_cap_bounds_them(cap):
         assert r["at_cap_share"] == 0
 
 
-def test_bad_flags_are_refused_by_name(capsys):
-    tool = _load_tool()
+def test_bad_flags_are_refused_by_name(load_tool, capsys):
+    tool = load_tool("solver_iterations")
     for argv, word in ((["--terrains", "lava"], "lava"), (["--num_envs", "0"], "--num_envs"),
                        (["--set", "solver_iterations"], "FIELD=VALUE")):
         with pytest.raises(SystemExit):
