@@ -1,10 +1,9 @@
 """How many constraint-solver iterations mujoco_warp takes per physics substep under a policy, per world and per
 batch, against the cap `EnvCfg.solver_iterations`.
 
-Why it matters on the GPU: mujoco_warp runs its solver loop as a CUDA-graph `capture_while` that repeats until
-every world has converged or the cap is reached, so a batch pays the slowest world's count every substep, not the
-mean. On the CPU the loop always runs `iterations` launches and each world exits early, so the cap moves the CPU's
-time little: this tool measures the counts (on any device) that set the GPU's cost.
+Why it matters: mujoco_warp runs its solver loop as a `capture_while` (a CUDA graph node on the GPU, a host loop on
+the CPU) that repeats until every world has converged or the cap is reached, so a batch pays the slowest world's
+count every substep, not the mean. This tool measures those counts (on either device).
 
 The eval protocol's env (fixed commands, heading held, no curriculum) is stepped without graph capture so that
 every substep's `solver_niter` can be read. Printed per terrain: the mean and 99th percentile per world-substep,
