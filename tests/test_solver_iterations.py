@@ -1,5 +1,5 @@
 """tools/solver_iterations.py: it reads every substep's solver counts (not only the last substep's) and a cap bounds
-them; its summary takes the batch's loop count as the slowest world's, as mujoco_warp's CUDA loop runs."""
+them; its summary takes the batch's loop count as the slowest world's, as mujoco_warp's solver loop runs."""
 
 import numpy as np
 import pytest

@@ -96,7 +96,7 @@ def record(policy, terrain: str, a: argparse.Namespace, base) -> dict:
     solver.step = step
     cmd = block_commands(a.num_envs, (a.speed,), env.device)
     obs = start(env, cmd)
-    rows.clear()  # the start's own substeps (none, but a reset may step) are not the policy's
+    rows.clear()  # only the policy's steps count (nothing in the start should step, but make sure)
     falls = 0
     with torch.inference_mode():
         for _ in range(a.steps):
