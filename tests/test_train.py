@@ -105,6 +105,10 @@ def test_bad_cli_values_are_clear_errors(tmp_path, capsys):
         ("run_name", "a b", "TrainCfg.run_name"),
         ("experiment", "", "TrainCfg.experiment .* must not be empty"),
         ("adaptation.enabled", "yes", "TrainCfg.adaptation.enabled must be true or false"),
+        ("save_interval", True, "TrainCfg.save_interval must be an integer >= 1, got True"),
+        ("keep_resume_states", -1, "TrainCfg.keep_resume_states must be an integer >= 0"),
+        ("adaptation.coef", -0.5, "TrainCfg.adaptation.coef must be a finite number >= 0"),
+        ("adaptation.num_epochs", 0, "TrainCfg.adaptation.num_epochs must be an integer >= 1"),
     ],
 )
 def test_bad_train_config_values_raise_naming_the_field(path, value, match):

@@ -314,9 +314,7 @@ class EnvCfg:
         check_number(r.soft_joint_limit, "EnvCfg.rewards.soft_joint_limit", 0, 1, low_open=True)
         check_number(r.air_time_target, "EnvCfg.rewards.air_time_target", 0)
         check_number(r.clearance_target, "EnvCfg.rewards.clearance_target", 0)
-        if not r.clearance_speed_scale >= 0:
-            raise ValueError("EnvCfg.rewards.clearance_speed_scale must be >= 0 m/s (0: linear in the foot speed), "
-                             f"got {r.clearance_speed_scale!r}")
+        check_number(r.clearance_speed_scale, "EnvCfg.rewards.clearance_speed_scale", 0)  # m/s; 0: linear in speed
 
     def _validate_randomization(self) -> None:
         r = self.randomization

@@ -167,28 +167,19 @@ class TrainCfg:
         for name in ("num_mini_batches", "mini_batch_size", "replay_buffer_size"):
             check_number(getattr(a, name), f"TrainCfg.amp.{name}", 1, integer=True)
         for name in ("max_iterations", "num_steps_per_env", "save_interval"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v <= 0:
-                raise ValueError(f"TrainCfg.{name} must be a positive integer, got {v!r}")
-        for name in ("finetune_critic_warmup", "critic_warmup"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 0:
-                raise ValueError(f"TrainCfg.{name} must be an integer >= 0, got {v!r}")
+            check_number(getattr(self, name), f"TrainCfg.{name}", 1, integer=True)
+        for name in ("finetune_critic_warmup", "critic_warmup", "keep_resume_states"):
+            check_number(getattr(self, name), f"TrainCfg.{name}", 0, integer=True)
         if self.critic_warmup and self.stage == "teacher" and not self.amp_enabled:  # (other stages ignore it)
             raise ValueError("TrainCfg.critic_warmup needs the AMP teacher (amp_enabled): the warm-up lives in AMPPPO")
-        if not isinstance(self.keep_resume_states, int) or self.keep_resume_states < 0:
-            raise ValueError(f"TrainCfg.keep_resume_states must be an integer >= 0, got {self.keep_resume_states!r}")
         if self.cuda_matmul_precision not in ("highest", "high", "medium"):
             raise ValueError("TrainCfg.cuda_matmul_precision must be 'highest', 'high' or 'medium', "
                              f"got {self.cuda_matmul_precision!r}")
         ad = self.adaptation  # checked here too (LatentAdaptation checks its arguments): errors before the env builds
-        if ad.coef < 0 or ad.learning_rate <= 0:
-            raise ValueError(f"TrainCfg.adaptation: coef must be >= 0 and learning_rate > 0, got {ad.coef!r}, "
-                             f"{ad.learning_rate!r}")
+        check_number(ad.coef, "TrainCfg.adaptation.coef", 0)
+        check_number(ad.learning_rate, "TrainCfg.adaptation.learning_rate", 0, low_open=True)
         for name, low in (("ramp_iterations", 0), ("num_epochs", 1), ("num_mini_batches", 1)):
-            v = getattr(ad, name)
-            if not isinstance(v, int) or v < low:
-                raise ValueError(f"TrainCfg.adaptation.{name} must be an integer >= {low}, got {v!r}")
+            check_number(getattr(ad, name), f"TrainCfg.adaptation.{name}", low, integer=True)
         if ad.enabled and self.stage == "teacher" and not self.amp_enabled:
             raise ValueError("TrainCfg.adaptation.enabled needs the AMP teacher (amp_enabled): it lives in AMPPPO")
         if self.logger not in ("tensorboard", "wandb"):
