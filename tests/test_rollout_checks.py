@@ -1,7 +1,5 @@
 """The rollout's NaN check and episode statistics without a host sync per step (warp_biped.rollout_checks)."""
 
-import collections
-
 import pytest
 import torch
 from rsl_rl.utils.logger import Logger
@@ -63,22 +61,10 @@ def test_deferred_nan_check_names_the_group_once_per_rollout():
         check.raise_if_nan()
 
 
-_SYNCS = ("__bool__", "item", "cpu", "tolist", "numpy", "nonzero", "__int__", "__float__")
-
-
-def _count_syncs(monkeypatch, fn, *args):
-    """Calls of the tensor methods that make the host wait for the device, made while fn(*args) runs."""
-    counts = collections.Counter()
-    for name in _SYNCS:
-        orig = getattr(torch.Tensor, name)
-
-        def wrapped(*a, _orig=orig, _name=name, **k):
-            counts[_name] += 1
-            return _orig(*a, **k)
-
-        monkeypatch.setattr(torch.Tensor, name, wrapped)
-    fn(*args)
-    monkeypatch.undo()
+def _count_syncs(fn, *args):
+    """What makes the host wait for the device while fn(*args) runs (rollout_checks.count_host_syncs)."""
+    with rollout_checks.count_host_syncs() as counts:
+        fn(*args)
     return counts
 
 
@@ -89,7 +75,7 @@ def _rollout_steps(runner, env, steps):
 
 
 @pytest.mark.parametrize("stage", ["teacher", "student"])
-def test_training_rollout_steps_make_no_host_sync(tmp_path, monkeypatch, stage):
+def test_training_rollout_steps_make_no_host_sync(tmp_path, stage):
     argv = ["--log_root", str(tmp_path), "--num_envs", "4", "--num_steps_per_env", "8", "--max_iterations", "1",
             "--terrain", "rough"]  # with the curriculum and the height scan, on a small grid:
     argv += ["--set", "env.terrain_rows=2", "--set", "env.terrain_cols=6", "--set", "env.terrain_tile_size=4.0"]
@@ -102,7 +88,24 @@ def test_training_rollout_steps_make_no_host_sync(tmp_path, monkeypatch, stage):
         env, runner, tc, _ = train.build(train.parse_args(argv + ["--set", f"train.sync_free_rollout={sync_free}"]))
         runner.logger.init_logging_writer()
         _rollout_steps(runner, env, 1)  # first step: Warp's graph capture and lazy initialisation
-        counts[sync_free] = _count_syncs(monkeypatch, _rollout_steps, runner, env, 3)  # steps 2-4 of 8
+        counts[sync_free] = _count_syncs(_rollout_steps, runner, env, 3)  # steps 2-4 of 8
         runner.logger.stop_logging_writer()
     assert sum(counts[False].values()) >= 3 * 8, f"the counter sees rsl-rl's per-step syncs: {counts[False]}"
     assert sum(counts[True].values()) == 0, f"host syncs in a sync-free rollout: {dict(counts[True])}"
+
+
+def test_sync_counter_sees_torch_and_warp_reads_and_restores_them():
+    import warp as wp
+
+    orig = torch.Tensor.item, wp.array.numpy, wp.synchronize
+    x, a = torch.ones(3), wp.zeros(3, dtype=float, device="cpu")
+    with rollout_checks.count_host_syncs() as counts:
+        x.sum().item()
+        bool(x.any())
+        a.numpy()
+        wp.synchronize()
+        x.mul_(2.0)  # no read
+    assert counts["torch.item"] == 1 and counts["torch.__bool__"] == 1, dict(counts)
+    assert counts["warp.numpy"] == 1 and counts["warp.synchronize"] == 1, dict(counts)
+    assert sum(counts.values()) == 4, dict(counts)
+    assert (torch.Tensor.item, wp.array.numpy, wp.synchronize) == orig

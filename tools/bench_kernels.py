@@ -417,6 +417,39 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
     return {**main, "terrains": terrains, "device": opts.device}
 
 
+def _rollout_parts(runner, env, state: dict, n: int, opts: argparse.Namespace) -> dict:
+    """Where a sync-free rollout step's time goes: each part (policy and critic `act`, `env.step`, the book-keeping:
+    style reward, storage, NaN flags, episode logging) timed alone, with the device synchronized around it, over
+    one iteration's worth of steps; and what makes the host wait for the device over those steps (the iteration's
+    one NaN read and episode copy are expected, anything per step is not)."""
+    import warp as wp
+
+    from warp_biped import rollout_checks
+
+    steps = runner.alg.storage.num_transitions_per_env
+    totals = dict.fromkeys(("act", "env", "book"), 0.0)
+    clock = {"t": 0.0}
+
+    def mark(part):
+        wp.synchronize()  # the whole device: torch's stream too
+        now = time.perf_counter()
+        totals[part] += now - clock["t"]
+        clock["t"] = now
+
+    for _ in range(steps):
+        wp.synchronize()
+        clock["t"] = time.perf_counter()
+        state["obs"] = rollout_checks.rollout_step(runner, env, state["obs"], mark)
+    with rollout_checks.count_host_syncs() as syncs:
+        for _ in range(steps):
+            state["obs"] = rollout_checks.rollout_step(runner, env, state["obs"])
+    ms = {k: 1e3 * v / steps for k, v in totals.items()}
+    ms["sum"] = sum(ms.values())
+    ms["sum_env_steps_per_s"] = n / (ms["sum"] / 1e3)
+    return {"serial_ms_per_step": ms, "steps_counted": steps,
+            "host_syncs_per_iteration": {k: v for k, v in syncs.items() if v}}
+
+
 @register("rollout")
 def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
     """The training rollout (not in the default set): env-steps/s of rsl-rl's rollout loop body (teacher policy and
@@ -432,7 +465,7 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
 
     from warp_biped import rollout_checks, train
 
-    terrains = {}
+    terrains, parts = {}, {}
     for terrain in opts.env_terrains:
         rates = {}
         for sync_free in (False, True):
@@ -457,6 +490,8 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
                 calls, el = _timed(step, wp.synchronize, opts.seconds / opts.repeat, batch=8)
                 windows.append(calls * n / el)
             rates["rollout_sync_free" if sync_free else "rollout_rsl_rl_checks"] = _best_of(windows)
+            if sync_free:
+                parts[terrain] = _rollout_parts(runner, env, state, n, opts)
             if sync_free:  # the env alone, same env and state, zero actions (as env_step)
                 actions = torch.zeros(n, env.num_actions, device=env.device)
                 windows = []
@@ -471,9 +506,15 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
         best = {k: v["best"] for k, v in rates.items()}
         terrains[terrain] = {**{f"{k}_env_steps_per_s": v for k, v in best.items()}, "windows": rates,
                              "sync_free_over_rsl_rl": best["rollout_sync_free"] / best["rollout_rsl_rl_checks"],
-                             "sync_free_over_env_alone": best["rollout_sync_free"] / best["env_step_alone"]}
+                             "sync_free_over_env_alone": best["rollout_sync_free"] / best["env_step_alone"],
+                             **parts[terrain]}
         print(f"  rollout N={n} {terrain}: rsl-rl's checks {best['rollout_rsl_rl_checks']:,.0f}, sync-free "
               f"{best['rollout_sync_free']:,.0f}, env step alone {best['env_step_alone']:,.0f} env-steps/s", flush=True)
+        ms, syncs = parts[terrain]["serial_ms_per_step"], parts[terrain]["host_syncs_per_iteration"]
+        print(f"  rollout N={n} {terrain}, each part alone (synchronized), ms a step: "
+              + ", ".join(f"{k} {v:.3f}" for k, v in ms.items() if k != "sum_env_steps_per_s")
+              + f" ({ms['sum_env_steps_per_s']:,.0f} env-steps/s); host syncs in "
+              f"{parts[terrain]['steps_counted']} steps: {syncs or 'none'}", flush=True)
     main = terrains.get("plane") or next(iter(terrains.values()))
     return {"env_steps_per_s": main["rollout_sync_free_env_steps_per_s"],
             "physics_steps_per_s": main["rollout_sync_free_env_steps_per_s"] * DECIMATION,

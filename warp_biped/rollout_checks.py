@@ -18,9 +18,13 @@ torch and Warp work while the GPU waits, instead of ahead of it. Ten of them a s
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import types
+import warnings
 
 import torch
+import warp as wp
 
 
 class DeferredNaNCheck:
@@ -100,20 +104,25 @@ def defer_logger(logger) -> None:
     logger.log = types.MethodType(_deferred_log, logger)
 
 
-def rollout_step(runner, env, obs):
+def rollout_step(runner, env, obs, mark=None):
     """One step of the rollout loop of rsl-rl 5.5.1's OnPolicyRunner.learn, as the runner runs it (act, env step,
     the per-step NaN check when the runner's cfg asks for it, the algorithm's and the logger's book-keeping), plus
-    what the loop does once per iteration when the storage is full: for benchmarks and tests. Returns the new obs."""
+    what the loop does once per iteration when the storage is full: for benchmarks and tests. Returns the new obs.
+    ``mark(part)``, when given, is called after each part ("act", "env", "book"): the benchmark's timer."""
     from rsl_rl.utils import check_nan
 
+    mark = mark or (lambda part: None)
     alg = runner.alg
     with torch.inference_mode():
         actions = alg.act(obs)
+        mark("act")
         obs, rewards, dones, extras = env.step(actions)
+        mark("env")
         if runner.cfg.get("check_for_nan", True):
             check_nan(obs, rewards, dones)
         alg.process_env_step(obs, rewards, dones, extras)
         runner.logger.process_env_step(rewards, dones, extras, None)
+        mark("book")
         if alg.storage.step >= alg.storage.num_transitions_per_env:  # the iteration's end, without the update
             if hasattr(runner, "nan_check"):
                 runner.nan_check.raise_if_nan()
@@ -143,3 +152,51 @@ def install(runner) -> None:
     alg.process_env_step, alg.compute_returns = process_env_step, compute_returns
     runner.nan_check = check
     defer_logger(runner.logger)
+
+
+#: torch tensor methods that read a value to the host; Warp calls that wait for the device or copy to the host
+_TORCH_READS = ("__bool__", "item", "cpu", "tolist", "numpy", "nonzero", "__int__", "__float__")
+_WARP_WAITS = ("synchronize", "synchronize_device", "synchronize_stream", "synchronize_event")
+_WARP_READS = ("numpy", "list")
+
+
+@contextlib.contextmanager
+def count_host_syncs():
+    """Counts, while the block runs, what makes the host wait for the device: torch tensor methods that read a
+    value (``torch.item``, ``torch.__bool__``, ...), Warp's synchronize calls and array reads (``warp.numpy``, ...),
+    and on CUDA the syncs torch's sync-debug mode reports (``cuda_sync_debug``: also those hidden inside ops, such as
+    boolean-mask indexing). Yields a Counter, complete when the block exits. On the CPU the torch and Warp calls
+    are counted as they would sync on CUDA."""
+    counts: collections.Counter = collections.Counter()
+    patched = []
+
+    def patch(owner, name, key):
+        orig = getattr(owner, name)
+
+        def wrapped(*a, _orig=orig, **k):
+            counts[key] += 1
+            return _orig(*a, **k)
+
+        patched.append((owner, name, orig))
+        setattr(owner, name, wrapped)
+
+    for name in _TORCH_READS:
+        patch(torch.Tensor, name, f"torch.{name}")
+    for name in _WARP_WAITS:
+        patch(wp, name, f"warp.{name}")
+    for name in _WARP_READS:
+        patch(wp.array, name, f"warp.{name}")
+    cuda = torch.cuda.is_available()
+    mode = torch.cuda.get_sync_debug_mode() if cuda else 0
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            if cuda:
+                torch.cuda.set_sync_debug_mode("warn")
+            yield counts
+        counts["cuda_sync_debug"] += sum("synchroniz" in str(w.message) for w in caught)
+    finally:
+        if cuda:
+            torch.cuda.set_sync_debug_mode(mode)
+        for owner, name, orig in reversed(patched):
+            setattr(owner, name, orig)
