@@ -27,7 +27,8 @@
 #                  syncs a step), then with train.sync_free_rollout (the default; same call, ~3 min warm)
 #   scale32k       training env-steps/s of the flat teacher at 32,768 envs, 8 iterations
 #   rollout16k     bench_kernels --bench rollout at 16,384: the rollout loop with rsl-rl's per-step syncs, without
-#                  them, and BipedEnv.step alone, one env each (ROLLOUT_TERRAINS="plane rough"; ~2-4 min warm)
+#                  them, and BipedEnv.step alone, one env each (ROLLOUT_TERRAINS="plane rough"; ~2-4 min warm);
+#                  then each part of a sync-free step alone (act, env, book-keeping) and the host syncs it makes
 #   rough:S,N      rough teacher for S seconds with N envs: resumed from this machine's last one, else from a carried
 #                  RO_INIT (a new run --init_from it, e.g. assets/a1/policies/teacher_policy.pt: actor only, fresh
 #                  critic after a warm-up), else a carried RO_TEACHER (default ckpt/teacher_rough_gpu.pt, a slim resume
