@@ -13,6 +13,7 @@ from test_env import np_state, ref_amp
 from warp_biped.kernels.heights import scan_points_xy
 from warp_biped.terrains.heightfields import TERRAIN_TYPES
 
+from warp_biped import rollout_checks
 from warp_biped.config import EnvCfg, RandomizationCfg
 from warp_biped.env import BipedEnv
 
@@ -129,3 +130,27 @@ def test_soak_10k_random_steps_every_terrain_no_nan(env):
     for name in set(cols):
         want = cur.levels.numpy()[types == name].mean()
         np.testing.assert_allclose(float(extras["episode"][f"terrain_level/{name}"]), want, rtol=1e-6)
+
+
+def test_steps_with_falls_resets_kicks_and_inertia_updates_make_no_host_sync():
+    """No host sync inside `step` (issue 4's speed rules) over 2 s of random actions: falls and their resets in the
+    kernels, the curriculum, kicks and force pushes every 0.1-0.3 s of an episode, and the inertial hand-over every
+    25 steps. The counter sees each read (`.item()`, `.numpy()`, `bool(tensor)`, a Warp synchronize) as one that
+    would sync on CUDA."""
+    cfg = EnvCfg(num_envs=N, seed=3, terrain="rough", terrain_rows=2, terrain_cols=8, terrain_tile_size=3.0,
+                 randomization=RandomizationCfg(push_interval=(0.1, 0.3), push_force=(20.0, 150.0)))
+    env = BipedEnv(cfg)
+    gen = torch.Generator().manual_seed(1)
+    steps = int(2.0 / env.step_dt)
+    next_kick = wp.to_torch(env.next_kick_wp)  # a view: reading it in the loop would be a sync
+    resets, kicks = torch.zeros(N), torch.zeros(N)
+    with rollout_checks.count_host_syncs() as syncs:
+        for _ in range(steps):
+            before = next_kick.clone()
+            _, _, done, _ = env.step(torch.randn(N, 12, generator=gen) * 1.5)
+            resets += done.float()
+            kicks += ((next_kick != before) & ~done).float()  # a kick draws the step of the next one
+    assert sum(syncs.values()) == 0, f"host syncs in {steps} env steps: {dict(syncs)}"
+    assert resets.sum() > 0, "random actions make robots fall and reset"
+    assert kicks.sum() > 0, "kicks or pushes every 0.1-0.3 s"
+    assert env._host_steps >= 25, "the inertial hand-over ran"

@@ -194,7 +194,9 @@ def count_host_syncs():
             if cuda:
                 torch.cuda.set_sync_debug_mode("warn")
             yield counts
-        counts["cuda_sync_debug"] += sum("synchroniz" in str(w.message) for w in caught)
+        debug = sum("synchroniz" in str(w.message) for w in caught)
+        if debug:
+            counts["cuda_sync_debug"] += debug
     finally:
         if cuda:
             torch.cuda.set_sync_debug_mode(mode)
