@@ -166,7 +166,8 @@ def count_host_syncs():
     value (``torch.item``, ``torch.__bool__``, ...), Warp's synchronize calls and array reads (``warp.numpy``, ...),
     and on CUDA the syncs torch's sync-debug mode reports (``cuda_sync_debug``: also those hidden inside ops, such as
     boolean-mask indexing). Yields a Counter, complete when the block exits. On the CPU the torch and Warp calls
-    are counted as they would sync on CUDA."""
+    are counted as they would sync on CUDA; so is a read of a tensor that stays on the host even in a CUDA run
+    (Adam's step counters: 592 `.item()`s in one PPO + AMP update, against rsl-rl's 60 loss reads there)."""
     counts: collections.Counter = collections.Counter()
     patched = []
 
