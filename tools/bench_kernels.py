@@ -417,7 +417,7 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
     return {**main, "terrains": terrains, "device": opts.device}
 
 
-def _rollout_parts(runner, env, state: dict, n: int, opts: argparse.Namespace) -> dict:
+def _rollout_parts(runner, env, state: dict, n: int) -> dict:
     """Where a sync-free rollout step's time goes: each part (policy and critic `act`, `env.step`, the book-keeping:
     style reward, storage, NaN flags, episode logging) timed alone, with the device synchronized around it, over
     one iteration's worth of steps; and what makes the host wait for the device over those steps (the iteration's
@@ -490,9 +490,8 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
                 calls, el = _timed(step, wp.synchronize, opts.seconds / opts.repeat, batch=8)
                 windows.append(calls * n / el)
             rates["rollout_sync_free" if sync_free else "rollout_rsl_rl_checks"] = _best_of(windows)
-            if sync_free:
-                parts[terrain] = _rollout_parts(runner, env, state, n, opts)
-            if sync_free:  # the env alone, same env and state, zero actions (as env_step)
+            if sync_free:  # the parts of a step, then the env alone: same env and state, zero actions (as env_step)
+                parts[terrain] = _rollout_parts(runner, env, state, n)
                 actions = torch.zeros(n, env.num_actions, device=env.device)
                 windows = []
                 for _ in range(opts.repeat):

@@ -181,15 +181,15 @@ def count_host_syncs():
         patched.append((owner, name, orig))
         setattr(owner, name, wrapped)
 
-    for name in _TORCH_READS:
-        patch(torch.Tensor, name, f"torch.{name}")
-    for name in _WARP_WAITS:
-        patch(wp, name, f"warp.{name}")
-    for name in _WARP_READS:
-        patch(wp.array, name, f"warp.{name}")
     cuda = torch.cuda.is_available()
     mode = torch.cuda.get_sync_debug_mode() if cuda else 0
     try:
+        for name in _TORCH_READS:
+            patch(torch.Tensor, name, f"torch.{name}")
+        for name in _WARP_WAITS:
+            patch(wp, name, f"warp.{name}")
+        for name in _WARP_READS:
+            patch(wp.array, name, f"warp.{name}")
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             if cuda:
