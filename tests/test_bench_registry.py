@@ -37,3 +37,16 @@ def test_bad_bench_flags_are_clear_errors(load_tool, capsys):
             bench.parse_args(flags)
         assert message in capsys.readouterr().err
     assert bench.parse_args(["--quick"]).num_worlds == [16, 64]
+
+
+def test_update_bench_times_an_update_and_sees_rsl_rl_per_mini_batch_reads(load_tool):
+    """The learning-phase benchmark on a tiny flat teacher: a timed update, and the host reads inside it, which
+    include rsl-rl's three loss reads in each of the epochs x mini-batches."""
+    bench = load_tool("bench_kernels")
+    opts = bench.parse_args(["--bench", "update", "--num_worlds", "8", "--env_terrains", "plane", "--repeat", "1",
+                             "--warmup", "0"])
+    r = bench.BENCHMARKS["update"](8, opts)["terrains"]["plane"]
+    assert r["update_s"]["best"] > 0 and r["env_steps_per_update"] == 8 * 24
+    assert r["gpu_busy_s"] is None  # CPU: no profiler pass
+    # PPO 5 epochs x 4 mini-batches (TrainCfg defaults), 3 reads each, plus Adam's host-side step counters
+    assert r["host_syncs"]["torch.item"] >= 3 * 5 * 4, r["host_syncs"]

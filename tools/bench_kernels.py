@@ -417,6 +417,27 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
     return {**main, "terrains": terrains, "device": opts.device}
 
 
+def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: bool = True):
+    """The env and rsl-rl runner that `python -m warp_biped.train` builds for n envs ("plane" = the flat teacher,
+    else a rough teacher), with --env_set applied; returns (env, runner, the temporary log folder to clean up)."""
+    import contextlib
+    import io
+    import tempfile
+
+    from warp_biped import train
+
+    logs = tempfile.TemporaryDirectory()  # the run folder and events the runner writes: removed after
+    argv = ["--device", opts.device, "--num_envs", str(n), "--max_iterations", "1",
+            "--terrain", "flat" if terrain == "plane" else terrain, "--log_root", logs.name,
+            "--set", f"train.sync_free_rollout={sync_free}"]
+    for kv in opts.env_set:
+        argv += ["--set", f"env.{kv}"]
+    with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the networks
+        env, runner, _, _ = train.build(train.parse_args(argv))
+        runner.logger.init_logging_writer()  # without a writer, rsl-rl's logger skips its per-step work
+    return env, runner, logs
+
+
 def _rollout_parts(runner, env, state: dict, n: int) -> dict:
     """Where a sync-free rollout step's time goes: each part (policy and critic `act`, `env.step`, the book-keeping:
     style reward, storage, NaN flags, episode logging) timed alone, with the device synchronized around it, over
@@ -456,28 +477,16 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
     critic inference, env step, AMP style reward, storage, logging; `rollout_checks.rollout_step`) with rsl-rl's
     per-step NaN check and episode logging (ten host syncs a step) and with `train.sync_free_rollout`, against
     `BipedEnv.step` alone on the same env, per --env_terrains entry ("plane" = the flat teacher)."""
-    import contextlib
-    import io
-    import tempfile
-
     import torch
     import warp as wp
 
-    from warp_biped import rollout_checks, train
+    from warp_biped import rollout_checks
 
     terrains, parts = {}, {}
     for terrain in opts.env_terrains:
         rates = {}
         for sync_free in (False, True):
-            logs = tempfile.TemporaryDirectory()  # the run folder and events the runner writes: removed after
-            argv = ["--device", opts.device, "--num_envs", str(n), "--max_iterations", "1",
-                    "--terrain", "flat" if terrain == "plane" else terrain, "--log_root", logs.name,
-                    "--set", f"train.sync_free_rollout={sync_free}"]
-            for kv in opts.env_set:
-                argv += ["--set", f"env.{kv}"]
-            with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the networks
-                env, runner, _, _ = train.build(train.parse_args(argv))
-                runner.logger.init_logging_writer()  # without a writer, rsl-rl's logger skips its per-step work
+            env, runner, logs = _training_runner(n, opts, terrain, sync_free)
             state = {"obs": env.get_observations()}
 
             def step(runner=runner, env=env, state=state):
@@ -520,6 +529,75 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
             "base_height_end": float("nan"), "terrains": terrains, "device": opts.device}
 
 
+@register("update")
+def bench_update(n: int, opts: argparse.Namespace) -> dict:
+    """The training update (not in the default set): seconds of one PPO + AMP update (rsl-rl's epochs x mini-batches,
+    then the discriminator's steps) on a full rollout of n envs, per --env_terrains entry ("plane" = the flat
+    teacher); on CUDA also the GPU's busy time inside it (torch profiler: its kernels' durations summed), so the
+    rest is the host's launching and waiting; and the update's host syncs (`rollout_checks.count_host_syncs`).
+    Reported as env-steps/s of learning alone: the rollout's env-steps over the update's seconds."""
+    import torch
+    import warp as wp
+
+    from warp_biped import rollout_checks
+
+    def fill(runner, env, obs):  # the runner's rollout, storage left full for the update
+        alg = runner.alg
+        with torch.inference_mode():
+            for _ in range(alg.storage.num_transitions_per_env):
+                actions = alg.act(obs)
+                obs, rewards, dones, extras = env.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
+                runner.logger.process_env_step(rewards, dones, extras, None)
+            alg.compute_returns(obs)
+        return obs
+
+    terrains = {}
+    for terrain in opts.env_terrains:
+        env, runner, logs = _training_runner(n, opts, terrain)
+        alg, obs = runner.alg, env.get_observations()
+        steps = alg.storage.num_transitions_per_env * n
+        for _ in range(max(1, opts.warmup // 10)):  # the first update allocates optimizer state and grads
+            obs = fill(runner, env, obs)
+            alg.update()
+        secs = []
+        for _ in range(opts.repeat):
+            obs = fill(runner, env, obs)
+            wp.synchronize()
+            t0 = time.perf_counter()
+            alg.update()
+            wp.synchronize()
+            secs.append(time.perf_counter() - t0)
+        obs = fill(runner, env, obs)
+        with rollout_checks.count_host_syncs() as syncs:
+            alg.update()
+        gpu_busy = None
+        if torch.cuda.is_available() and str(env.device).startswith("cuda"):
+            from torch.profiler import ProfilerActivity, profile
+
+            obs = fill(runner, env, obs)
+            with profile(activities=[ProfilerActivity.CUDA]) as prof:
+                alg.update()
+                torch.cuda.synchronize()
+            events = prof.key_averages()
+            gpu_busy = sum(getattr(e, "self_device_time_total", getattr(e, "self_cuda_time_total", 0.0))
+                           for e in events) / 1e6
+        best = min(secs)
+        terrains[terrain] = {"update_s": {"best": best, "median": float(np.median(secs)), "windows": secs},
+                             "env_steps_per_update": steps, "learning_env_steps_per_s": steps / best,
+                             "gpu_busy_s": gpu_busy, "host_syncs": {k: v for k, v in syncs.items() if v}}
+        busy = f", GPU busy {gpu_busy:.3f} s" if gpu_busy is not None else ""
+        print(f"  update N={n} {terrain}: {best:.3f} s a PPO + AMP update (median {np.median(secs):.3f}){busy}; "
+              f"host syncs {terrains[terrain]['host_syncs']}", flush=True)
+        runner.logger.stop_logging_writer()
+        del env, runner
+        logs.cleanup()
+    main = terrains.get("plane") or next(iter(terrains.values()))
+    return {"env_steps_per_s": main["learning_env_steps_per_s"],
+            "physics_steps_per_s": main["learning_env_steps_per_s"] * DECIMATION,
+            "base_height_end": float("nan"), "terrains": terrains, "device": opts.device}
+
+
 def run(opts: argparse.Namespace) -> dict:
     results: dict[str, dict[int, dict]] = {name: {} for name in opts.bench}
     for n in opts.num_worlds:
@@ -559,7 +637,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--device", default="cpu", help="Warp device for the Simulator: cpu, cuda, cuda:<i>")
     p.add_argument("--num_worlds", type=int, nargs="+", default=None, help="world counts (default 64 256 1024)")
     p.add_argument("--bench", nargs="+", default=None, choices=sorted(BENCHMARKS),
-                   help="default: all but env_profile and rollout")
+                   help="default: all but env_profile, rollout and update")
     p.add_argument("--seconds", type=float, default=None, help="timed wall-clock per measurement (default 3)")
     p.add_argument("--warmup", type=int, default=3, help="untimed env steps before timing")
     p.add_argument("--repeat", type=int, default=3, help="timed windows per measurement (best is reported)")
@@ -588,7 +666,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         opts.num_worlds = [16, 64] if opts.quick else [64, 256, 1024]
     if opts.seconds is None:
         opts.seconds = 3.0
-    opts.bench = opts.bench or [b for b in BENCHMARKS if b not in ("env_profile", "rollout")]  # diagnoses
+    opts.bench = opts.bench or [b for b in BENCHMARKS if b not in ("env_profile", "rollout", "update")]  # diagnoses
     from warp_biped.checks import check_number
     from warp_biped.config import check_terrains
 

@@ -29,6 +29,8 @@
 #   rollout16k     bench_kernels --bench rollout at 16,384: the rollout loop with rsl-rl's per-step syncs, without
 #                  them, and BipedEnv.step alone, one env each (ROLLOUT_TERRAINS="plane rough"; ~2-4 min warm);
 #                  then each part of a sync-free step alone (act, env, book-keeping) and the host syncs it makes
+#   update16k      bench_kernels --bench update at 16,384: one PPO + AMP update's seconds, the GPU's busy time in it
+#                  (torch profiler) and its host syncs (UPDATE_TERRAINS, default "plane"; ~1-2 min warm)
 #   rough:S,N      rough teacher for S seconds with N envs: resumed from this machine's last one, else from a carried
 #                  RO_INIT (a new run --init_from it, e.g. assets/a1/policies/teacher_policy.pt: actor only, fresh
 #                  critic after a warm-up), else a carried RO_TEACHER (default ckpt/teacher_rough_gpu.pt, a slim resume
@@ -157,6 +159,10 @@ for stage in "$@"; do
     timeout "${BENCH_LIMIT:-280}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench rollout \
       --env_terrains ${ROLLOUT_TERRAINS:-plane} --seconds 4 --repeat 2 --out "$out/bench_rollout_16k.json" 2>&1 \
       | quiet | tee "$out/bench_rollout.log" ;;
+  update16k)  # the learning phase: how much of an update is the GPU's work, how much the host's launching and waiting
+    timeout "${BENCH_LIMIT:-200}" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench update \
+      --env_terrains ${UPDATE_TERRAINS:-plane} --repeat 3 --out "$out/bench_update_16k.json" 2>&1 \
+      | quiet | tee "$out/bench_update.log" ;;
   rough:*|student:*|finetune:*)  # foreground training; checkpoints stay in /tmp/fg for the next call on this machine
     IFS=, read -r secs envs <<< "${stage#*:}"
     name=${stage%%:*}; fg=/tmp/fg; mkdir -p "$fg/logs"
