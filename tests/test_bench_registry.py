@@ -50,3 +50,16 @@ def test_update_bench_times_an_update_and_sees_rsl_rl_per_mini_batch_reads(load_
     assert r["gpu_busy_s"] is None  # CPU: no profiler pass
     # PPO 5 epochs x 4 mini-batches (TrainCfg defaults), 3 reads each, plus Adam's host-side step counters
     assert r["host_syncs"]["torch.item"] >= 3 * 5 * 4, r["host_syncs"]
+
+
+def test_rollout_bench_splits_a_step_and_finds_only_the_iterations_reads(load_tool):
+    bench = load_tool("bench_kernels")
+    opts = bench.parse_args(["--bench", "rollout", "--num_worlds", "4", "--env_terrains", "plane", "--repeat", "1",
+                             "--seconds", "0.2", "--warmup", "1"])
+    r = bench.BENCHMARKS["rollout"](4, opts)["terrains"]["plane"]
+    ms = r["serial_ms_per_step"]
+    assert all(ms[k] > 0 for k in ("act", "env", "book"))
+    assert abs(ms["sum"] - (ms["act"] + ms["env"] + ms["book"])) < 1e-9
+    # one iteration (24 steps) of a sync-free rollout: its NaN read and its episode copy, nothing per step
+    assert r["steps_counted"] == 24
+    assert sum(r["host_syncs_per_iteration"].values()) <= 4, r["host_syncs_per_iteration"]
