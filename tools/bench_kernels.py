@@ -542,14 +542,10 @@ def bench_update(n: int, opts: argparse.Namespace) -> dict:
     from warp_biped import rollout_checks
 
     def fill(runner, env, obs):  # the runner's rollout, storage left full for the update
-        alg = runner.alg
+        for _ in range(runner.alg.storage.num_transitions_per_env):
+            obs = rollout_checks.rollout_step(runner, env, obs, clear_full_storage=False)
         with torch.inference_mode():
-            for _ in range(alg.storage.num_transitions_per_env):
-                actions = alg.act(obs)
-                obs, rewards, dones, extras = env.step(actions)
-                alg.process_env_step(obs, rewards, dones, extras)
-                runner.logger.process_env_step(rewards, dones, extras, None)
-            alg.compute_returns(obs)
+            runner.alg.compute_returns(obs)
         return obs
 
     terrains = {}

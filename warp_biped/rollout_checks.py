@@ -104,11 +104,12 @@ def defer_logger(logger) -> None:
     logger.log = types.MethodType(_deferred_log, logger)
 
 
-def rollout_step(runner, env, obs, mark=None):
+def rollout_step(runner, env, obs, mark=None, clear_full_storage: bool = True):
     """One step of the rollout loop of rsl-rl 5.5.1's OnPolicyRunner.learn, as the runner runs it (act, env step,
     the per-step NaN check when the runner's cfg asks for it, the algorithm's and the logger's book-keeping), plus
     what the loop does once per iteration when the storage is full: for benchmarks and tests. Returns the new obs.
-    ``mark(part)``, when given, is called after each part ("act", "env", "book"): the benchmark's timer."""
+    ``mark(part)``, when given, is called after each part ("act", "env", "book"): the benchmark's timer.
+    ``clear_full_storage=False`` leaves a full storage for an update instead of rewinding it."""
     from rsl_rl.utils import check_nan
 
     mark = mark or (lambda part: None)
@@ -128,7 +129,8 @@ def rollout_step(runner, env, obs, mark=None):
                 runner.nan_check.raise_if_nan()
             if hasattr(runner.logger, "flush_episodes"):
                 runner.logger.flush_episodes()
-            alg.storage.clear()
+            if clear_full_storage:
+                alg.storage.clear()
     return obs
 
 
