@@ -283,3 +283,10 @@ def test_collide_interval_sets_collision_passes():
     assert z[1].min() > 0.2, z
     for interval in (2, 4):
         np.testing.assert_allclose(z[interval], z[1], atol=2e-3, err_msg=f"collide_interval {interval}")
+
+
+def test_mujoco_model_has_no_unused_equality(sim):
+    """Nothing here switches the root to kinematic, so SolverMuJoCo is built without the inactive root weld it adds
+    by default (an equality kernel per substep for nothing)."""
+    m = sim.solver.mjw_model
+    assert m.neq == 0, f"neq {m.neq}, eq_type {m.eq_type.numpy()}"
