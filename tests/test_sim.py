@@ -285,8 +285,10 @@ def test_collide_interval_sets_collision_passes():
         np.testing.assert_allclose(z[interval], z[1], atol=2e-3, err_msg=f"collide_interval {interval}")
 
 
-def test_mujoco_model_has_no_unused_equality(sim):
-    """Nothing here switches the root to kinematic, so SolverMuJoCo is built without the inactive root weld it adds
-    by default (an equality kernel per substep for nothing)."""
+def test_mujoco_model_has_no_idle_parts(sim):
+    """MuJoCo gets no part that would only run kernels: no inactive root weld (nothing here switches the root to
+    kinematic) and no motors (the PD torques arrive as generalized forces; a1.xml keeps its motors for MuJoCo C)."""
     m = sim.solver.mjw_model
     assert m.neq == 0, f"neq {m.neq}, eq_type {m.eq_type.numpy()}"
+    assert m.nu == 0, f"nu {m.nu}: the model file's motors reached MuJoCo"
+    assert m.nv == 18 and m.nbody == 18, (m.nv, m.nbody)

@@ -161,6 +161,18 @@ def resolve_device(device: str) -> wp.context.Device:
         raise ValueError(f"device {device!r} is not available (available: {avail})") from e
 
 
+def _mjcf_without_actuators(path: str) -> str:
+    """The MJCF text of `path` without its `<actuator>` blocks. The PD torques reach MuJoCo as generalized forces
+    (`control.joint_f`), so the file's motors (kept for MuJoCo C, which drives them through `ctrl`) would only add
+    their transmission, force and derivative kernels on zero controls: 9 launches a substep, 396 -> 360 an env step."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(path).getroot()
+    for block in root.findall("actuator"):
+        root.remove(block)
+    return ET.tostring(root, encoding="unicode")
+
+
 def _load_robot_builder(cfg: SimCfg):
     import newton
 
@@ -168,7 +180,12 @@ def _load_robot_builder(cfg: SimCfg):
     newton.solvers.SolverMuJoCo.register_custom_attributes(b)
     b.rigid_gap = cfg.contact_gap
     try:
-        b.add_mjcf(cfg.model_file, enable_self_collisions=False)
+        model_dir = os.path.dirname(os.path.abspath(cfg.model_file))
+        b.add_mjcf(
+            _mjcf_without_actuators(cfg.model_file),
+            enable_self_collisions=False,
+            path_resolver=lambda base, f: os.path.join(base or model_dir, f),
+        )
     except Exception as e:
         raise ValueError(f"could not parse model file {cfg.model_file!r}: {e}") from e
     names = [lbl.rsplit("/", 1)[-1] for lbl in b.body_label]
