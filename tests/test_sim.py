@@ -292,3 +292,9 @@ def test_mujoco_model_has_no_idle_parts(sim):
     assert m.neq == 0, f"neq {m.neq}, eq_type {m.eq_type.numpy()}"
     assert m.nu == 0, f"nu {m.nu}: the model file's motors reached MuJoCo"
     assert m.nv == 18 and m.nbody == 18, (m.nv, m.nbody)
+    # no joint has damping, springs or friction loss, so a1.xml switches those passive kernels off
+    import mujoco_warp as mjw
+
+    off = mjw.DisableBit.FRICTIONLOSS | mjw.DisableBit.SPRING | mjw.DisableBit.DAMPER
+    assert m.opt.disableflags & off == off, m.opt.disableflags
+    assert not m.dof_damping.numpy().any() and not m.dof_frictionloss.numpy().any()

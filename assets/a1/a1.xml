@@ -8,7 +8,10 @@
      Elliptic friction cones: pyramidal ones soften the normal direction as friction grows (feet sank 30 mm at 2.75). -->
 <mujoco model="a1">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.005" integrator="implicitfast" cone="elliptic"/>
+  <option timestep="0.005" integrator="implicitfast" cone="elliptic">
+    <!-- no joint has damping, stiffness or friction loss: switched off, their kernels do not run in mujoco_warp -->
+    <flag frictionloss="disable" spring="disable" damper="disable"/>
+  </option>
   <!-- Robot geoms have priority 1, so a contact takes the robot's friction: per-world ground friction is
        randomized on the robot's geoms, since the ground is shared by all worlds. -->
 
