@@ -287,10 +287,12 @@ def test_collide_interval_sets_collision_passes():
 
 def test_mujoco_model_has_no_idle_parts(sim):
     """MuJoCo gets no part that would only run kernels: no inactive root weld (nothing here switches the root to
-    kinematic) and no motors (the PD torques arrive as generalized forces; a1.xml keeps its motors for MuJoCo C)."""
+    kinematic), no motors (the PD torques arrive as generalized forces; a1.xml keeps its motors for MuJoCo C), no
+    sites (no sensor)."""
     m = sim.solver.mjw_model
     assert m.neq == 0, f"neq {m.neq}, eq_type {m.eq_type.numpy()}"
     assert m.nu == 0, f"nu {m.nu}: the model file's motors reached MuJoCo"
+    assert m.nsite == 0, f"nsite {m.nsite}: no MuJoCo sensor reads the sites"
     assert m.nv == 18 and m.nbody == 18, (m.nv, m.nbody)
     # no joint has damping, springs or friction loss, so a1.xml switches those passive kernels off
     import mujoco_warp as mjw

@@ -277,8 +277,9 @@ class Simulator:
                 cone=cfg.cone,
                 use_mujoco_contacts=not newton_contacts,
                 # the root never turns kinematic here: without this, every world carries an inactive weld whose
-                # equality kernel still runs each substep (neq 1 -> 0, 536 -> 532 launches per CPU env step)
+                # equality kernel still runs each substep
                 kinematic_switchable_roots=False,
+                include_sites=False,  # no MuJoCo sensor reads them; their frames would be computed each substep
             )
             # falls and piles of contacts hit the line-search limit, and a low `solver_iterations` cap is hit by
             # design (tools/solver_iterations.py counts how often): neither is an error worth a line per world and
