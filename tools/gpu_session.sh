@@ -50,6 +50,8 @@
 #   chain:F,R,S[,N] start tools/gpu_train_chain.sh in the background (flat F s, rough R s, student S s, N envs);
 #                  it outlives this call (setsid) and runs on while later calls wait on it
 #   wait:SECONDS   wait for the chain (at most SECONDS), then copy what it has made so far into $OUT
+#   commitab16k    env step at 16,384 (ENV_TERRAINS, default plane): the commit in a carried ab_base.tar against
+#                  this tree, alternately (AB_RUNS, default "base this base this"; BENCH_LIMIT s each, default 80)
 #   cachein        nothing more than every call does first: restore a carried .warpcache/ (see cacheout) and
 #                  gather carried checkpoint parts (ckpt/parts/, see below)
 #   bundle         last: every output but the checkpoint and cache parts into $OUT/bundle.tgz (at most 8 files
@@ -257,6 +259,22 @@ for stage in "$@"; do
       latest=$(ls -t /tmp/chain/teacher_*_resume.pt 2>/dev/null | head -1)
       [ -n "$latest" ] && cp "$latest" "$out/"
     fi ;;
+  commitab16k)  # BipedEnv.step at 16,384 (ENV_TERRAINS, default plane), the commit packed in ab_base.tar (made with
+    # `git archive -o ab_base.tar REV pyproject.toml warp_biped kernels terrains refgen tools assets/__init__.py assets/a1/*.xml
+    # assets/a1/motions` and carried) against this tree, alternately, each with its own bench_kernels.py
+    if [ ! -d /tmp/ab_base/proj ]; then
+      rm -rf /tmp/ab_base && mkdir -p /tmp/ab_base/src && tar xf ab_base.tar -C /tmp/ab_base/src \
+        && (cd /tmp/ab_base/src && PYTHONPATH=/tmp/devpack/site python3 -m pip install -q --no-deps \
+            --no-build-isolation --no-index --target /tmp/ab_base/proj . > /tmp/ab_base/install.log 2>&1) \
+        || { tail -n 5 /tmp/ab_base/install.log; echo "commitab16k: no base tree"; continue; }
+    fi
+    for run in ${AB_RUNS:-base this base this}; do
+      src=.; pp=${PYTHONPATH:-}
+      [ "$run" = base ] && { src=/tmp/ab_base/src; pp=/tmp/ab_base/proj${PYTHONPATH:+:$PYTHONPATH}; }
+      PYTHONPATH=$pp timeout "${BENCH_LIMIT:-80}" python3 "$src/tools/bench_kernels.py" --device "${AB_DEVICE:-cuda}" \
+        --num_worlds "${AB_WORLDS:-16384}" --bench env_step --env_terrains ${ENV_TERRAINS:-plane} --seconds 2 --repeat 1 \
+        --out "$out/bench_ab_${run}_$(date +%H%M%S).json" 2>&1 | quiet | sed "s/^/[$run] /" | tee -a "$out/bench_ab.log"
+    done ;;
   cachein) ;;  # the restore above is all
   bundle)  # at most 8 files come back: everything but the 12-15 MB parts into one bundle.tgz (policies, logs, runs)
     (cd "$out" && ls | grep -v -E '\.part\.[0-9]+$|^bundle\.tgz$' | tar czf bundle.tgz --remove-files -T -)
