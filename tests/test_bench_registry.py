@@ -63,3 +63,17 @@ def test_rollout_bench_splits_a_step_and_finds_only_the_iterations_reads(load_to
     # one iteration (24 steps) of a sync-free rollout: its NaN read and its episode copy, nothing per step
     assert r["steps_counted"] == 24
     assert sum(r["host_syncs_per_iteration"].values()) <= 4, r["host_syncs_per_iteration"]
+
+
+def test_launch_count_bench_sees_every_package_and_no_idle_mujoco_parts(load_tool):
+    """The launch counter sees the env's, Newton's and mujoco_warp's kernels of one env step (4 substeps: the PD
+    kernel 4 times), and none of the MuJoCo parts the Simulator leaves out (motors, root weld, joint passives)."""
+    bench = load_tool("bench_kernels")
+    opts = bench.parse_args(["--bench", "launches", "--num_worlds", "4", "--env_terrains", "plane", "--warmup", "2"])
+    r = bench.BENCHMARKS["launches"](4, opts)["terrains"]["plane"]
+    assert set(r["by_package"]) >= {"warp_biped", "newton", "mujoco_warp"}, r["by_package"]
+    assert r["total"] == sum(r["by_package"].values()) == sum(r["kernels"].values())
+    assert r["kernels"]["pd_torques"] == 4 and r["kernels"]["reward_terms"] == 1, r["kernels"]
+    idle = [k for k in r["kernels"] if k.startswith(("_actuator_", "_transmission", "_equality_weld",
+                                                     "_spring_damper_dof_passive", "_friction_dof"))]
+    assert not idle, idle

@@ -310,6 +310,76 @@ def bench_env_step(n: int, opts: argparse.Namespace) -> dict:
             "terrains": terrains, "mujoco_c": mj, "device": opts.device}
 
 
+def _kernel_origin(kernel) -> tuple[str, str]:
+    """(package, name) of a launched Warp kernel: warp_biped, newton, mujoco_warp or the module's top package."""
+    func = getattr(kernel, "func", None)
+    module = getattr(func, "__module__", None) or getattr(getattr(kernel, "module", None), "name", "?")
+    return module.split(".")[0], getattr(kernel, "key", None) or getattr(func, "__name__", str(kernel))
+
+
+def count_launches(step: Callable[[], None]) -> dict:
+    """Runs step() once with wp.launch / wp.launch_tiled counted: launches over an empty range are left out (Warp
+    skips them), tiled ones count as one. Returns {"total", "by_package": {pkg: n}, "kernels": {name: n}}."""
+    import warp as wp
+
+    kernels: dict[str, int] = {}
+    packages: dict[str, int] = {}
+    launch, launch_tiled = wp.launch, wp.launch_tiled
+
+    def record(args, kw, dim_index):
+        kernel = kw.get("kernel", args[0] if args else None)
+        dim = kw.get("dim", args[dim_index] if len(args) > dim_index else None)
+        if dim is not None and int(np.prod(dim if isinstance(dim, tuple | list) else [dim])) == 0:
+            return
+        pkg, name = _kernel_origin(kernel)
+        packages[pkg] = packages.get(pkg, 0) + 1
+        kernels[name] = kernels.get(name, 0) + 1
+
+    def counted(*args, **kw):
+        record(args, kw, 1)
+        return launch(*args, **kw)
+
+    def counted_tiled(*args, **kw):
+        record(args, kw, 1)
+        return launch_tiled(*args, **kw)
+
+    wp.launch, wp.launch_tiled = counted, counted_tiled
+    try:
+        step()
+        wp.synchronize()
+    finally:
+        wp.launch, wp.launch_tiled = launch, launch_tiled
+    return {"total": sum(packages.values()), "by_package": packages,
+            "kernels": dict(sorted(kernels.items(), key=lambda kv: -kv[1]))}
+
+
+@register("launches")
+def bench_launches(n: int, opts: argparse.Namespace) -> dict:
+    """Kernel launches in one eager BipedEnv.step (zero actions, after the warm-up steps), by package, for each of
+    --env_terrains. A CUDA graph replays the same launches: at 16,384 worlds each costs a few microseconds whatever
+    it computes, so the count is the CPU-visible part of the GPU step. Solver iterations vary with the state (on
+    the CPU mujoco_warp's solver loop runs on the host and every iteration counts). No timing: rates are NaN."""
+    import torch
+
+    from warp_biped.env import BipedEnv
+
+    terrains = {}
+    for terrain in opts.env_terrains:
+        cfg = _env_cfg(n, terrain, opts)
+        cfg.use_graph = False
+        env = BipedEnv(cfg)
+        actions = torch.zeros(n, env.num_actions, device=env.device)
+        for _ in range(max(opts.warmup, 1)):
+            env.step(actions)
+        r = count_launches(lambda env=env, actions=actions: env.step(actions))
+        terrains[terrain] = r
+        print(f"  launches N={n} {terrain}: {r['total']} per env step {r['by_package']}", flush=True)
+        del env
+    main = terrains.get("plane") or next(iter(terrains.values()))
+    return {"env_steps_per_s": float("nan"), "physics_steps_per_s": float("nan"), "base_height_end": float("nan"),
+            "launches_per_env_step": main["total"], "terrains": terrains, "device": opts.device}
+
+
 def _own_kernel_names() -> set[str]:
     """Names of the Warp kernels warp_biped defines itself (env kernels, terrain sampling)."""
     import importlib
@@ -633,7 +703,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--device", default="cpu", help="Warp device for the Simulator: cpu, cuda, cuda:<i>")
     p.add_argument("--num_worlds", type=int, nargs="+", default=None, help="world counts (default 64 256 1024)")
     p.add_argument("--bench", nargs="+", default=None, choices=sorted(BENCHMARKS),
-                   help="default: all but env_profile, rollout and update")
+                   help="default: all but env_profile, rollout, update and launches")
     p.add_argument("--seconds", type=float, default=None, help="timed wall-clock per measurement (default 3)")
     p.add_argument("--warmup", type=int, default=3, help="untimed env steps before timing")
     p.add_argument("--repeat", type=int, default=3, help="timed windows per measurement (best is reported)")
@@ -662,7 +732,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         opts.num_worlds = [16, 64] if opts.quick else [64, 256, 1024]
     if opts.seconds is None:
         opts.seconds = 3.0
-    opts.bench = opts.bench or [b for b in BENCHMARKS if b not in ("env_profile", "rollout", "update")]  # diagnoses
+    opts.bench = opts.bench or [b for b in BENCHMARKS if b not in ("env_profile", "rollout", "update", "launches")]
     from warp_biped.checks import check_number
     from warp_biped.config import check_terrains
 
