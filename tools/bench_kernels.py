@@ -326,24 +326,19 @@ def count_launches(step: Callable[[], None]) -> dict:
     packages: dict[str, int] = {}
     launch, launch_tiled = wp.launch, wp.launch_tiled
 
-    def record(args, kw, dim_index):
-        kernel = kw.get("kernel", args[0] if args else None)
-        dim = kw.get("dim", args[dim_index] if len(args) > dim_index else None)
-        if dim is not None and int(np.prod(dim if isinstance(dim, tuple | list) else [dim])) == 0:
-            return
-        pkg, name = _kernel_origin(kernel)
-        packages[pkg] = packages.get(pkg, 0) + 1
-        kernels[name] = kernels.get(name, 0) + 1
+    def counting(real):
+        def counted(*args, **kw):  # both take (kernel, dim, ...)
+            kernel = kw.get("kernel", args[0] if args else None)
+            dim = kw.get("dim", args[1] if len(args) > 1 else None)
+            if dim is None or int(np.prod(dim if isinstance(dim, tuple | list) else [dim])) > 0:
+                pkg, name = _kernel_origin(kernel)
+                packages[pkg] = packages.get(pkg, 0) + 1
+                kernels[name] = kernels.get(name, 0) + 1
+            return real(*args, **kw)
 
-    def counted(*args, **kw):
-        record(args, kw, 1)
-        return launch(*args, **kw)
+        return counted
 
-    def counted_tiled(*args, **kw):
-        record(args, kw, 1)
-        return launch_tiled(*args, **kw)
-
-    wp.launch, wp.launch_tiled = counted, counted_tiled
+    wp.launch, wp.launch_tiled = counting(launch), counting(launch_tiled)
     try:
         step()
         wp.synchronize()
