@@ -311,10 +311,8 @@ def bench_env_step(n: int, opts: argparse.Namespace) -> dict:
 
 
 def _kernel_origin(kernel) -> tuple[str, str]:
-    """(package, name) of a launched Warp kernel: warp_biped, newton, mujoco_warp or the module's top package."""
-    func = getattr(kernel, "func", None)
-    module = getattr(func, "__module__", None) or getattr(getattr(kernel, "module", None), "name", "?")
-    return module.split(".")[0], getattr(kernel, "key", None) or getattr(func, "__name__", str(kernel))
+    """(package, name) of a launched Warp kernel: warp_biped, newton, mujoco_warp, ..."""
+    return kernel.func.__module__.split(".")[0], kernel.key
 
 
 def count_launches(step: Callable[[], None]) -> dict:

@@ -164,7 +164,7 @@ def resolve_device(device: str) -> wp.context.Device:
 def _mjcf_without_actuators(path: str) -> str:
     """The MJCF text of `path` without its `<actuator>` blocks. The PD torques reach MuJoCo as generalized forces
     (`control.joint_f`), so the file's motors (kept for MuJoCo C, which drives them through `ctrl`) would only add
-    their transmission, force and derivative kernels on zero controls: 9 launches a substep, 396 -> 360 an env step."""
+    their transmission, force and derivative kernels on zero controls (9 launches a physics step)."""
     import xml.etree.ElementTree as ET
 
     root = ET.parse(path).getroot()
