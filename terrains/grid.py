@@ -74,7 +74,7 @@ class TerrainCfg:
         (stairs, obstacles, stepping stones): 0.05 makes every rise above 5 mm per 0.1 m cell a wall, so a 5 cm
         stair is a step, not the 0.1 m ramp the general threshold leaves below 7.5 cm. None: use slope_threshold.
     seed: seeds every tile's rng (each tile its own stream from (seed, row, col)).
-    stone_pit_ramp: stepping-stone pits reach their full 0.5 m depth at this difficulty and are shallower below
+    stone_pit_ramp: gapped stepping-stone pits reach their full 0.5 m depth at this difficulty and are shallower below
         it (``heightfields.pit_depth``); 0: full depth at every difficulty.
     """
 
@@ -126,7 +126,7 @@ class TerrainCfg:
 
 
 #: tile types built of flat pieces with steps between them: every step of them is a wall (step_slope_threshold)
-STEPPED_TYPES = ("stairs", "obstacles", "stepping_stones")
+STEPPED_TYPES = ("stairs", "obstacles", "stepping_stones", "stepping_stones_gaps")
 
 
 def assign_columns(proportions: dict[str, float], num_cols: int) -> list[str]:

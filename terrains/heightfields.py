@@ -7,23 +7,24 @@ tile centre is vertex ``[n // 2, n // 2]``; around it a flat spawn square of sid
 the tile's local ground level (the stone top, the pyramid top or bottom, ...), so a robot can start there.
 Tile borders sit at (or near) height 0, so neighbouring tiles of different types meet without big cliffs.
 
-``difficulty`` is in [0, 1]; the quantities below are linear in it (``d``; stepping stones: the gap is 0.1 m for
-every d > 0, and the pit depth is quadratic in d below its ramp):
+``difficulty`` is in [0, 1]; the quantities below are linear in it (``d``; gapped stepping stones: the gap is 0.1 m
+for every d > 0, and the pit depth is quadratic in d below its ramp):
 
 | type              | parameter                          | d = 0        | d = 1        |
 |-------------------|------------------------------------|--------------|--------------|
 | ``flat``          | -                                  | 0            | 0            |
 | ``uniform``       | noise amplitude a, heights in ±a   | 0.01 m       | 0.05 m       |
 | ``wave``          | wave amplitude A (peak to mean)    | 0.0 m        | 0.2 m        |
-| ``stepping_stones``| stone side / gap between stones   | 1.575 / 0 m  | 0.075 / 0.1 m |
+| ``stepping_stones``| stone side / stone heights in ±h  | 1.575 / 0 m  | 0.075 / 0.05 m |
+| ``stepping_stones_gaps``| stone side / gap between stones | 1.575 / 0 m | 0.075 / 0.1 m |
 |                   | pit depth (``pit_ramp`` r > 0)     | 0.5 (d / r)^2 m below d = r, 0.5 m from it on |
 | ``slope_up/down`` | pyramid slope (rise / run)         | 0.0          | 0.4          |
 | ``stairs_up/down``| step height (tread 0.3 m)          | 0.02 m       | 0.12 m       |
 | ``obstacles``     | max obstacle height h, ``|z|`` in [0.02, h] | 0.02 m | 0.12 m    |
 
 ``slope`` and ``stairs`` pick up or down with probability 1/2 from ``rng`` (a mixed type, as in the paper's
-Table II); the ``_up`` / ``_down`` names fix the direction. Stepping-stone pits are ``PIT_DEPTH`` deep, or less
-below a difficulty ramp (``pit_depth``).
+Table II); the ``_up`` / ``_down`` names fix the direction. Gapped stepping-stone pits are ``PIT_DEPTH`` deep, or
+less below a difficulty ramp (``pit_depth``).
 """
 
 from __future__ import annotations
@@ -135,15 +136,32 @@ def pit_depth(difficulty: float, ramp: float = 0.0) -> float:
     return PIT_DEPTH * (difficulty / ramp) ** 2
 
 
-def stepping_stones(
+def stepping_stones(difficulty: float, size: float, horizontal_scale: float, rng: np.random.Generator) -> np.ndarray:
+    """Table II's stepping stones, as the paper's authors built them: square blocks of side 1.5 (1.05 - d) m
+    (1.575 -> 0.075 m) that touch (no gap), each at its own height drawn uniformly in +-0.05 d m, laid in rows
+    along y whose x offset is random (so the block edges do not line up into straight seams). Edges between
+    blocks are vertical steps; the spawn square is flat at 0."""
+    n = _check(difficulty, size, horizontal_scale)
+    stone = max(1, int(round(1.5 * (1.05 - difficulty) / horizontal_scale)))
+    hmax = 0.05 * difficulty
+    h = np.zeros((n, n), np.float32)
+    for y0 in range(0, n, stone):
+        x0 = -int(rng.integers(0, stone))  # the row's first block starts inside the tile edge
+        for xs in range(x0, n, stone):
+            h[max(0, xs) : xs + stone, y0 : y0 + stone] = rng.uniform(-hmax, hmax)
+    h[_spawn_mask(n, horizontal_scale)] = 0.0
+    return h
+
+
+def stepping_stones_gaps(
     difficulty: float, size: float, horizontal_scale: float, rng: np.random.Generator, pit_ramp: float = 0.0
 ) -> np.ndarray:
     """Square stones with tops at 0 separated by pits ``pit_depth(difficulty, pit_ramp)`` deep (0.5 m by default).
 
-    legged_gym's geometry, which the paper's code built on: stone side 1.5 (1.05 - d) m (1.575 -> 0.075 m), gap
-    0.1 m for d > 0 and none at d = 0 (a flat level the curriculum can start from), both in whole cells (at least
-    one). Stones are laid in a regular pattern from the tile edge; the spawn square is one big stone. The earlier
-    0.8 -> 0.3 m stones with 0.1-0.2 m gaps were not walked at any difficulty (a teacher stood still at d = 0)."""
+    An extra type beside Table II's ``stepping_stones``: legged_gym's default gapped geometry, stone side
+    1.5 (1.05 - d) m (1.575 -> 0.075 m), gap 0.1 m for d > 0 and none at d = 0 (a flat level the curriculum can
+    start from), both in whole cells (at least one). Stones are laid in a regular pattern from the tile edge; the
+    spawn square is one big stone."""
     n = _check(difficulty, size, horizontal_scale)
     stone = max(1, int(round(1.5 * (1.05 - difficulty) / horizontal_scale)))
     if difficulty == 0.0:
@@ -249,6 +267,7 @@ GENERATORS: dict[str, Generator] = {
     "uniform": uniform,
     "wave": wave,
     "stepping_stones": stepping_stones,
+    "stepping_stones_gaps": stepping_stones_gaps,
     "slope": slope,
     "slope_up": slope_up,
     "slope_down": slope_down,
@@ -264,12 +283,12 @@ def generate(
     name: str, difficulty: float, size: float, horizontal_scale: float, rng: np.random.Generator,
     pit_ramp: float = 0.0,
 ) -> np.ndarray:
-    """Dispatch by type name; raises ValueError for an unknown name. ``pit_ramp``: stepping stones only
+    """Dispatch by type name; raises ValueError for an unknown name. ``pit_ramp``: gapped stepping stones only
     (``pit_depth``)."""
     if name not in GENERATORS:
         raise ValueError(f"unknown terrain type {name!r}; known: {', '.join(TERRAIN_TYPES)}")
-    if name == "stepping_stones":
-        return stepping_stones(difficulty, size, horizontal_scale, rng, pit_ramp=pit_ramp)
+    if name == "stepping_stones_gaps":
+        return stepping_stones_gaps(difficulty, size, horizontal_scale, rng, pit_ramp=pit_ramp)
     return GENERATORS[name](difficulty, size, horizontal_scale, rng)
 
 

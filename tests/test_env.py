@@ -752,7 +752,7 @@ def test_stone_pit_ramp_reaches_the_terrain():
     from warp_biped.terrains.scene import TerrainScene
 
     for d, ramp in ((0.2, 0.45), (0.2, 0.0), (0.5, 0.45)):
-        grid = TerrainScene(EnvCfg(terrain="stepping_stones", terrain_difficulty=d, terrain_rows=1, terrain_cols=1,
+        grid = TerrainScene(EnvCfg(terrain="stepping_stones_gaps", terrain_difficulty=d, terrain_rows=1, terrain_cols=1,
                                    terrain_tile_size=4.0, stone_pit_ramp=ramp)).grid
         assert -grid.heights.min() == pytest.approx(hf.pit_depth(d, ramp), rel=1e-6)
     assert hf.pit_depth(0.2, 0.45) < 0.1 < hf.pit_depth(0.2, 0.0) == hf.pit_depth(0.5, 0.45) == hf.PIT_DEPTH

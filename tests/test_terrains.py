@@ -67,13 +67,38 @@ def test_wave_amplitude(d):
     assert np.ptp(h) == pytest.approx(2 * amp, abs=0.01)
 
 
-def test_stepping_stones_start_flat():
-    assert np.all(gen("stepping_stones", 0.0) == 0.0), "difficulty 0 is the curriculum's flat entry"
+@pytest.mark.parametrize("d", (0.0, 0.25, 0.5, 1.0))
+def test_stepping_stones_are_touching_blocks_of_random_height(d):
+    """Table II's stones (the authors' terrain): blocks of side 1.5 (1.05 - d) m without gaps, heights in +-0.05 d."""
+    h = gen("stepping_stones", d)
+    assert np.abs(h).max() <= 0.05 * d + 1e-7
+    if d == 0.0:
+        assert np.all(h == 0.0)
+        return
+    stone = max(1, int(round(1.5 * (1.05 - d) / SCALE)))
+    # along x inside one row of blocks (away from the spawn square) the height changes only at block edges
+    col = h[:, 0]
+    edges = np.flatnonzero(np.diff(col) != 0) + 1
+    assert len(edges) >= 1
+    assert np.all(np.diff(edges) % stone == 0), (d, edges)
+    assert len(np.unique(h.round(6))) > 3, "every block draws its own height"
+    assert (h < 0).any() and (h > 0).any()
+
+
+def test_stepping_stones_rows_are_offset():
+    h = gen("stepping_stones", 0.5)
+    stone = max(1, int(round(1.5 * (1.05 - 0.5) / SCALE)))
+    first_edges = {int(np.flatnonzero(np.diff(h[:, y]) != 0)[0]) for y in range(0, h.shape[1] // 3, stone)}
+    assert len(first_edges) > 1, "rows of blocks start at different x"
+
+
+def test_gapped_stepping_stones_start_flat():
+    assert np.all(gen("stepping_stones_gaps", 0.0) == 0.0), "difficulty 0 is the curriculum's flat entry"
 
 
 @pytest.mark.parametrize("d", (0.25, 0.5, 1.0))
-def test_stepping_stones(d):
-    h = gen("stepping_stones", d)
+def test_gapped_stepping_stones(d):
+    h = gen("stepping_stones_gaps", d)
     assert set(np.unique(h).round(6)) == {0.0, -hf.PIT_DEPTH}
     # along a line of stones, runs of stone (0) between pits are one stone side long (legged_gym's 1.5 (1.05 - d))
     stone = max(1, int(round(1.5 * (1.05 - d) / SCALE)))
@@ -85,11 +110,11 @@ def test_stepping_stones(d):
 
 
 @pytest.mark.parametrize("d", (0.1, 0.2, 0.3, 0.45, 0.5, 1.0))
-def test_stepping_stone_pits_ramp_in_depth(d):
+def test_gapped_stepping_stone_pits_ramp_in_depth(d):
     """With a ramp of 0.45 the pits are 0.5 (d / 0.45)^2 deep below it and 0.5 m from it on; the stones' layout is
     the ramp-free tile's."""
-    deep = gen("stepping_stones", d)
-    h = hf.generate("stepping_stones", d, SIZE, SCALE, np.random.default_rng(0), pit_ramp=0.45)
+    deep = gen("stepping_stones_gaps", d)
+    h = hf.generate("stepping_stones_gaps", d, SIZE, SCALE, np.random.default_rng(0), pit_ramp=0.45)
     want = hf.PIT_DEPTH * min(1.0, d / 0.45) ** 2
     assert np.array_equal(h < 0, deep < 0)
     assert float(-h.min()) == pytest.approx(want, rel=1e-6)
@@ -97,9 +122,9 @@ def test_stepping_stone_pits_ramp_in_depth(d):
     assert len(levels) == 2 and levels[1] == 0.0 and levels[0] == pytest.approx(-want, rel=1e-6)
 
 
-def test_stone_pit_ramp_reaches_the_grid_rows():
-    cfg = TerrainCfg(num_rows=10, num_cols=1, tile_size=4.0, border_width=0.0, proportions={"stepping_stones": 1.0},
-                     stone_pit_ramp=0.45)
+def test_gapped_stone_pit_ramp_reaches_the_grid_rows():
+    cfg = TerrainCfg(num_rows=10, num_cols=1, tile_size=4.0, border_width=0.0,
+                     proportions={"stepping_stones_gaps": 1.0}, stone_pit_ramp=0.45)
     grid = TerrainGrid(cfg)
     n = grid.tile_cells
     depth = [-grid.heights[r * n : (r + 1) * n].min() for r in range(10)]
@@ -108,8 +133,8 @@ def test_stone_pit_ramp_reaches_the_grid_rows():
     assert depth[1] < 0.05 < depth[2] < depth[3] < depth[4] < hf.PIT_DEPTH == depth[5] == depth[9]
 
 
-def test_stepping_stones_harder_means_more_pit():
-    pit = [np.mean(gen("stepping_stones", d) < 0) for d in DIFFS]
+def test_gapped_stepping_stones_harder_means_more_pit():
+    pit = [np.mean(gen("stepping_stones_gaps", d) < 0) for d in DIFFS]
     assert pit[0] < pit[1] < pit[2]
 
 
@@ -321,12 +346,40 @@ def test_render_png(tmp_path):
 # ---------------------------------------------------------------- curriculum
 
 
-def make_curriculum(num_envs=8, rows=5, cols=2, init=0):
+def make_curriculum(num_envs=8, rows=5, cols=2, init=0, **kw):
     origins = np.zeros((rows, cols, 3), dtype=np.float32)
     origins[..., 0] = np.arange(rows)[:, None] * 8.0 + 4.0
     origins[..., 1] = np.arange(cols)[None, :] * 8.0 + 4.0
     origins[..., 2] = np.arange(rows)[:, None] * 0.1
-    return TerrainCurriculum(origins, tile_size=8.0, num_envs=num_envs, max_init_level=init, seed=0)
+    return TerrainCurriculum(origins, tile_size=8.0, num_envs=num_envs, max_init_level=init, seed=0, **kw)
+
+
+def test_command_curriculum_promotes_at_the_commanded_speed_and_demotes_on_falls():
+    cur = make_curriculum(mode="command", promote_ratio=0.8)
+    cur.levels[:] = 2
+    ids = torch.arange(6)
+    # 0: 9 of 10 m, no fall -> up; 1: 5 of 10 m (past half a tile, then stood) -> stays (the distance rule promotes);
+    # 2: 9 of 10 m but fell -> down; 3: 1 of 10 m -> down; 4: 4.5 of 5 m -> up; 5: 3 of 5 m, no fall -> stays
+    walked = torch.tensor([9.0, 5.0, 9.0, 1.0, 4.5, 3.0])
+    cmd = torch.tensor([10.0, 10.0, 10.0, 10.0, 5.0, 5.0])
+    fell = torch.tensor([False, False, True, False, False, False])
+    cur.update(ids, walked, cmd, fell)
+    assert cur.levels[:6].tolist() == [3, 2, 1, 1, 3, 2]
+    legacy = make_curriculum()
+    legacy.levels[:] = 2
+    legacy.update(ids, walked, cmd, fell)  # the distance rule ignores falls and promotes a half-tile stand
+    assert legacy.levels[:6].tolist() == [3, 3, 3, 1, 3, 2]
+
+
+def test_curriculum_mode_is_checked():
+    with pytest.raises(ValueError, match="mode"):
+        make_curriculum(mode="speed")
+    with pytest.raises(ValueError, match="promote_ratio"):
+        make_curriculum(mode="command", promote_ratio=1.5)
+    from warp_biped.config import EnvCfg
+
+    with pytest.raises(ValueError, match="curriculum_mode"):
+        EnvCfg(curriculum_mode="speed").validate()
 
 
 def test_curriculum_initial_assignment():
