@@ -1,10 +1,19 @@
 """Terrain curriculum: each environment lives on one tile (level = row, type = column) and moves between rows.
 
-At reset of some environments, ``update(env_ids, distance_walked, commanded_distance)``:
+At reset of some environments, ``update(env_ids, distance_walked, commanded_distance, fell)``, by ``mode``:
+
+"distance" (legged_gym's rule):
   promote  if the robot walked more than half a tile from its origin;
   demote   if it covered less than half of its commanded distance (|command xy| * episode time, m), only when
            that distance is positive: a robot commanded to stand still is never demoted for standing still,
-           and nothing is divided by the command;
+           and nothing is divided by the command.
+"command" (walk at the commanded speed to move up):
+  promote  if it did not fall, walked more than half a tile, and covered at least ``promote_ratio`` of its
+           commanded distance: a robot that crosses half a tile and then stands still stays where it is;
+  demote   if it fell (``fell``: a termination, not a time-out), or covered less than half of its commanded
+           distance (positive only), so standing still on a hard tile is never the way up, and falling is the
+           way down.
+Both:
   wrap     robots promoted past the top level go to a uniformly random level (so top-level robots keep
            spreading over the grid rather than piling up); demotion below level 0 stays at 0.
 All state is torch tensors on the env's device; no host synchronisation.
@@ -21,12 +30,15 @@ def commanded_distance(command_xy: torch.Tensor, episode_time: torch.Tensor | fl
     return torch.linalg.norm(command_xy, dim=-1) * episode_time
 
 
+MODES = ("distance", "command")
+
+
 class TerrainCurriculum:
     """Per-environment tile assignment.
 
     tile_origins: (num_rows, num_cols, 3) array (``TerrainGrid.tile_origins``), metres.
     tile_size: m (``TerrainGrid.tile_size``). max_init_level: initial levels uniform in [0, max_init_level].
-    enabled: False freezes levels (evaluation on a fixed difficulty).
+    enabled: False freezes levels (evaluation on a fixed difficulty). mode, promote_ratio: see the module docstring.
 
     Attributes: levels (N,) long, types (N,) long (columns, spread evenly over environments),
     env_origins (N, 3) float, the origin of each environment's tile.
@@ -41,6 +53,8 @@ class TerrainCurriculum:
         max_init_level: int = 0,
         enabled: bool = True,
         seed: int = 0,
+        mode: str = "distance",
+        promote_ratio: float = 0.8,
     ):
         origins = torch.as_tensor(np.asarray(tile_origins), dtype=torch.float32, device=device)
         if origins.ndim != 3 or origins.shape[2] != 3:
@@ -49,6 +63,12 @@ class TerrainCurriculum:
             raise ValueError(f"tile_size must be > 0, got {tile_size!r}")
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs!r}")
+        if mode not in MODES:
+            raise ValueError(f"curriculum mode must be one of {MODES}, got {mode!r}")
+        if isinstance(promote_ratio, bool) or not (isinstance(promote_ratio, (int, float)) and 0 < promote_ratio <= 1):
+            raise ValueError(f"curriculum promote_ratio must be in (0, 1], got {promote_ratio!r}")
+        self.mode = mode
+        self.promote_ratio = float(promote_ratio)
         self.device = torch.device(device)
         self.tile_origins = origins
         self.num_rows, self.num_cols = origins.shape[:2]
@@ -67,29 +87,38 @@ class TerrainCurriculum:
         )
         self.env_origins = self.tile_origins[self.levels, self.types].clone()
 
-    def _new_levels(self, levels, distance_walked, commanded_distance):
+    def _new_levels(self, levels, distance_walked, commanded_distance, fell=None):
         up = distance_walked > 0.5 * self.tile_size
-        down = (commanded_distance > 0) & (distance_walked < 0.5 * commanded_distance) & ~up
+        short = (commanded_distance > 0) & (distance_walked < 0.5 * commanded_distance)
+        if self.mode == "command":
+            fell = torch.zeros_like(up) if fell is None else fell.bool()
+            up = up & ~fell & (distance_walked >= self.promote_ratio * commanded_distance)
+            down = (fell | short) & ~up
+        else:
+            down = short & ~up
         lv = (levels + up.long() - down.long()).clamp_min(0)
         rand = torch.randint(0, self.num_rows, lv.shape, device=self.device, generator=self.generator)
         return torch.where(lv >= self.num_rows, rand, lv)
 
-    def update(self, env_ids: torch.Tensor, distance_walked: torch.Tensor, commanded_distance: torch.Tensor) -> None:
+    def update(self, env_ids: torch.Tensor, distance_walked: torch.Tensor, commanded_distance: torch.Tensor,
+               fell: torch.Tensor | None = None) -> None:
         """Move ``env_ids`` up or down a level and refresh their origins.
 
-        distance_walked: (len(env_ids),) m from the tile origin (xy); commanded_distance: (len(env_ids),) m."""
+        distance_walked: (len(env_ids),) m from the tile origin (xy); commanded_distance: (len(env_ids),) m;
+        fell: (len(env_ids),) bool, episodes that ended in a termination (mode "command"; None: none fell)."""
         if not self.enabled or env_ids.numel() == 0:
             return
-        lv = self._new_levels(self.levels[env_ids], distance_walked, commanded_distance)
+        lv = self._new_levels(self.levels[env_ids], distance_walked, commanded_distance, fell)
         self.levels[env_ids] = lv
         self.env_origins[env_ids] = self.tile_origins[lv, self.types[env_ids]]
 
-    def update_where(self, mask: torch.Tensor, distance_walked: torch.Tensor, commanded_distance: torch.Tensor) -> None:
+    def update_where(self, mask: torch.Tensor, distance_walked: torch.Tensor, commanded_distance: torch.Tensor,
+                     fell: torch.Tensor | None = None) -> None:
         """`update` for the environments where ``mask`` (N,) is set, with (N,) distances: whole-array operations
         and no ``nonzero``, so the env step needs no host synchronisation on terrain either."""
         if not self.enabled:
             return
-        lv = torch.where(mask, self._new_levels(self.levels, distance_walked, commanded_distance), self.levels)
+        lv = torch.where(mask, self._new_levels(self.levels, distance_walked, commanded_distance, fell), self.levels)
         self.levels.copy_(lv)
         self.env_origins.copy_(torch.where(mask[:, None], self.tile_origins[lv, self.types], self.env_origins))
 

@@ -46,6 +46,8 @@ class TerrainScene:
             max_init_level=max_init if curriculum else 0,
             enabled=curriculum,
             seed=env_cfg.seed,
+            mode=env_cfg.curriculum_mode,
+            promote_ratio=env_cfg.curriculum_promote_ratio,
         )
         if not curriculum and name != "rough":
             # one type: spread the robots over all its tiles, row by row
@@ -72,7 +74,8 @@ class TerrainScene:
         walked = torch.linalg.norm(env.sim.root_pose[:, :2] - self._origins[:, :2], dim=-1)
         t = env.episode_length_buf.float() * env.step_dt
         cmd = torch.linalg.norm(env.commands[:, :2], dim=-1) * t
-        self.curriculum.update_where(env.reset_buf, walked, cmd)  # whole arrays, no host sync
+        fell = env.reset_buf & (env.time_out_buf == 0)  # ended by a termination, not a time-out
+        self.curriculum.update_where(env.reset_buf, walked, cmd, fell)  # whole arrays, no host sync
         self._origins.copy_(self.curriculum.env_origins)  # changed only where done
 
     def mean_level(self) -> torch.Tensor:
