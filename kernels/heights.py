@@ -157,15 +157,28 @@ def sample_heights(
 def feet_height(
     ground: Ground,
     foot_pos: wp.array2d[float],
+    foot_vel: wp.array2d[float],
     radius: float,
+    lookahead: float,
     height: wp.array2d[float],
 ):
-    """height[w, f] = sole height of rear foot f (RR, RL) above the ground under it: centre z - ground - radius (m).
-    foot_pos (N, 6): RR xyz, RL xyz foot centres, world. dim = (worlds, 2)."""
+    """height[w, f] = sole height of rear foot f (RR, RL) above the highest ground under it and, where lookahead > 0,
+    at lookahead / 2 and lookahead metres ahead of it along its horizontal velocity: centre z - ground - radius (m).
+    Looking ahead sees a step's or block's edge before the shin meets it. foot_pos, foot_vel (N, 6): RR xyz, RL xyz
+    foot centres and velocities, world. dim = (worlds, 2)."""
     w, f = wp.tid()
     x = foot_pos[w, 3 * f]
     y = foot_pos[w, 3 * f + 1]
-    height[w, f] = foot_pos[w, 3 * f + 2] - walled_height(ground, x, y) - radius
+    g = walled_height(ground, x, y)
+    vx = foot_vel[w, 3 * f]
+    vy = foot_vel[w, 3 * f + 1]
+    speed = wp.sqrt(vx * vx + vy * vy)
+    if lookahead > 0.0 and speed > 0.05:  # a foot at rest has no "ahead"
+        ux = vx / speed
+        uy = vy / speed
+        g = wp.max(g, walled_height(ground, x + 0.5 * lookahead * ux, y + 0.5 * lookahead * uy))
+        g = wp.max(g, walled_height(ground, x + lookahead * ux, y + lookahead * uy))
+    height[w, f] = foot_pos[w, 3 * f + 2] - g - radius
 
 
 @wp.kernel
@@ -311,12 +324,18 @@ class HeightSampler:
         )
         return self.base_height_out
 
-    def feet_height(self, foot_pos: wp.array, radius: float) -> wp.array:
-        """(N, 2) sole heights of the rear feet above the ground under them; foot_pos (N, 6) world centres."""
+    def feet_height(self, foot_pos: wp.array, radius: float, foot_vel: wp.array | None = None,
+                    lookahead: float = 0.0) -> wp.array:
+        """(N, 2) sole heights of the rear feet above the ground under them (and up to `lookahead` m ahead along
+        foot_vel, see the kernel); foot_pos, foot_vel (N, 6) world centres and velocities."""
+        if foot_vel is None:
+            if lookahead > 0.0:
+                raise ValueError(f"feet_height: a lookahead of {lookahead!r} m needs foot_vel")
+            foot_vel = foot_pos  # unread at lookahead 0
         wp.launch(
             feet_height,
             dim=(self.num_worlds, 2),
-            inputs=[self.ground, foot_pos, float(radius)],
+            inputs=[self.ground, foot_pos, foot_vel, float(radius), float(lookahead)],
             outputs=[self.feet_height_out],
             device=self.device,
         )

@@ -21,7 +21,7 @@ def terminations(
     episode_length: wp.array[int],
     max_episode_length: int,
     contact_threshold: float,
-    rear_calf_threshold: float,
+    rear_calf_threshold: wp.array[float],
     min_base_height: float,
     max_tilt: float,
     terminated: wp.array[int],
@@ -30,18 +30,20 @@ def terminations(
     cause: wp.array[int],
 ):
     """Only the rear feet may touch the ground: a contact of the trunk, a hip, thigh or calf (any leg) or a front
-    foot ends the episode; the rear calves' threshold is `rear_calf_threshold` (TerminationCfg.rear_calf_force).
+    foot ends the episode; the rear calves' threshold is per world, `rear_calf_threshold[w]`
+    (TerminationCfg.rear_calf_force, or inf on the curriculum levels below TerminationCfg.rear_calf_free_levels).
     Tilt = angle between the trunk's head axis and world up (gravity in the biped frame is (0, 0, -1) when upright).
     `cause` gets the CAUSE_* bits that fired (0 when none)."""
     w = wp.tid()
     c = 0
     base = w * NUM_BODIES
+    calf_limit = rear_calf_threshold[w]
     for b in range(12):  # trunk, FR hip..foot, FL hip..foot, RR hip..calf (0..11 except the RR foot at 12)
-        limit = wp.where(b == RR_CALF, rear_calf_threshold, contact_threshold)
+        limit = wp.where(b == RR_CALF, calf_limit, contact_threshold)
         if wp.length(contact_forces[base + b]) > limit:
             c = c | CAUSE_CONTACT
     for b in range(13, 16):  # RL hip, thigh, calf
-        limit = wp.where(b == RL_CALF, rear_calf_threshold, contact_threshold)
+        limit = wp.where(b == RL_CALF, calf_limit, contact_threshold)
         if wp.length(contact_forces[base + b]) > limit:
             c = c | CAUSE_CONTACT
     if base_height[w] < min_base_height:

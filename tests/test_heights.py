@@ -196,6 +196,30 @@ def test_base_height():
     np.testing.assert_allclose(hs.base_height(pos).numpy(), [0.45, -0.05], atol=1e-6)
 
 
+def test_feet_height_looks_ahead_along_the_foot_velocity():
+    """A 10 cm step 0.2 m ahead of a swing foot: with a lookahead the sole's clearance is measured to the step top
+    (before the shin meets its edge); behind the foot, at rest, or without a lookahead it is not."""
+    h = np.zeros((40, 40), dtype=np.float32)
+    h[22:, :] = 0.10  # a step up at x = 2.2 m (cells of 0.1 m from x = 0)
+    hs = kh.HeightSampler(h, (0.0, 0.0), 0.1, num_worlds=4, device=DEVICE)
+    r = 0.02
+    # both rear feet at x = 2.0 m, centre 0.07 m up (sole 5 cm above the ground under it)
+    pos = np.tile([2.0, 1.0, 0.07, 2.0, 1.0, 0.07], (4, 1)).astype(np.float32)
+    vel = np.array([[1.0, 0, 0, 1.0, 0, 0],  # toward the step
+                    [-1.0, 0, 0, -1.0, 0, 0],  # away from it
+                    [0.01, 0, 0, 0.01, 0, 0],  # at rest
+                    [0.0, 1.0, 0, 0.0, 1.0, 0]], np.float32)  # along it
+    fp = wp.array(pos, dtype=float, device=DEVICE)
+    fv = wp.array(vel, dtype=float, device=DEVICE)
+    under = hs.feet_height(fp, r).numpy().copy()
+    ahead = hs.feet_height(fp, r, fv, lookahead=0.2).numpy()
+    np.testing.assert_allclose(under, 0.05, atol=1e-5)
+    np.testing.assert_allclose(ahead[0], 0.05 - 0.10, atol=1e-5)
+    np.testing.assert_allclose(ahead[1:], 0.05, atol=1e-5)
+    with pytest.raises(ValueError, match="lookahead"):
+        hs.feet_height(fp, r, lookahead=0.1)
+
+
 def test_sampler_calls_capture_in_a_graph():
     h = np.random.default_rng(0).uniform(0, 1, (30, 30)).astype(np.float32)
     hs = kh.HeightSampler(h, (0.0, 0.0), 0.1, num_worlds=3, device=DEVICE)

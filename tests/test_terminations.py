@@ -28,7 +28,9 @@ def _run(forces, contact=1.0, rear_calf=1.0):
     wp.launch(T.terminations, dim=n, device="cpu", inputs=[
         wp.array(forces.reshape(-1, 3), dtype=wp.vec3, device="cpu"), wp.full(n, 0.5, dtype=float, device="cpu"),
         wp.array(up, dtype=wp.vec3, device="cpu"), wp.zeros(n, dtype=int, device="cpu"), 1000,
-        contact, rear_calf, 0.25, 1.0], outputs=[*out, done, cause])
+        contact, wp.full(n, rear_calf, dtype=float, device="cpu") if np.isscalar(rear_calf) else
+        wp.array(np.asarray(rear_calf, np.float32), dtype=float, device="cpu"), 0.25, 1.0],
+        outputs=[*out, done, cause])
     return out[0].numpy().copy()
 
 
@@ -80,3 +82,49 @@ def test_eval_forbidden_contacts_apply_the_kernels_thresholds(rear_calf):
     np.testing.assert_array_equal(flags.any(axis=1).astype(int), kernel)
     for w, name in enumerate(names):  # and the body it names is the touching one
         assert list(np.array(listed)[flags[w]]) == ([name] if kernel[w] else [])
+
+
+def test_rear_calf_threshold_is_per_world():
+    names = _body_names()
+    forces = np.zeros((4, T.NUM_BODIES, 3), np.float32)
+    forces[:, names.index("RL_calf"), 2] = 5.0
+    limits = np.array([1.0, np.inf, 10.0, 4.0], np.float32)
+    np.testing.assert_array_equal(_run(forces, rear_calf=limits), [1, 0, 0, 1])
+
+
+def _grid_env(free_levels, curriculum=True):
+    from warp_biped.env import BipedEnv
+
+    cfg = EnvCfg(num_envs=8, device="cpu", terrain="rough", terrain_rows=4, terrain_cols=2, terrain_tile_size=4.0,
+                 terrain_proportions={"stairs": 1.0, "flat": 1.0}, terrain_curriculum=curriculum, use_graph=False)
+    cfg.termination.rear_calf_free_levels = free_levels
+    return BipedEnv(cfg)
+
+
+def test_rear_calf_free_levels_follow_the_curriculum_and_never_reach_evaluation():
+    import torch
+
+    env = _grid_env(2)
+    levels = env.terrain.curriculum.levels
+    levels.copy_(torch.tensor([0, 1, 2, 3, 0, 1, 2, 3]))
+    env._update_rear_calf_limits()
+    lim = env.rear_calf_limit_wp.numpy()
+    assert np.all(np.isinf(lim[levels.numpy() < 2])) and np.all(lim[levels.numpy() >= 2] == 1.0)
+    # a limb pressing with 5 N: the termination kernel ends only the worlds on levels >= 2
+    names = _body_names()
+    forces = np.zeros((8, T.NUM_BODIES, 3), np.float32)
+    forces[:, names.index("RR_calf"), 2] = 5.0
+    np.testing.assert_array_equal(_run(forces, rear_calf=lim), (levels.numpy() >= 2).astype(int))
+    # off the curriculum (as evaluation builds its envs) the paper's rule holds on every level
+    frozen = _grid_env(2, curriculum=False)
+    assert np.all(frozen.rear_calf_limit_wp.numpy() == 1.0)
+    env.cfg.termination.rear_calf_free_levels = 0
+    env._sync_runtime_flags()
+    assert np.all(env.rear_calf_limit_wp.numpy() == 1.0)
+
+
+def test_rear_calf_free_levels_is_validated():
+    cfg = EnvCfg()
+    cfg.termination.rear_calf_free_levels = -1
+    with pytest.raises(ValueError, match="rear_calf_free_levels"):
+        cfg.validate()

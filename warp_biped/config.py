@@ -75,6 +75,10 @@ class RewardsCfg:
     soft_joint_limit: float = 0.9  #: fraction of the joint range inside which joint_limits is zero
     air_time_target: float = 0.3  #: [s]
     clearance_target: float = 0.08  #: swing sole height for feet_clearance [m] (stairs rise 0.02-0.12 m)
+    #: feet_clearance measures the sole against the highest ground under the foot and up to this far ahead of it
+    #: along its horizontal velocity [m], so an edge the foot is about to cross counts before the shin meets it;
+    #: 0: the ground under the foot only
+    clearance_lookahead: float = 0.0
     #: feet_clearance's speed weight: 0 = the foot speed in m/s (linear: a faster gait pays more at the same height,
     #: and the one teacher trained with the term walked slowly, README); s > 0 = tanh(speed / s), which saturates
     #: above ~s m/s
@@ -158,6 +162,10 @@ class TerminationCfg:
     #: rear-shin contacts: a diagnostic knob (`eval --set env.termination.rear_calf_force=1e9`) for how many of them
     #: are grazes a robot walks through, not a rule to train or report Table II with
     rear_calf_force: float | None = None
+    #: training on the curriculum grid only: on levels below this the rear calves do not end an episode (the
+    #: `collision` term still charges every second they touch), so a robot learning its first steps and blocks
+    #: can graze an edge and go on; 0: the paper's rule on every level. Evaluation always keeps the rule
+    rear_calf_free_levels: int = 0
 
 
 @dataclass
@@ -176,16 +184,20 @@ class EnvCfg:
     terrain: str = "plane"
     terrain_difficulty: float = 0.5
     terrain_curriculum: bool = True
+    #: "distance": promote after half a tile, demote below half the commanded distance (legged_gym's rule, as the
+    #: shipped pair trained); "command": promote only without a fall and at promote_ratio of the commanded distance,
+    #: demote on a fall too (terrains/curriculum.py), so standing still on a hard tile never moves a robot up
+    curriculum_mode: str = "distance"
+    curriculum_promote_ratio: float = 0.8
     terrain_rows: int = 10
     terrain_cols: int = 12
     terrain_tile_size: float = 8.0
     #: "rough" only: type -> weight; the grid's columns are shared out in proportion (largest remainders), and a type
     #: left out gets none. `--set env.terrain_proportions="{stairs: 2, obstacles: 1}"` replaces the whole mapping.
     terrain_proportions: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_PROPORTIONS))
-    #: stepping-stone pits reach their full 0.5 m at this difficulty and are 0.5 (d / ramp)^2 m deep below it
-    #: (heightfields.pit_depth), so the curriculum's first gapped levels forgive a misstep; a ramp <= 0.5 leaves
-    #: Table II's d = 0.5 unchanged. 0 (default): 0.5 m at every d > 0. A CPU A/B with 0.45 did worse at d = 0.5
-    #: (README, "Stepping stones")
+    #: the pits of `stepping_stones_gaps` reach their full 0.5 m at this difficulty and are 0.5 (d / ramp)^2 m deep
+    #: below it (heightfields.pit_depth), so the first gapped levels forgive a misstep; 0 (default): 0.5 m at every
+    #: d > 0. A CPU A/B with 0.45 did worse at d = 0.5 (docs/design.md)
     stone_pit_ramp: float = 0.0
     height_scan_offset: float = 0.5  #: scan = base_z - h - offset, so a standing robot sees about 0
     use_graph: bool = True  #: capture the env step as graphs (CUDA and CPU); False runs every launch eagerly
@@ -294,6 +306,10 @@ class EnvCfg:
         check_number(t.max_tilt, "EnvCfg.termination.max_tilt", 0, low_open=True)  # > pi: never
         check_number(t.contact_force, "EnvCfg.termination.contact_force", 0)
         check_number(t.rear_calf_force, "EnvCfg.termination.rear_calf_force", 0, allow_none=True)
+        check_number(t.rear_calf_free_levels, "EnvCfg.termination.rear_calf_free_levels", 0, integer=True)
+        if self.curriculum_mode not in ("distance", "command"):
+            raise ValueError(f"EnvCfg.curriculum_mode must be 'distance' or 'command', got {self.curriculum_mode!r}")
+        check_number(self.curriculum_promote_ratio, "EnvCfg.curriculum_promote_ratio", 0, 1, low_open=True)
 
     def _validate_commands(self) -> None:
         c = self.commands
@@ -315,6 +331,7 @@ class EnvCfg:
         check_number(r.air_time_target, "EnvCfg.rewards.air_time_target", 0)
         check_number(r.clearance_target, "EnvCfg.rewards.clearance_target", 0)
         check_number(r.clearance_speed_scale, "EnvCfg.rewards.clearance_speed_scale", 0)  # m/s; 0: linear in speed
+        check_number(r.clearance_lookahead, "EnvCfg.rewards.clearance_lookahead", 0)
 
     def _validate_randomization(self) -> None:
         r = self.randomization

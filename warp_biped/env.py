@@ -155,6 +155,7 @@ class BipedEnv(VecEnv):
             self.terminated_wp = z(n, dtype=int)
             self.time_out_wp = z(n, dtype=int)
             self.termination_cause_wp = z(n, dtype=int)
+            self.rear_calf_limit_wp = z(n, dtype=float)  # per-world rear-calf termination force [N]
             self._reset_mask = z(n, dtype=wp.bool)
             # randomized properties (privileged)
             self.friction_wp = z(n)
@@ -184,6 +185,7 @@ class BipedEnv(VecEnv):
             for name, vals in self._cfg_array_values(cfg).items():
                 setattr(self, name, wp.array(vals, dtype=float))
             self._synced_cfg = copy.deepcopy(cfg)
+            self._update_rear_calf_limits()
             self._load_reference_states()
         mj_attrs = getattr(self.sim.model, "mujoco", None)
         self._solref = getattr(mj_attrs, "solref", None)
@@ -299,6 +301,24 @@ class BipedEnv(VecEnv):
             for name, vals in self._cfg_array_values(self.cfg).items():
                 getattr(self, name).assign(np.asarray(vals, dtype=np.float32))
             self._synced_cfg = copy.deepcopy(self.cfg)
+            self._update_rear_calf_limits()
+
+    def _rear_calf_free(self) -> bool:
+        """Rear-calf contacts are free on the low curriculum levels (training on the grid only)."""
+        return (self.cfg.termination.rear_calf_free_levels > 0 and self.terrain is not None
+                and self.cfg.terrain_curriculum and self.terrain.curriculum.enabled)
+
+    def _update_rear_calf_limits(self) -> None:
+        """The rear calves' per-world termination force: TerminationCfg.rear_calf_force (None: contact_force), or
+        inf below TerminationCfg.rear_calf_free_levels. Torch on the device, no host sync."""
+        t = self.cfg.termination
+        limit = t.contact_force if t.rear_calf_force is None else float(t.rear_calf_force)
+        out = wp.to_torch(self.rear_calf_limit_wp)
+        if self._rear_calf_free():
+            free = self.terrain.curriculum.levels < t.rear_calf_free_levels
+            out.copy_(torch.where(free, torch.full_like(out, float("inf")), torch.full_like(out, limit)))
+        else:
+            out.fill_(limit)
 
     def reset(self) -> TensorDict:
         """Resets every world (the env also resets done worlds itself inside `step`)."""
@@ -334,6 +354,8 @@ class BipedEnv(VecEnv):
         self._log_finished_episodes()
         if self.terrain is not None and self.cfg.terrain_curriculum:
             self.terrain.update_curriculum(self)
+            if self._rear_calf_free():
+                self._update_rear_calf_limits()  # the levels just moved
         if self._graphs is not None:
             wp.capture_launch(self._graphs[1])
         else:
@@ -398,7 +420,8 @@ class BipedEnv(VecEnv):
             ],
         )
         self.heights.base_height(self.base_pos_wp)
-        self.heights.feet_height(self.foot_pos_wp, robot.FOOT_RADIUS)  # for the feet_clearance reward
+        self.heights.feet_height(self.foot_pos_wp, robot.FOOT_RADIUS, self.foot_vel_wp,
+                                 self.cfg.rewards.clearance_lookahead)  # for the feet_clearance reward
         # ground height below the base, for the AMP state
         self._launch(
             _ground_from_base, self.num_envs, [self.base_pos_wp, self.heights.base_height_out], [self.ground_h_wp]
@@ -443,7 +466,7 @@ class BipedEnv(VecEnv):
                 self.episode_length_wp,
                 self.max_episode_length,
                 t.contact_force,
-                t.contact_force if t.rear_calf_force is None else float(t.rear_calf_force),
+                self.rear_calf_limit_wp,
                 t.min_base_height,
                 t.max_tilt,
             ],
