@@ -11,7 +11,7 @@ Both outputs Warp may pick are written (it chooses PTX when the driver is at lea
 CUBIN), for the modules' default block size. Modules that exist only on CUDA, or launches with another block size
 (tile kernels), still compile on the machine.
 
-python tools/warp_cache_aot.py --out .warpcache [--arch 90] [--terrains rough plane]
+python tools/warp_cache_aot.py --out .warpcache [--arch 90] [--terrains rough plane eval]
 """
 
 from __future__ import annotations
@@ -30,13 +30,25 @@ def loaded_modules():
     return [m for m in context.user_modules.values() if m.execs]
 
 
+TARGETS = ("rough", "plane", "eval")
+
+
 def build_envs(terrains: list[str]) -> None:
+    """Steps each target's envs: "rough" and "plane" as training builds them, "eval" as `warp_biped.eval` and
+    `play` build theirs (every robot shape colliding, one terrain type per env, on a mesh and on the plane)."""
     import torch
 
     from warp_biped import BipedEnv, EnvCfg
 
+    envs = []
     for terrain in terrains:
-        env = BipedEnv(EnvCfg(num_envs=4, device="cpu", terrain=terrain))
+        if terrain == "eval":
+            from warp_biped.eval import EvalCfg, make_eval_env
+
+            envs += [make_eval_env(t, 4, 1.0, 1.0, EvalCfg(device="cpu")) for t in ("stairs", "plane")]
+        else:
+            envs.append(BipedEnv(EnvCfg(num_envs=4, device="cpu", terrain=terrain)))
+    for env in envs:
         env.get_observations()
         for _ in range(3):  # resets and every kernel of a step
             env.step(torch.zeros(env.num_envs, env.num_actions))
@@ -46,7 +58,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="folder for warpcache.part.NN (e.g. .warpcache)")
     ap.add_argument("--arch", type=int, default=90, help="CUDA compute capability x 10 (H100/H200: 90)")
-    ap.add_argument("--terrains", nargs="+", default=["rough"], choices=["rough", "plane"])
+    ap.add_argument("--terrains", nargs="+", default=list(TARGETS), choices=TARGETS)
     ap.add_argument("--formats", nargs="+", default=["cubin", "ptx"], choices=["cubin", "ptx"])
     a = ap.parse_args(argv)
 

@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# One training stage for a fixed wall time, leaving in one folder everything a later machine needs to go on.
+#
+# usage: bash tools/train_job.sh STAGE SECONDS NUM_ENVS OUT_DIR [train flags, e.g. --set env.rewards.alive=-1 ...]
+#   STAGE     teacher (rough terrain, PPO + AMP) or student (distilled from the teacher)
+#   SECONDS   wall time of the training process; it is interrupted with SIGINT then (it saves and exits)
+#   OUT_DIR   receives STAGE.pt (the slim resumable state), STAGE_policy.pt (what eval/play/export read),
+#             STAGE_train.log and STAGE_run.tgz (the run folder without checkpoints: configs, tensorboard events)
+#
+# Where it starts from: the campaign state $CAMPAIGN_DIR/STAGE.pt (default assets/a1/campaign) when it exists
+# (--resume: iteration count, optimizers and normalizers go on). Otherwise a teacher starts --init_from $INIT
+# (default the shipped assets/a1/policies/teacher_policy.pt) and a student distils $TEACHER (default the teacher's
+# campaign state). A kernel cache made by tools/warp_cache_aot.py in .warpcache/ is restored first, once per machine.
+set -uo pipefail
+[ $# -ge 4 ] || { sed -n 2,15p "$0"; exit 2; }
+stage=$1 secs=$2 envs=$3 out=$4; shift 4
+case "$stage" in teacher|student) ;; *) echo "train_job.sh: STAGE must be teacher or student, got '$stage'" >&2; exit 2;; esac
+[[ "$secs" =~ ^[0-9]+$ && "$envs" =~ ^[0-9]+$ ]] || { echo "train_job.sh: SECONDS and NUM_ENVS must be integers, got '$secs' '$envs'" >&2; exit 2; }
+cd "$(dirname "$0")/.."
+mkdir -p "$out"
+export PYTHONUNBUFFERED=1
+device=${DEVICE:-cuda}
+campaign=${CAMPAIGN_DIR:-assets/a1/campaign}
+
+cache_dir=${WARP_CACHE_PATH:-$HOME/.cache/warp}
+if ls .warpcache/warpcache.part.* > /dev/null 2>&1 && [ ! -f "$cache_dir/.aot_restored" ]; then
+  mkdir -p "$cache_dir" && cat .warpcache/warpcache.part.* | xz -d | tar xf - -C "$cache_dir" \
+    && touch "$cache_dir/.aot_restored" && echo "kernel cache restored into $cache_dir"
+fi
+
+logs=${JOB_LOG_ROOT:-/tmp/train_job_logs}
+if [ -f "$campaign/$stage.pt" ]; then
+  src=(--resume --checkpoint "$campaign/$stage.pt")
+elif [ "$stage" = teacher ]; then
+  src=(--init_from "${INIT:-assets/a1/policies/teacher_policy.pt}")
+else
+  src=(--teacher "${TEACHER:-$campaign/teacher.pt}")
+fi
+terrain=(--terrain rough)
+echo "train_job: $stage ${src[*]} for $secs s, $envs envs on $device"
+t0=$(date +%s)
+# SIGINT at the deadline: train saves a checkpoint and exits; SIGKILL 60 s later if it has not
+timeout -s INT -k 60 "$secs" python3 -m warp_biped.train --device "$device" --stage "$stage" "${terrain[@]}" \
+  --num_envs "$envs" --max_iterations 1000000 --save_interval 50 --run_name "campaign_$stage" \
+  --log_root "$logs" "${src[@]}" "$@" > "$out/${stage}_train.log" 2>&1
+rc=$?
+echo "train_job: training ended after $(( $(date +%s) - t0 )) s (exit $rc)"
+grep -E "Learning iteration|Error|Traceback" "$out/${stage}_train.log" | tail -n 3
+run=$(ls -dt "$logs"/a1_biped/*_campaign_"$stage" 2>/dev/null | head -1)
+[ -n "$run" ] || { echo "train_job: no run folder under $logs" >&2; tail -n 30 "$out/${stage}_train.log"; exit 1; }
+ck=$(python3 -c 'import sys; from warp_biped.train import newest_checkpoint as n; print(n(sys.argv[1]))' "$run") \
+  || { echo "train_job: no checkpoint in $run" >&2; exit 1; }
+echo "train_job: newest checkpoint $ck"
+python3 tools/slim_checkpoint.py "$ck" "$out/$stage.pt" && python3 tools/slim_checkpoint.py --policy "$ck" "$out/${stage}_policy.pt"
+tar czf "$out/${stage}_run.tgz" -C "$run" --exclude='*.pt' .
+ls -la "$out"
