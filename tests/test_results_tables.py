@@ -1,0 +1,87 @@
+"""tools/results_tables.py: the committed tables of docs/results.md, docs/performance.md and the README are what the
+committed data gives; a table edited by hand, or data changed without regenerating, fails here."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def tool(load_tool):
+    return load_tool("results_tables")
+
+
+@pytest.fixture
+def copy(tmp_path):
+    """The files the generator reads and writes, copied to a scratch root."""
+    for rel in ("README.md", "docs/results.md", "docs/performance.md", "docs/results", "docs/data"):
+        src, dst = ROOT / rel, tmp_path / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        (shutil.copytree if src.is_dir() else shutil.copy)(src, dst)
+    return tmp_path
+
+
+def test_committed_tables_match_their_data(tool):
+    for rel, (old, new) in tool.rendered().items():
+        assert old == new, f"{rel} differs from its data: run python tools/results_tables.py"
+
+
+def test_a_hand_edited_table_is_caught_and_rewritten(tool, copy):
+    path = copy / "docs/results.md"
+    text = path.read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| shipped student |"))
+    path.write_text(text.replace(row, row.replace("41.2 %", "51.2 %")))
+    assert tool.main(["--check", "--root", str(copy)]) == 1
+    assert tool.main(["--root", str(copy)]) == 0
+    assert path.read_text() == text and tool.main(["--check", "--root", str(copy)]) == 0
+
+
+def test_changed_data_changes_the_tables(tool, copy):
+    path = copy / "docs/results/student.json"
+    data = json.loads(path.read_text())
+    cell = data["table"]["stairs"]["0.5"]
+    cell["num_success"], cell["succ"] = 128, 100.0  # above the paper's 90.09 now
+    path.write_text(json.dumps(data))
+    assert tool.main(["--check", "--root", str(copy)]) == 1
+    tool.main(["--root", str(copy)])
+    results = (copy / "docs/results.md").read_text()
+    assert "**100.00** (90.09)" in results
+    assert "6 / 7 of 24" in results  # one more Succ cell above the paper
+    assert "(6 Succ / 7 Acc above the paper)" in (copy / "README.md").read_text()
+
+
+def test_a_missing_block_is_named(tool, copy):
+    path = copy / "docs/performance.md"
+    path.write_text(path.read_text().replace("<!-- end generated cpu -->", ""))
+    with pytest.raises(ValueError, match="docs/performance.md: no generated block 'cpu'"):
+        tool.rendered(copy)
+
+
+def test_the_eval_outputs_agree_with_their_counts_and_the_paper():
+    """Each cell's Succ is its counts' share, and every output carries the paper's Table II as warp_biped.metrics
+    holds it (the generator takes the paper's numbers from the outputs)."""
+    from warp_biped.metrics import PAPER_TABLE_II
+
+    paper = {t: {str(v): {"acc": a, "succ": s} for v, (a, s) in row.items()} for t, row in PAPER_TABLE_II.items()}
+    sources = json.loads((ROOT / "docs/results/sources.json").read_text())["files"]
+    assert sources
+    for s in sources:
+        r = json.loads((ROOT / "docs/results" / s["file"]).read_text())
+        assert r["paper_table_ii"] == paper, s["file"]
+        for cells in r.get("table", {}).values():
+            for c in cells.values():
+                assert c["num_robots"] == r["robots_per_cell"]
+                assert c["succ"] == pytest.approx(100.0 * c["num_success"] / c["num_robots"])
+
+
+def test_the_summary_means_are_the_cells_means(tool):
+    r = json.loads((ROOT / "docs/results/student.json").read_text())
+    cells = [c for t in tool.TERRAINS for c in r["table"][t].values()]
+    assert len(cells) == 24
+    st = tool.table_stats({**r, "source": {}})
+    assert st["succ"] == pytest.approx(sum(c["succ"] for c in cells) / 24)
+    assert st["acc"] == pytest.approx(sum(c["acc"] for c in cells) / 24)
