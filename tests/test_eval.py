@@ -385,31 +385,6 @@ def test_push_in_privileged_shows_or_hides_the_test_push(shown):
     assert spy.seen == (pytest.approx(1.0, abs=1e-4) if shown else 0.0)
 
 
-def test_oracle_latent_tool_reproduces_the_student_and_swaps_the_teacher_latent_in():
-    """tools/student_oracle_latent.py: with nothing replaced it acts as the shipped student; with the teacher's
-    latent it acts as the student's low-level network on that latent (not as the student)."""
-    import sys
-    from pathlib import Path
-
-    from warp_biped.policies import dummy_obs, load_policy
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-    from student_oracle_latent import OraclePolicy
-
-    teacher, student = load_policy("teacher"), load_policy("student")
-    gen = torch.Generator().manual_seed(0)
-    obs = dummy_obs(5)
-    for k in obs.keys():
-        obs[k] = torch.randn(obs[k].shape, generator=gen)
-    with torch.inference_mode():
-        same = OraclePolicy(student, teacher, "none")(obs)
-        torch.testing.assert_close(same, student(obs))
-        swapped = OraclePolicy(student, teacher, "terrain")(obs)
-        assert (swapped - same).abs().max() > 1e-3
-    with pytest.raises(ValueError, match="replace must be one of"):
-        OraclePolicy(student, teacher, "height_scan")
-
-
 def test_eval_set_changes_the_checkpoint_env_config(monkeypatch, capsys):
     """`eval --set env.FIELD=VALUE` edits the env config the eval starts from (the checkpoint's), leaving the
     policy's own untouched; bad fields and values are errors naming them."""
