@@ -1,5 +1,5 @@
 """Tensorboard scalars of a run folder -> one CSV (iteration, then one column per tag), for the training logs kept
-in the repository (docs/training/) and for plotting without tensorboard.
+in the repository (docs/data/training/) and for plotting without tensorboard.
 
 python tools/tb_to_csv.py RUN_DIR OUT.csv [--tags Train/mean_reward Train/mean_episode_length ...]
 """
