@@ -3,7 +3,7 @@
 With ``SimCfg.terrain_contacts = "feet"`` only the four foot spheres collide with the ground: the trunk, hips,
 thighs and calves leave Newton's collision pipeline, whose per-shape mesh queries are most of the terrain's cost
 (MuJoCo Playground's "feet only" scenes do the same). Any ground contact of those bodies ends an episode
-(DESIGN.md), so what the env needs from them is whether they touch, not how the ground pushes back. This module
+(docs/design.md), so what the env needs from them is whether they touch, not how the ground pushes back. This module
 answers that from the height grid the terrain mesh was built from:
 
 * every non-foot shape carries sample points on its surface, in its body's frame (faces at most

@@ -1,4 +1,4 @@
-"""Reward kernels: the paper's task reward and the regularization terms of DESIGN.md, per environment.
+"""Reward kernels: the paper's task reward and the regularization terms of docs/design.md, per environment.
 
 `reward_terms` writes every term (already multiplied by its scale x dt) into terms[w, k] in REWARD_TERMS order
 and their sum into total[w]; it overwrites none of its inputs, so `wp.Tape` can differentiate it. Feet air time

@@ -1,4 +1,4 @@
-"""The MJCF against the reference table (a1_reference.md) and robot.py, through MuJoCo C (fast, no Warp)."""
+"""The MJCF against Unitree's URDF numbers (docs/design.md) and robot.py, through MuJoCo C (fast, no Warp)."""
 
 import math
 
@@ -9,7 +9,7 @@ import pytest
 from warp_biped import robot
 from warp_biped.paths import A1_SCENE_XML, A1_XML
 
-REF_MASS = 12.453  # a1_reference.md: 4.713 + 4 x (0.696 + 1.013 + 0.166 + 0.06)
+REF_MASS = 12.453  # Unitree's URDF: 4.713 + 4 x (0.696 + 1.013 + 0.166 + 0.06)
 BODY_MASS = {"trunk": 4.713, "hip": 0.696, "thigh": 1.013, "calf": 0.166, "foot": 0.06}
 
 

@@ -2,7 +2,7 @@
 
 The blind student estimates the teacher latent l = [z_terrain, z_privileged] from its 45-step history. A teacher
 trained without regard for that can put into l what no history tells (the stairs ahead), and the student then
-fails where the teacher relied on it (measured: `tools/student_oracle_latent.py`). ROA (Fu et al., "Deep
+fails where the teacher relied on it (measured: docs/design.md, "What limits the policies"). ROA (Fu et al., "Deep
 Whole-Body Control", 2022) trains, during the teacher's RL, an adaptation module h(history) -> l_hat and pulls the
 teacher's latent toward it:
 
@@ -15,7 +15,7 @@ then keeps only what the history can follow. ``match_scale`` pulls l toward l_ha
 batch mean and spread instead (see ``rescaled``): a regression estimate spreads less than what it estimates, so the
 plain pull keeps shrinking the latent (measured: its variance ~140x smaller after 300 CPU iterations). The term
 can also be lowered by shrinking l (the low-level network scaling up to match): on the GPU run the latent's scale
-fell ~16x while the history's R^2 stayed (README).
+fell ~16x while the history's R^2 stayed (docs/design.md).
 rsl-rl's PPO builds its loss itself, so the regularization enters through a gradient hook on the latent
 (``TeacherModel.latent_regularizer``): PPO's backward gets d(coef |l - sg(l_hat)|^2)/dl added, exactly as if the
 term were in its loss, under its clipping and optimizer.

@@ -1,4 +1,4 @@
-<!-- Unitree A1, written for warp_biped from ../shared/a1_reference.md (Unitree's published URDF numbers).
+<!-- Unitree A1, written for warp_biped from Unitree's published URDF numbers (docs/design.md, "The robot").
      Frames as in the URDF: trunk x forward, y left, z up. Legs FR, FL, RR, RL; joints hip (x), thigh (y), calf (y).
      The feet are separate bodies welded to the calves (no joint), so the model has 19 joint coordinates and
      18 DoFs. Motors carry the effort limits; warp_biped computes PD torques itself and clips them to these ranges.
