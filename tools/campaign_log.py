@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import io
 import json
 import re
 import statistics
@@ -95,7 +94,8 @@ def _commit() -> str:
         return "unknown"
 
 
-def load(path: Path = DATA) -> list[dict]:
+def load(path: Path | None = None) -> list[dict]:
+    path = path or DATA
     return json.loads(path.read_text()) if path.is_file() else []
 
 
@@ -158,7 +158,7 @@ def main(argv=None) -> int:
         print("docs/training.md is " + ("up to date" if ok else "out of date: python tools/campaign_log.py render"))
         return 0 if ok else 1
     PAGE.write_text(page)
-    print(f"wrote {PAGE.relative_to(ROOT)} ({len(entries)} jobs)")
+    print(f"wrote {PAGE} ({len(entries)} jobs)")
     return 0
 
 

@@ -7,8 +7,9 @@
 #   OUT_DIR   receives STAGE.pt (the slim resumable state), STAGE_policy.pt (what eval/play/export read),
 #             STAGE_train.log and STAGE_run.tgz (the run folder without checkpoints: configs, tensorboard events)
 #
-# Where it starts from: the campaign state $CAMPAIGN_DIR/STAGE.pt (default assets/a1/campaign) when it exists
-# (--resume: iteration count, optimizers and normalizers go on). Otherwise a teacher starts --init_from $INIT
+# Where it starts from: this machine's own earlier run of the stage (under $JOB_LOG_ROOT) with its full state; else
+# the campaign state $CAMPAIGN_DIR/STAGE.pt (default assets/a1/campaign) when it exists (--resume: iteration count,
+# optimizers and normalizers go on, with fresh episodes; NUM_ENVS is the state's own). Otherwise a teacher starts --init_from $INIT
 # (default the shipped assets/a1/policies/teacher_policy.pt) and a student distils $TEACHER (default the teacher's
 # campaign state). A kernel cache made by tools/warp_cache_aot.py in .warpcache/ is restored first, once per machine.
 set -uo pipefail
@@ -29,20 +30,23 @@ if ls .warpcache/warpcache.part.* > /dev/null 2>&1 && [ ! -f "$cache_dir/.aot_re
 fi
 
 logs=${JOB_LOG_ROOT:-/tmp/train_job_logs}
-if [ -f "$campaign/$stage.pt" ]; then
-  src=(--resume --checkpoint "$campaign/$stage.pt")
+prev=$(ls -dt "$logs"/a1_biped/*_campaign_"$stage" 2>/dev/null | head -1)
+shape=(--terrain rough --num_envs "$envs")  # a resumed run keeps its own
+if [ -n "$prev" ]; then  # this machine ran the stage before: its full state (episodes, curriculum levels) goes on
+  src=(--resume --load_run "$(basename "$prev")"); shape=()
+elif [ -f "$campaign/$stage.pt" ]; then
+  src=(--resume --checkpoint "$campaign/$stage.pt"); shape=()
 elif [ "$stage" = teacher ]; then
   src=(--init_from "${INIT:-assets/a1/policies/teacher_policy.pt}")
 else
   src=(--teacher "${TEACHER:-$campaign/teacher.pt}")
 fi
-terrain=(--terrain rough)
 echo "train_job: $stage ${src[*]} for $secs s, $envs envs on $device"
 t0=$(date +%s)
 # SIGINT at the deadline: train saves a checkpoint and exits; SIGKILL 60 s later if it has not
-timeout -s INT -k 60 "$secs" python3 -m warp_biped.train --device "$device" --stage "$stage" "${terrain[@]}" \
-  --num_envs "$envs" --max_iterations 1000000 --save_interval 50 --run_name "campaign_$stage" \
-  --log_root "$logs" "${src[@]}" "$@" > "$out/${stage}_train.log" 2>&1
+timeout -s INT -k 60 "$secs" python3 -m warp_biped.train --device "$device" --stage "$stage" "${shape[@]}" \
+  --max_iterations 1000000 --save_interval 50 --run_name "campaign_$stage" --log_root "$logs" "${src[@]}" "$@" \
+  > "$out/${stage}_train.log" 2>&1
 rc=$?
 echo "train_job: training ended after $(( $(date +%s) - t0 )) s (exit $rc)"
 grep -E "Learning iteration|Error|Traceback" "$out/${stage}_train.log" | tail -n 3

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import shutil
 import subprocess
-import tempfile
 import time
 from pathlib import Path
 
@@ -60,6 +59,8 @@ def main(argv=None) -> int:
     ap.add_argument("--arch", type=int, default=90, help="CUDA compute capability x 10 (H100/H200: 90)")
     ap.add_argument("--terrains", nargs="+", default=list(TARGETS), choices=TARGETS)
     ap.add_argument("--formats", nargs="+", default=["cubin", "ptx"], choices=["cubin", "ptx"])
+    ap.add_argument("--keep", default="~/.cache/warp_biped_aot",
+                    help="persistent folder of compiled modules: unchanged modules are not compiled again")
     a = ap.parse_args(argv)
 
     import torch
@@ -72,22 +73,34 @@ def main(argv=None) -> int:
     build_envs(a.terrains)
     mods = loaded_modules()
     print(f"{len(mods)} modules loaded by the env on the CPU ({time.perf_counter() - t0:.0f} s)", flush=True)
-    root = Path(tempfile.mkdtemp(prefix="warpcache_"))
-    cache = root / Path(wp.config.kernel_cache_dir).name  # the version folder (1.19.0), as under ~/.cache/warp
+    # a persistent folder: a module whose source did not change (same hash, same folder name) is not compiled again
+    keep = Path(a.keep).expanduser() / f"sm_{a.arch}"
+    cache = keep / Path(wp.config.kernel_cache_dir).name  # the version folder (1.19.0), as under ~/.cache/warp
+    cache.mkdir(parents=True, exist_ok=True)
     wp.config.kernel_cache_dir = str(cache)
     failed = []
     t1 = time.perf_counter()
+    wanted = {m.get_module_identifier(block_dim=m.options["block_dim"]) for m in mods}
+    for old in cache.iterdir():  # modules of older sources: not what this tree loads
+        if old.is_dir() and old.name not in wanted:
+            shutil.rmtree(old)
+    done = 0
     for i, m in enumerate(mods):
+        folder = cache / m.get_module_identifier(block_dim=m.options["block_dim"])
         for fmt in a.formats:
+            if folder.is_dir() and any(folder.glob(f"*.{fmt}")):
+                continue
             try:
                 wp.compile_aot_module(m, arch=a.arch, use_ptx=fmt == "ptx")
+                done += 1
             except Exception as e:  # one module that does not compile here still compiles on the machine
                 failed.append(f"{m.name} ({fmt}): {type(e).__name__}: {e}"[:200])
         if (i + 1) % 10 == 0:
-            print(f"  {i + 1}/{len(mods)} modules, {time.perf_counter() - t1:.0f} s", flush=True)
+            print(f"  {i + 1}/{len(mods)} modules ({done} compiled), {time.perf_counter() - t1:.0f} s", flush=True)
     for f in cache.rglob("*"):  # the CPU's own artifacts are not needed there
         if f.is_file() and f.suffix not in (".cubin", ".ptx", ".meta"):
             f.unlink()
+    root = keep
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("warpcache.part.*"):
@@ -95,7 +108,6 @@ def main(argv=None) -> int:
     subprocess.run(f"tar cf - -C {root} . | xz -T0 -6 | split -b 15M -d - {out}/warpcache.part.", shell=True,
                    check=True)
     n = sum(1 for _ in cache.rglob("*.cubin")) + sum(1 for _ in cache.rglob("*.ptx"))
-    shutil.rmtree(root)  # packed: the folder itself is not needed
     size = sum(p.stat().st_size for p in out.glob("warpcache.part.*")) / 1e6
     print(f"{n} binaries for sm_{a.arch} in {time.perf_counter() - t1:.0f} s; {size:.1f} MB in {out}/warpcache.part.*")
     for f in failed:
