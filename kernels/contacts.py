@@ -12,6 +12,9 @@ Only spheres: a box or capsule lying on a face has several real contacts with on
 corners), and merging those let a dropped robot's calves and trunk bounce (tested).
 The others are switched off by writing shape -1, which SolverMuJoCo skips. Three passes, one thread per shape or
 per contact slot; `MeshContactMerge` holds the scratch arrays, allocated once.
+
+`accumulate_step_forces` folds each substep's per-body contact forces into the policy step's mean and peak (the
+Simulator's `contact_forces` / `contact_forces_max`), one thread per body, no host read: a graph can hold it.
 """
 
 import math
@@ -207,3 +210,28 @@ class MeshContactMerge:
             outputs=[*pair, self.dropped],
             device=dev,
         )
+
+
+@wp.kernel
+def accumulate_step_forces(
+    force: wp.array[wp.vec3],
+    first: int,
+    scale: float,
+    mean: wp.array[wp.vec3],
+    peak: wp.array[wp.vec3],
+):
+    """One substep's forces (per body) into the step's running sum and peak. `first` (the step's first substep)
+    starts both afresh instead of adding to the last step's; `scale` is 1 except on the last substep, where
+    1 / substeps turns the sum into the mean. `peak` keeps the substep force with the largest magnitude (the
+    earlier one on ties)."""
+    i = wp.tid()
+    f = force[i]
+    s = f
+    p = f
+    if first == 0:
+        s = mean[i] + f
+        p = peak[i]
+        if wp.length_sq(f) > wp.length_sq(p):
+            p = f
+    mean[i] = s * scale
+    peak[i] = p

@@ -17,12 +17,13 @@ answers that from the height grid the terrain mesh was built from:
   1 N contact threshold), which the terminations, the collision reward and the privileged collision flags read as
   before. Foot forces stay the solver's.
 
-The Simulator measures the depths on the pose every substep starts from and keeps each body's deepest
-(``SimCfg.limb_contacts_every_substep``; a shin that grazes a step's edge passes through it within a substep or
-two, since only the feet collide), and writes the stand-ins after the contact sensor's update. Without that flag
-it measures only the pose its last substep starts from, the state whose contacts give the solver's (sensed)
-forces, so both kinds of contact describe the same instant. One thread per world x body; ``GroundOverlap``
-holds the device arrays, allocated once, so its calls can be graph-captured.
+The Simulator measures the depths on the pose every substep starts from and writes the stand-ins into that
+substep's sensed forces, after the contact sensor's update, so they enter the step's mean and peak as the
+solver's forces do (``SimCfg.limb_contacts_every_substep``; a shin that grazes a step's edge passes through it
+within a substep or two, since only the feet collide; the peak is the deepest substep's). Without that flag it
+measures only the pose its last substep starts from and writes that stand-in as both the step's mean and peak.
+One thread per world x body; ``GroundOverlap`` holds the device arrays, allocated once, so its calls can be
+graph-captured.
 """
 
 from __future__ import annotations

@@ -6,16 +6,22 @@ through the Newton CollisionPipeline + SolverMuJoCo path the Simulator uses. Unm
 and vertices get one penetrating contact per nearby triangle at times; merged, every touching sphere has exactly
 one, and all land, slide and stop as on the plane.
 A sphere in a stair's inner corner keeps both its tread and its riser contact and does not enter the riser.
+
+Contact forces over a policy step (Simulator.contact_forces: the mean over its 4 substeps, contact_forces_max: the
+peak): an A1 flies over thin posts or a ledge on a mesh, so that a body touches in chosen substeps only; the same
+motion stepped one substep per step gives each substep's forces (the truth the 4-substep step must fold).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 import warp as wp
 from warp_biped.kernels.contacts import MeshContactMerge
 from warp_biped.kernels.randomization import CONTACT_STIFFNESS
 
+from warp_biped import robot
 from warp_biped.sim import SimCfg, Simulator
 
 R = 0.02  # a1.xml foot radius [m]
@@ -206,3 +212,154 @@ def test_full_restitution_does_not_shake_a_standing_robot(ground):
     damped, undamped = _standing_sway(critical, **kw), _standing_sway(0.0, **kw)
     assert undamped < 2.0 * damped + 0.005, f"{ground}: sway {undamped:.4f} m/s at e = 1, {damped:.4f} at e = 0"
     assert damped < 0.03, f"{ground}: the robot does not stand still ({damped:.4f} m/s)"
+
+
+# ------------------------------------------------------------------ contact forces over a policy step
+RR_FOOT, RL_FOOT, FR_CALF = 12, 16, 3  # body indices within a world
+
+
+def _box(lo, hi):
+    """Closed box mesh (vertices, faces wound outwards) between corners lo and hi."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    v = np.array([[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
+                  [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]], np.float32)
+    f = np.array([[4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4], [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6],
+                  [3, 0, 4], [3, 4, 7], [0, 2, 1], [0, 3, 2]], np.int32)
+    return v, f
+
+
+def _ground_with(boxes):
+    """A 6 m floor at z = 0 with the given boxes ((lo, hi) corners) standing on it, as one mesh."""
+    parts = [(np.array([[-3, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0]], np.float32), np.array([[0, 1, 2], [0, 2, 3]]))]
+    parts += [_box(lo, hi) for lo, hi in boxes]
+    offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
+    return (np.concatenate([v for v, _ in parts]).astype(np.float32),
+            np.concatenate([f + o for (_, f), o in zip(parts, offsets)]).astype(np.int32))
+
+
+def _flying(mesh, root, jp, vel, decimation=4, use_graph=False, friction=None, heavy_trunk=None, **kw):
+    """One A1 at `root` with joints `jp` (held by PD), moving at `vel` (trunk origin, world); `friction` for every
+    robot shape; `heavy_trunk`: the trunk's mass and inertia times this, and its whole weight carried by an
+    external force, so that the trunk flies straight and the legs do not act on each other through it."""
+    sim = Simulator(SimCfg(num_worlds=1, device="cpu", decimation=decimation, use_graph=use_graph,
+                           terrain_mesh=mesh, **kw))
+    if friction is not None:
+        sim.shape_friction.fill_(friction)
+    if heavy_trunk is not None:
+        m = sim.model
+        sim.body_mass[0, 0] *= heavy_trunk
+        sim.body_inertia[0, 0] *= heavy_trunk
+        wp.to_torch(m.body_inv_mass)[0] /= heavy_trunk
+        wp.to_torch(m.body_inv_inertia)[0] /= heavy_trunk
+        sim.ext_wrench[0, 2] = float(sim.body_mass[0].sum()) * 9.81
+    sim.notify_model_changed("all")
+    sim.set_targets(torch.from_numpy(jp[None]))
+    sim.reset(torch.ones(1, dtype=torch.bool), root_pose=torch.from_numpy(root[None]),
+              root_vel=torch.from_numpy(np.asarray(vel, np.float32)[None]), joint_pos=torch.from_numpy(jp[None]),
+              joint_vel=torch.zeros(1, 12))
+    return sim
+
+
+def _readings(sim, steps):
+    """Per step: (mean, peak, last substep's) forces of the world's 17 bodies, (steps, 17, 3) each."""
+    out = []
+    for _ in range(steps):
+        sim.step()
+        last = wp.to_torch(sim.contact_sensor.total_force).view(1, -1, 3)  # holds the step's last substep
+        out.append([sim.contact_forces[0].numpy().copy(), sim.contact_forces_max[0].numpy().copy(),
+                    last[0].numpy().copy()])
+    return [np.array(x) for x in zip(*out)]
+
+
+def _box_corners_world(sim, body):
+    """World corners of the box shapes on a body of world 0 (from the model's shape arrays and the body pose)."""
+    import newton
+
+    m = sim.model
+    corners = []
+    q = sim.body_q[0, body].numpy().astype(np.float64)
+    for s in np.nonzero(m.shape_body.numpy() == body)[0]:
+        if m.shape_type.numpy()[s] != int(newton.GeoType.BOX):
+            continue
+        half = m.shape_scale.numpy()[s].astype(np.float64)
+        x = m.shape_transform.numpy()[s].astype(np.float64)
+        local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+        corners.append(_apply(q, _apply(x, local)))
+    return np.concatenate(corners)
+
+
+def _apply(xform, p):
+    """(x, y, z, qx, qy, qz, qw) applied to points (k, 3)."""
+    u, w = xform[3:6], xform[6]
+    t = 2.0 * np.cross(u, p)
+    return xform[:3] + p + w * t + np.cross(u, t)
+
+
+def test_a_foot_strike_inside_substep_two_enters_the_step_mean():
+    """The biped flies at 3 m/s over a 4 mm post whose top the rear-right foot dips 1 mm into at the start of
+    substep 2 only (the foot passes 15 mm per substep). Each substep's forces, stepped one substep at a time, are
+    [0, F, 0, 0]; one 4-substep step (graph-captured) reports F / 4 as its mean and F as its peak; the last
+    substep's reading, what the step used to report, is 0."""
+    jp = robot.default_joint_pos("biped").astype(np.float32)
+    root = robot.default_root_pose("biped").astype(np.float32).copy()
+    foot = robot.foot_positions_world(root[:3], root[3:], jp)[2]  # rear right
+    vx, top, pen, dt = 3.0, 0.1, 0.001, 0.005
+    root[2] += top - pen + R - foot[2]
+    x = foot[0] + vx * dt  # under the foot where substep 2 starts
+    mesh = _ground_with([((x - 0.002, foot[1] - 0.02, 0.0), (x + 0.002, foot[1] + 0.02, top))])
+    vel = (vx, 0, 0, 0, 0, 0)
+    truth = _readings(_flying(mesh, root, jp, vel, decimation=1), 4)[0]  # (4 substeps, 17, 3)
+    mean, peak, last = (r[0] for r in _readings(_flying(mesh, root, jp, vel, use_graph=True), 1))
+    fz = truth[:, RR_FOOT, 2]
+    assert fz[1] > 50.0 and fz[[0, 2, 3]].max() == 0.0, fz  # the strike lies inside substep 2 alone
+    assert np.delete(truth, RR_FOOT, axis=1).max() == 0.0 and np.delete(truth, RR_FOOT, axis=1).min() == 0.0
+    np.testing.assert_allclose(mean, truth.mean(0), rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(peak[RR_FOOT], truth[1, RR_FOOT], rtol=1e-3, atol=1e-3)
+    assert mean[RR_FOOT, 2] > 10.0 and last[RR_FOOT, 2] == 0.0
+
+
+def test_all_shapes_termination_catches_a_limb_touching_in_substeps_one_to_three():
+    """Every shape colliding (SimCfg.terrain_contacts "all"): the quadruped's front-right knee (calf folded) slides
+    at 2 m/s, 1 mm deep, over the top of a slippery ledge whose edge it passes between substeps 3 and 4. Stepped
+    one substep at a time, the calf carries force in substeps 1-3 and none in 4. One 4-substep step's peak ends the
+    episode by contact (the termination kernel on the array the env passes it), and eval's falls by body name
+    the calf; the last substep's forces, what the termination used to read, would not."""
+    from types import SimpleNamespace
+
+    from warp_biped.kernels import terminations as T
+
+    from warp_biped.config import EnvCfg
+    from warp_biped.eval import forbidden_contacts
+
+    jp = np.array([0.0, 0.0, -2.69] + [0.0, 1.0, -2.69] * 3, np.float32)  # FR thigh down, every calf folded
+    root = robot.default_root_pose("quadruped").astype(np.float32).copy()
+    root[2] = 1.0
+    probe = _flying(None, root, jp, (0, 0, 0, 0, 0, 0), decimation=1)
+    calf = _box_corners_world(probe, FR_CALF)
+    low = calf[calf[:, 2].argmin()]  # the calf's corner at the knee: the robot's lowest point (the truth checks)
+    vx, pen = 2.0, 0.001
+    ledge = ((0.10, -0.18, 0.0), (low[0] + 0.025, -0.10, low[2] + pen))  # edge 25 mm ahead: 10 mm per substep
+    mesh = _ground_with([ledge])
+    kw = dict(vel=(vx, 0, 0, 0, 0, 0), friction=0.01)
+    truth = _readings(_flying(mesh, root, jp, decimation=1, **kw), 4)[0]
+    peak_step = _flying(mesh, root, jp, use_graph=True, **kw)
+    mean, peak, last = (r[0] for r in _readings(peak_step, 1))
+    f = np.linalg.norm(truth[:, FR_CALF], axis=-1)
+    assert f[:3].min() > 5.0 and f[3] == 0.0, f  # touches in substeps 1-3 only
+    assert np.delete(truth, FR_CALF, axis=1).max() == 0.0 and np.delete(truth, FR_CALF, axis=1).min() == 0.0
+    np.testing.assert_allclose(np.linalg.norm(peak[FR_CALF]), f.max(), rtol=1e-3)
+    np.testing.assert_allclose(mean, truth.mean(0), rtol=1e-3, atol=1e-3)
+
+    def terminated(forces) -> int:
+        out = [wp.zeros(1, dtype=int) for _ in range(2)]
+        done, cause = wp.zeros(1, dtype=wp.bool), wp.zeros(1, dtype=int)
+        wp.launch(T.terminations, dim=1, inputs=[
+            wp.array(forces.reshape(-1, 3), dtype=wp.vec3), wp.full(1, 0.5, dtype=float),
+            wp.array(np.array([[0.0, 0.0, -1.0]], np.float32), dtype=wp.vec3), wp.zeros(1, dtype=int), 1000,
+            1.0, 1.0, 0.25, 1.0], outputs=[*out, done, cause])
+        return int(out[0].numpy()[0]), int(cause.numpy()[0])
+
+    assert terminated(peak_step.contact_force_peak_wp.numpy()) == (1, int(T.CAUSE_CONTACT))
+    assert terminated(last) == (0, 0)
+    names, touching = forbidden_contacts(SimpleNamespace(num_envs=1, cfg=EnvCfg(), sim=peak_step))
+    assert [n for n, t in zip(names, touching()[0].tolist()) if t] == ["FR_calf"]

@@ -181,9 +181,10 @@ def test_feet_only_collides_the_feet_and_rejects_bad_config(grid):
         EnvCfg(terrain_contacts="limbs").validate()
 
 
-def _trunk_passes(grid, decimation, steps, every_substep=True):
+def _trunk_passes(grid, decimation, steps, every_substep=True, reading="contact_forces_max"):
     """Upside-down robots on the grid's flat border whose trunks start 2-4 mm above or below the ground, moving
-    0.8 m/s up or down (only the feet collide, so a trunk passes through): per step, the trunk's stand-in force."""
+    0.8 m/s up or down (only the feet collide, so a trunk passes through): per step, the trunk's stand-in force
+    (the step's peak, or with `reading` "contact_forces" its mean)."""
     from warp_biped.sim import SimCfg, Simulator
 
     x0, _, y0, _ = grid.extent
@@ -208,21 +209,26 @@ def _trunk_passes(grid, decimation, steps, every_substep=True):
     out = []
     for _ in range(steps):
         sim.step()
-        out.append(sim.contact_forces[:, 0, 2].numpy().copy())
+        out.append(getattr(sim, reading)[:, 0, 2].numpy().copy())
     return np.stack(out)
 
 
 def test_limb_contacts_keep_the_deepest_substep(grid):
-    """With only the feet colliding, a limb's contact is the deepest overlap over the poses every substep starts
-    from: one 4-substep step reports the largest of the four 1-substep steps' stand-in forces over the same
-    motion (the old rule, last substep only, reports the fourth, and misses trunks that cross the ground early)."""
+    """With only the feet colliding, a limb's contact is measured on the pose every substep starts from: one
+    4-substep step's peak is the largest of the four 1-substep steps' stand-in forces over the same motion, its
+    mean their mean (the old rule, last substep only, reports the fourth as both, and misses trunks that cross the
+    ground early)."""
     fine = _trunk_passes(grid, 1, 4)  # (substeps, worlds)
     coarse = _trunk_passes(grid, 4, 1)[0]
+    coarse_mean = _trunk_passes(grid, 4, 1, reading="contact_forces")[0]
     old = _trunk_passes(grid, 4, 1, every_substep=False)[0]
+    old_mean = _trunk_passes(grid, 4, 1, every_substep=False, reading="contact_forces")[0]
     missed = (fine.max(0) > 1.0) & (fine[-1] < 1.0)
     assert missed.sum() >= 2, fine  # the motion has grazes that the last substep does not see
     np.testing.assert_allclose(coarse, fine.max(0), rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(coarse_mean, fine.mean(0), rtol=1e-5, atol=1e-3)
     np.testing.assert_allclose(old, fine[-1], rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(old_mean, fine[-1], rtol=1e-5, atol=1e-3)
     with pytest.raises(ValueError, match="limb_contacts_every_substep"):
         from warp_biped.sim import SimCfg
 

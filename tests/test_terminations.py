@@ -70,8 +70,8 @@ def test_eval_forbidden_contacts_apply_the_kernels_thresholds(rear_calf):
         forces[w, w, 0] = 5.0
     cfg = EnvCfg()
     cfg.termination.rear_calf_force = rear_calf
-    sensor = SimpleNamespace(total_force=wp.array(forces.reshape(-1, 3), dtype=wp.vec3, device="cpu"))
-    env = SimpleNamespace(num_envs=T.NUM_BODIES, cfg=cfg, sim=SimpleNamespace(contact_sensor=sensor))
+    peak = wp.array(forces.reshape(-1, 3), dtype=wp.vec3, device="cpu")  # the step's peaks, as terminations read
+    env = SimpleNamespace(num_envs=T.NUM_BODIES, cfg=cfg, sim=SimpleNamespace(contact_force_peak_wp=peak))
     listed, touching = forbidden_contacts(env)
     assert "RR_foot" not in listed and "RL_foot" not in listed
     flags = touching().numpy()

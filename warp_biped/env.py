@@ -423,7 +423,7 @@ class BipedEnv(VecEnv):
 
     def _post_physics(self) -> None:
         cfg, n, sim = self.cfg, self.num_envs, self.sim
-        contacts = sim.contact_sensor.total_force
+        contacts = sim.contact_force_mean_wp  # the step's mean force; terminations read its peak (Simulator)
         self._launch(resets.advance, n, [self.step_wp], [self.episode_length_wp])
         self._base_state()
         self._launch(
@@ -437,7 +437,7 @@ class BipedEnv(VecEnv):
             terminations.terminations,
             n,
             [
-                contacts,
+                sim.contact_force_peak_wp,
                 self.heights.base_height_out,
                 self.gravity_b_wp,
                 self.episode_length_wp,
@@ -660,7 +660,7 @@ class BipedEnv(VecEnv):
             [
                 self.friction_wp,
                 self.restitution_wp,
-                sim.contact_sensor.total_force,
+                sim.contact_force_mean_wp,
                 sim.ext_wrench_wp,
                 self.ext_point_wp,
                 self.payload_wp,
@@ -712,7 +712,7 @@ class BipedEnv(VecEnv):
     _MODEL_FIELDS = ("body_mass", "body_inv_mass", "body_com", "body_inertia", "body_inv_inertia", "shape_material_mu")
 
     #: state arrays newer than some saved states (resume checkpoints of earlier versions), restored when present
-    _STATE_ADDED_LATER = ("env.next_force_wp",)
+    _STATE_ADDED_LATER = ("env.next_force_wp", "sim.contact_force_mean_wp", "sim.contact_force_peak_wp")
     #: per-term arrays, columns in REWARD_TERMS order, which grows only at its end: a state saved with fewer terms
     #: loads with the newer terms at 0
     _STATE_PER_TERM = ("env.terms_wp", "env.episode_sums_wp")

@@ -216,13 +216,14 @@ def start(env, commands: torch.Tensor):
 
 def forbidden_contacts(env):
     """(names, fn): the bodies whose contact ends an episode (all but the rear feet) and a function returning which
-    of them touch now, (N, len(names)) bool, from the contact sensor and the termination threshold."""
+    of them touched in the last step, (N, len(names)) bool, from each body's peak force over the step's substeps
+    (what the termination kernel reads) and the termination threshold."""
     import warp as wp
 
     from warp_biped.sim import ROBOT_BODIES
 
     keep = [i for i, b in enumerate(ROBOT_BODIES) if b not in ("RR_foot", "RL_foot")]
-    forces = wp.to_torch(env.sim.contact_sensor.total_force).view(env.num_envs, len(ROBOT_BODIES), 3)
+    forces = wp.to_torch(env.sim.contact_force_peak_wp).view(env.num_envs, len(ROBOT_BODIES), 3)
     idx = torch.tensor(keep, device=forces.device)
     # each body's own threshold, as the termination kernel applies them (the rear calves may have their own)
     from warp_biped.kernels.terminations import RL_CALF, RR_CALF

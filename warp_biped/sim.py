@@ -97,9 +97,10 @@ class SimCfg:
     #: privileged collision flags read, while such a body passes through the ground instead of resting on it).
     #: Any such contact ends a BipedEnv episode anyway; the terrain mesh then collides 4 shapes per robot, not 17.
     terrain_contacts: str = "all"
-    #: terrain_contacts "feet": a limb's ground contact is the deepest overlap over the poses every substep starts
-    #: from (a limb that only the height grid sees passes through an edge within a substep or two); False: the pose
-    #: the last substep starts from only, as before 2026-12-17 17:00, which missed such grazes
+    #: terrain_contacts "feet": a limb's ground contact is measured on the pose every substep starts from and its
+    #: stand-in force enters the step's mean and peak as a solver force would (a limb that only the height grid
+    #: sees passes through an edge within a substep or two); False: the pose the last substep starts from stands
+    #: for the whole step (the rule of configs saved before this field), which misses such grazes
     limb_contacts_every_substep: bool = True
     #: The height grid a terrain_mesh was built from, for terrain_contacts "feet": (heights (nx, ny), origin (2,),
     #: horizontal scale, the mesh's top-sheet vertex xy (nx, ny, 2) (moved under walls, terrains/mesh.py) or None).
@@ -219,7 +220,24 @@ def _drop_limb_collisions(b) -> list[tuple[int, int, tuple, tuple]]:
 
 
 class Simulator:
-    """N worlds of the A1 on a plane or a terrain mesh. See the module docstring."""
+    """N worlds of the A1 on a plane or a terrain mesh. See the module docstring.
+
+    Contact sensor. Every substep the solver's contact forces are summed per body (Newton's `SensorContact`, its
+    `total_force` then holds that substep's forces only), and a kernel folds them into two per-step arrays, world
+    frame [N], (N x 17) vec3 / (N, 17, 3) views:
+
+    * `contact_force_mean_wp` / `contact_forces`: the mean over the step's substeps. For what measures how the
+      ground carries the robot: observations (privileged foot forces and collision flags), rewards (feet air time,
+      collisions, clearance), eval's rear-foot force asymmetry and Fig. 4.
+    * `contact_force_peak_wp` / `contact_forces_max`: per body the substep force with the largest magnitude. For
+      what asks whether a body touched at all within the step: terminations and eval's falls by body. A shin that
+      grazes a stair's edge for one substep reaches the threshold here, where the mean would dilute it.
+
+    With terrain_contacts "feet" the limbs' stand-in forces (kernels/ground_overlap.py) enter both per substep, from
+    the pose each substep starts from; with limb_contacts_every_substep False the stand-in of the last substep's
+    start pose is both the mean and the peak of those bodies. The sums start afresh on a step's first substep
+    (no zeroing pass, no host read), so the step stays one graph.
+    """
 
     def __init__(self, cfg: SimCfg | None = None, **overrides):
         import newton
@@ -312,6 +330,9 @@ class Simulator:
             self._observables = self.solver.observables(
                 kinds=self.contact_sensor.solver_observable_kinds, contacts=self.contacts
             )
+            # the policy step's contact forces, folded in from every substep (see the class docstring)
+            self.contact_force_mean_wp = wp.zeros(n * self.bodies_per_world, dtype=wp.vec3)
+            self.contact_force_peak_wp = wp.zeros(n * self.bodies_per_world, dtype=wp.vec3)
             self._overlap = None
             if limb_shapes:
                 self._overlap = ground_overlap.GroundOverlap(
@@ -363,7 +384,10 @@ class Simulator:
         self.kp = t(self.kp_wp)  #: (N, 12) per-world stiffness
         self.kd = t(self.kd_wp)  #: (N, 12) per-world damping
         self.ext_wrench = t(self.ext_wrench_wp)  #: (N, 6) external wrench on the trunk, world frame
-        self.contact_forces = t(self.contact_sensor.total_force).view(n, nb, 3)  #: (N, 17, 3) world frame [N]
+        #: (N, 17, 3) world frame [N], mean over the step's substeps (see the class docstring)
+        self.contact_forces = t(self.contact_force_mean_wp).view(n, nb, 3)
+        #: (N, 17, 3) world frame [N], per body the substep force of largest magnitude in the step
+        self.contact_forces_max = t(self.contact_force_peak_wp).view(n, nb, 3)
 
     def body_index(self, name: str) -> int:
         """Index of a robot body within a world (0 = trunk), by name."""
@@ -395,29 +419,34 @@ class Simulator:
                 device=self.device,
             )
             last = k == self.cfg.decimation - 1
-            if self._overlap is not None and (last or self.cfg.limb_contacts_every_substep):
-                # terrain_contacts "feet": the limbs' ground contacts, found geometrically on this substep's start
-                # pose (the last substep's: the state whose contacts give the sensed solver forces), the deepest
-                # over the substeps kept, written after the sensor update
-                self._overlap.measure(s_in.body_q, keep_deeper=self.cfg.limb_contacts_every_substep and k > 0)
+            every = self.cfg.limb_contacts_every_substep
+            if self._overlap is not None and (last or every):
+                # terrain_contacts "feet": the limbs' ground contacts, found geometrically on the pose this substep
+                # starts from (the state whose contacts give this substep's solver forces)
+                self._overlap.measure(s_in.body_q)
             if self._pipeline is not None and k % self.cfg.collide_interval == 0:
                 self._pipeline.collide(s_in, self.contacts)
                 if self._merge is not None:
                     self._merge(s_in)
-            self.solver.step(
-                s_in,
-                s_out,
-                self.control,
-                self.contacts if (last or self._pipeline is not None) else None,
-                self.cfg.sim_dt,
-                observables=self._observables if last else None,
+            self.solver.step(s_in, s_out, self.control, self.contacts, self.cfg.sim_dt, observables=self._observables)
+            # this substep's forces per body (no state: the sensing frames are not needed, a kernel less)
+            self.contact_sensor.update(None, self.contacts, observables=self._observables)
+            if self._overlap is not None and every:
+                self._overlap.write(self.contact_sensor.total_force)
+            wp.launch(
+                contacts.accumulate_step_forces,
+                dim=self.contact_force_mean_wp.shape[0],
+                inputs=[self.contact_sensor.total_force, int(k == 0), 1.0 / self.cfg.decimation if last else 1.0],
+                outputs=[self.contact_force_mean_wp, self.contact_force_peak_wp],
+                device=self.device,
             )
             s_in, s_out = s_out, s_in
         if s_in is not self.state_0:  # odd decimation: bring the result back into state_0 (views point there)
             self.state_0.assign(s_in)
-        self.contact_sensor.update(self.state_0, self.contacts, observables=self._observables)
-        if self._overlap is not None:
-            self._overlap.write(self.contact_sensor.total_force)
+        if self._overlap is not None and not self.cfg.limb_contacts_every_substep:
+            # the old rule: the last substep's start pose stands for the whole step
+            self._overlap.write(self.contact_force_mean_wp)
+            self._overlap.write(self.contact_force_peak_wp)
         self._update_derived()
 
     @staticmethod
