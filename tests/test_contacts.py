@@ -318,6 +318,51 @@ def test_a_foot_strike_inside_substep_two_enters_the_step_mean():
     assert mean[RR_FOOT, 2] > 10.0 and last[RR_FOOT, 2] == 0.0
 
 
+def test_mirrored_gait_has_no_rear_foot_asymmetry():
+    """A mirrored gait reduced to its footfalls: the rear feet pass at 3 m/s over two rows of posts, the right
+    row the left's mirror image shifted by half its spacing, so every left footfall falls inside substep 2 of a
+    step and the right one 1.5 steps later, inside substep 4. The trunk is made heavy and carried by an external
+    force, so neither leg acts on the other through it: the right foot's forces are the left's, delayed. Eval's
+    asymmetry (TrackingRecorder over the per-step means) is 0 within 1 %; the last-substep reading of the same run
+    never sees a left footfall (-200 %)."""
+    from warp_biped import metrics
+
+    jp = robot.default_joint_pos("biped").astype(np.float32)
+    root = robot.default_root_pose("biped").astype(np.float32).copy()
+    root[2] += 0.3
+    vx, dt, pen, settle, posts = 3.0, 0.005, 0.003, 15, 6
+    kw = dict(vel=(vx, 0, 0, 0, 0, 0), friction=0.01, heavy_trunk=1e4, kp=80.0, kd=2.0)
+    probe = _flying(None, root, jp, **kw)  # the same flight without posts: where the feet are after settling
+    for _ in range(settle):
+        probe.step()
+    feet = probe.body_q[0, [RL_FOOT, RR_FOOT], :3].numpy().astype(np.float64)
+    feet_v = probe.body_qd[0, [RL_FOOT, RR_FOOT], 0].numpy().astype(np.float64)
+    boxes = []
+    for k in range(posts):
+        for side, later in ((0, 0), (1, 6)):  # the right foot's post 6 substeps (1.5 steps) after the left's
+            j = 4 * (1 + 3 * k) + 1 + later  # substeps after the settling steps: substep 2 (left) or 4 (right)
+            x = feet[side, 0] + feet_v[side] * dt * j
+            top = feet[side, 2] - R + pen
+            boxes.append(((x - 0.002, feet[side, 1] - 0.02, 0.0), (x + 0.002, feet[side, 1] + 0.02, top)))
+    sim = _flying(_ground_with(boxes), root, jp, use_graph=True, **kw)
+    rec = {name: metrics.TrackingRecorder(1) for name in ("mean", "last")}
+    counts = np.zeros((2, 2), int)  # footfalls per side (RL, RR) seen in the step mean, in the last substep
+    for _ in range(settle + 3 * posts + 3):
+        sim.step()
+        last = wp.to_torch(sim.contact_sensor.total_force).view(1, -1, 3)
+        for name, f in (("mean", sim.contact_forces), ("last", last)):
+            rec[name].update(torch.zeros(1), torch.ones(1), torch.zeros(1), rear_fz=f[:, [RL_FOOT, RR_FOOT], 2])
+        counts[:, 0] += (sim.contact_forces[0, [RL_FOOT, RR_FOOT], 2] > 0.5).numpy()
+        counts[:, 1] += (last[0, [RL_FOOT, RR_FOOT], 2] > 0.5).numpy()
+    assert (counts[:, 0] == posts).all(), counts  # every footfall of both feet, one step each
+    mean = rec["mean"].fz_summary(slice(None))
+    assert mean["mean_fz_rl"] > 0.1, mean  # six footfalls of ~2.6 N (their step means) over 36 steps
+    assert abs(mean["asymmetry_pct"]) < 1.0, mean
+    assert counts[0, 1] == 0 and counts[1, 1] == posts, counts
+    assert rec["last"].fz_summary(slice(None))["asymmetry_pct"] == pytest.approx(-200.0)
+    assert sim.contact_forces_max[0, [i for i in range(17) if i not in (RL_FOOT, RR_FOOT)]].abs().max() == 0
+
+
 def test_all_shapes_termination_catches_a_limb_touching_in_substeps_one_to_three():
     """Every shape colliding (SimCfg.terrain_contacts "all"): the quadruped's front-right knee (calf folded) slides
     at 2 m/s, 1 mm deep, over the top of a slippery ledge whose edge it passes between substeps 3 and 4. Stepped

@@ -154,6 +154,28 @@ def test_push_summary_and_asymmetry():
     assert a["asymmetry_pct"] == pytest.approx(20.0)
 
 
+def test_recorder_rear_foot_force_asymmetry_over_alive_steps():
+    """Per cell, the rear feet's F_z pooled over every robot's alive steps; the step a robot fell in (its reset
+    state's forces) is left out, and the asymmetry is 100 x (L - R) / ((L + R) / 2)."""
+    rec = metrics.TrackingRecorder(3)
+    cmd = torch.ones(3)
+    for k in range(1, 5):
+        fz = torch.tensor([[60.0, 40.0], [50.0, 50.0], [30.0, 10.0]])
+        if k == 3:
+            fz[1] = torch.tensor([900.0, 0.0])  # robot 1 falls in step 3: these forces must not count
+        rec.update(torch.ones(3), cmd, torch.tensor([0, int(k == 3), 0]), rear_fz=fz)
+    a = rec.summary(slice(0, 2), 1.0, DT)
+    # robot 0: 4 steps of (60, 40), robot 1: 2 steps of (50, 50) -> L = 340 / 6, R = 260 / 6
+    assert a["mean_fz_rl"] == pytest.approx(340 / 6) and a["mean_fz_rr"] == pytest.approx(260 / 6)
+    assert a["asymmetry_pct"] == pytest.approx(100 * 80 / 300)
+    assert rec.summary(slice(2, 3), 1.0, DT)["asymmetry_pct"] == pytest.approx(100.0)
+    with pytest.raises(ValueError, match="rear_fz must be given on every update"):
+        rec.update(torch.ones(3), cmd, torch.zeros(3))
+    with pytest.raises(ValueError, match=r"rear_fz must be \(3, 2\)"):
+        metrics.TrackingRecorder(3).update(torch.ones(3), cmd, torch.zeros(3), rear_fz=torch.zeros(3, 4))
+    assert "asymmetry_pct" not in metrics.TrackingRecorder(1).summary(slice(None), 1.0, DT)  # none recorded
+
+
 def test_paper_table_and_markdown_layout():
     assert set(metrics.PAPER_TABLE_II) == set(metrics.TABLE_TERRAINS)
     assert metrics.paper_value("stairs", 2.0, "acc") == 53.38
@@ -166,6 +188,11 @@ def test_paper_table_and_markdown_layout():
     assert len(rows) == 1 + 2 * 2
     assert rows[1].startswith("| 0.5 m/s | Acc (%) | 12.50 (82.76) | 12.50 (80.88) |")
     assert rows[4].startswith("| 1 m/s | Succ (%) | 100.00 (90.00) |")
+    # with the rear-foot force asymmetry: a third row per speed, ours only
+    md = metrics.markdown_table({"uniform": {0.5: {**cell, "asymmetry_pct": -3.14}, 1.0: cell}})
+    rows = [ln for ln in md.splitlines() if ln.startswith("| ")]
+    assert len(rows) == 1 + 2 * 3
+    assert rows[3] == "| 0.5 m/s | F_z RL-RR (%) | -3.1 |" and rows[6] == "| 1 m/s | F_z RL-RR (%) | – |"
 
 
 # ------------------------------------------------------------------------------------------------ env runs
@@ -260,7 +287,9 @@ def test_eval_run_two_cells_table_json_push_plots(tmp_path):
     res = ev.run(RandomPolicy(), cfg, tmp_path, checkpoint="dummy.pt", log=lines.append)
     md = (tmp_path / "table.md").read_text()
     assert "| Speed | Metric | Uniform |" in md and "(82.76)" in md
-    assert len([ln for ln in md.splitlines() if ln.startswith("| ") and "m/s" in ln]) == 4
+    # Acc, Succ and the rear-foot force asymmetry per speed
+    assert len([ln for ln in md.splitlines() if ln.startswith("| ") and "m/s" in ln]) == 6
+    assert "| 0.5 m/s | F_z RL-RR (%) |" in md
     data = json.loads((tmp_path / "results.json").read_text())
     assert data["checkpoint"] == "dummy.pt" and data["stage"] == "teacher"
     assert data["eval_cfg"]["difficulty"] == 0.5 and data["eval_cfg"]["noise"] is False
@@ -274,6 +303,7 @@ def test_eval_run_two_cells_table_json_push_plots(tmp_path):
         assert 0.0 <= c["acc"] <= 100.0
         assert c["horizon_s"] == pytest.approx(0.6)
         assert 0.0 <= c["mean_alive_s"] <= 0.6 + 1e-9
+        assert c["mean_fz_rl"] >= 0 and c["mean_fz_rr"] >= 0 and math.isfinite(c["asymmetry_pct"])
     p = data["push"]["plane"]
     assert p["num_robots"] == 3 and p["num_pushed"] + p["num_fell_before_push"] == 3
     assert 0 <= p["num_recovered"] <= p["num_pushed"]
@@ -290,6 +320,7 @@ def test_eval_run_two_cells_table_json_push_plots(tmp_path):
         assert not {"RR_foot", "RL_foot"} & set(c["falls_by_body"])
         assert sum(c["falls_by_ground"].values()) == 3 - c["num_success"]
     assert any(ln.startswith("[push] plane") for ln in lines)
+    assert any(ln.startswith("[eval] uniform: rear-foot F_z asymmetry") for ln in lines)
 
 
 def test_push_applies_documented_impulse():

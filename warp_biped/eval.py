@@ -21,7 +21,9 @@ Protocol (fixed, written into results.json):
   * Newton's contacts are found every substep (`collide_interval` 1), whatever the training used: reusing them
     (`--set env.collide_interval=2`) is a training speed knob, not the physics a policy is judged on; likewise every
     robot shape collides with the ground (`terrain_contacts` "all"), whatever the training used.
-  Metric definitions: `warp_biped.metrics`.
+  Metric definitions: `warp_biped.metrics`. Contact forces are the Simulator's per-step ones (its class docstring):
+  falls by body read each body's peak over the step's substeps, as the termination does; the rear-foot force
+  asymmetry of each cell (a row of table.md) and the Fig. 4 traces read the mean over the substeps.
 Push test: 100 N along world +x for 0.1 s at t = 2 s, at 1.0 m/s, on flat ground (the MuJoCo plane,
 terrain "plane") and uniform terrain (the mesh); a robot recovers if it is not terminated within the following 5 s.
 A teacher's privileged observation reports the push as the env does (`push_in_privileged`); its falls after the push
@@ -294,7 +296,8 @@ def evaluate_terrain(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = N
         hold_heading(env, cmd, cfg)
         rise = ground_rise(obs, env)  # where this step starts: a robot that falls in it is reset by its end
         obs, _, _, _ = env.step(policy(obs))
-        rec.update(env.base_lin_vel[:, 0], cmd[:, 0], env.terminated_buf, env.termination_cause, touching(), rise)
+        fz = env.sim.contact_forces[:, [RL_FOOT, RR_FOOT], 2]  # the step's mean over its substeps
+        rec.update(env.base_lin_vel[:, 0], cmd[:, 0], env.terminated_buf, env.termination_cause, touching(), rise, fz)
     return {s: rec.summary(slice(b * n, (b + 1) * n), s, env.step_dt) for b, s in enumerate(speeds)}
 
 
@@ -342,7 +345,8 @@ def push_test(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None, nu
 @torch.inference_mode()
 def record_traces(policy, terrain: str, cfg: EvalCfg, base: EnvCfg | None = None, push: bool = True) -> dict:
     """Per-step traces of `plot_envs` robots walking at push_speed (pushed at push_time if `push`): time, v_x,
-    yaw rate, commands, rear-foot Fz (numpy arrays, (T, N)); `alive` masks the steps before each robot's fall."""
+    yaw rate, commands, rear-foot Fz (each step's mean over its substeps) (numpy arrays, (T, N)); `alive` masks
+    the steps before each robot's fall."""
     n = cfg.plot_envs
     env = make_eval_env(terrain, n, cfg.plot_seconds, cfg.push_speed, cfg, base)
     cmd = block_commands(n, [cfg.push_speed], env.device)
@@ -412,6 +416,8 @@ def run(policy, cfg: EvalCfg, out: str | Path | None = None, parts=("table", "pu
                 + f" ({time.time() - t0:.0f} s)")
             falls = {k: sum(c["falls_by"][k] for c in cells[terrain].values()) for k in metrics.CAUSE_NAMES.values()}
             log(f"[eval] {terrain}: falls by cause " + ", ".join(f"{k} {v}" for k, v in falls.items()))
+            log(f"[eval] {terrain}: rear-foot F_z asymmetry (RL-RR)/mean " + ", ".join(
+                f"{s:g} m/s {metrics._signed(c['asymmetry_pct'])} %" for s, c in cells[terrain].items()))
             bodies = sum((Counter(c["falls_by_body"]) for c in cells[terrain].values()), Counter())
             if bodies:
                 by_body = ", ".join(f"{k} {v}" for k, v in bodies.most_common())

@@ -68,7 +68,9 @@ class TrackingRecorder:
     (counts per name of `body_names`; one fall can count under several bodies). `ground_rise` (N,), optional, the
     ground's rise [m] across a robot along its walking direction where the step began (eval: the height scan's
     h(+0.3 m) - h(-0.3 m)), is kept at its fall for "falls_by_ground": ascending / descending where it rises or
-    falls by more than RISE_M, else level (given on every update or never)."""
+    falls by more than RISE_M, else level (given on every update or never). `rear_fz` (N, 2), optional, the rear-left
+    and rear-right foot's vertical force of the step [N] (eval: the Simulator's per-step mean), is summed over the
+    robots' alive steps for `summary`'s rear-foot force asymmetry (given on every update or never)."""
 
     #: ground rise [m] over the 0.6 m across a robot beyond which a fall counts as ascending or descending
     RISE_M = 0.02
@@ -87,6 +89,9 @@ class TrackingRecorder:
         #: ground rise under each robot at the start of the step it fell in (NaN until it falls, or none given)
         self.fall_rise = torch.full((num_envs,), float("nan"), device=device)
         self.has_rise = None  # set by the first update: whether ground_rise is recorded
+        #: rear-left, rear-right foot F_z summed over each robot's alive steps [N]
+        self.fz_sum = torch.zeros(num_envs, 2, dtype=torch.float64, device=device)
+        self.has_fz = None  # set by the first update: whether rear_fz is recorded
         self.steps = 0
 
     def update(
@@ -97,11 +102,19 @@ class TrackingRecorder:
         cause: torch.Tensor | None = None,
         touching: torch.Tensor | None = None,
         ground_rise: torch.Tensor | None = None,
+        rear_fz: torch.Tensor | None = None,
     ) -> None:
         if self.has_rise is None:
             self.has_rise = ground_rise is not None
         elif self.has_rise != (ground_rise is not None):
             raise ValueError("ground_rise must be given on every update or on none")
+        if self.has_fz is None:
+            self.has_fz = rear_fz is not None
+        elif self.has_fz != (rear_fz is not None):
+            raise ValueError("rear_fz must be given on every update or on none")
+        if rear_fz is not None and tuple(rear_fz.shape) != tuple(self.fz_sum.shape):
+            raise ValueError(f"rear_fz must be {tuple(self.fz_sum.shape)} (robots x [RL, RR]), "
+                             f"got {tuple(rear_fz.shape)}")
         self.steps += 1
         died = self.alive & terminated.bool()
         self.fall_step[died] = self.steps
@@ -118,6 +131,8 @@ class TrackingRecorder:
         a = self.alive
         self.err_sum += torch.where(a, (v_x.double() - v_cmd.double()).abs(), torch.zeros_like(self.err_sum))
         self.alive_steps += a.long()
+        if rear_fz is not None:  # the step a robot fell in is its reset state's: not counted, as for v_x
+            self.fz_sum += torch.where(a[:, None], rear_fz.double(), torch.zeros_like(self.fz_sum))
 
     def summary(self, ids: torch.Tensor | slice, v_cmd: float, dt: float) -> dict:
         """Metrics of the robots `ids` (one cell, commanded speed v_cmd)."""
@@ -139,8 +154,18 @@ class TrackingRecorder:
             "mean_alive_s": float(steps.double().mean()) * dt if n else 0.0,
             "mean_fall_time_s": float(falls.mean()) if falls.numel() else None,
             **self.fall_counts(ids, ~alive),
+            **(self.fz_summary(ids) if self.has_fz else {}),
             "horizon_s": self.steps * dt,
         }
+
+    def fz_summary(self, ids: torch.Tensor | slice) -> dict:
+        """`force_asymmetry` of the robots `ids` over all their alive steps (robot-steps pooled): mean_fz_rl,
+        mean_fz_rr [N], asymmetry_pct; NaN where no robot lived a step."""
+        steps = float(self.alive_steps[ids].sum())
+        if not steps:
+            return {"mean_fz_rl": float("nan"), "mean_fz_rr": float("nan"), "asymmetry_pct": float("nan")}
+        left, right = (self.fz_sum[ids].sum(0) / steps).tolist()
+        return asymmetry_of_means(left, right)
 
     def fall_counts(self, ids: torch.Tensor | slice, fell: torch.Tensor) -> dict:
         """Among the robots `ids`, those with `fell` (bool, same length): falls per termination cause ("falls_by";
@@ -186,7 +211,11 @@ def push_summary(alive_at_push: torch.Tensor, fell_after: torch.Tensor, peak_dev
 def force_asymmetry(fz_left: torch.Tensor, fz_right: torch.Tensor) -> dict:
     """Mean vertical force of the rear-left and rear-right foot and their asymmetry
     100 x (L - R) / ((L + R) / 2) (0 = symmetric)."""
-    left, right = float(fz_left.double().mean()), float(fz_right.double().mean())
+    return asymmetry_of_means(float(fz_left.double().mean()), float(fz_right.double().mean()))
+
+
+def asymmetry_of_means(left: float, right: float) -> dict:
+    """`force_asymmetry` from the two mean forces [N]."""
     mid = 0.5 * (left + right)
     return {"mean_fz_rl": left, "mean_fz_rr": right, "asymmetry_pct": 100.0 * (left - right) / mid if mid else 0.0}
 
@@ -195,13 +224,20 @@ def _fmt(v, nd=2) -> str:
     return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
 
 
+def _signed(v, nd=1) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:+.{nd}f}"
+
+
 def markdown_table(cells: dict[str, dict[float, dict]], reference: bool = True) -> str:
     """The paper's layout: rows speed x {Acc, Succ}, columns terrains; with `reference`, each entry reads
-    "ours (paper)". cells[terrain][speed] = a `TrackingRecorder.summary` dict."""
+    "ours (paper)". cells[terrain][speed] = a `TrackingRecorder.summary` dict. Where cells carry the rear-foot
+    force asymmetry (`TrackingRecorder.fz_summary`), a third row per speed gives it (ours only: the paper has
+    no such table)."""
     terrains = list(cells)
     speeds = sorted({s for t in terrains for s in cells[t]})
     head = "| Speed | Metric | " + " | ".join(TERRAIN_LABELS.get(t, t) for t in terrains) + " |"
     lines = [head, "|" + "---|" * (len(terrains) + 2)]
+    asym = any("asymmetry_pct" in c for t in terrains for c in cells[t].values())
     for s in speeds:
         for key, label in (("acc", "Acc (%)"), ("succ", "Succ (%)")):
             row = []
@@ -212,7 +248,14 @@ def markdown_table(cells: dict[str, dict[float, dict]], reference: bool = True) 
                     ours += f" ({_fmt(paper_value(t, s, key))})"
                 row.append(ours)
             lines.append(f"| {s:g} m/s | {label} | " + " | ".join(row) + " |")
+        if asym:
+            row = [_signed(cells[t][s].get("asymmetry_pct")) if s in cells[t] else "–" for t in terrains]
+            lines.append(f"| {s:g} m/s | F_z RL-RR (%) | " + " | ".join(row) + " |")
     if reference:
         lines.append("")
         lines.append("Entries: ours (paper's Table II, Isaac Gym; reference only, different simulator and terrains).")
+    if asym:
+        lines.append("")
+        lines.append("F_z RL-RR: rear-left vs rear-right foot vertical force, 100 x (L - R) / ((L + R) / 2), from the "
+                     "per-step mean forces over every robot's alive steps.")
     return "\n".join(lines)

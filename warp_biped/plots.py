@@ -1,5 +1,6 @@
 """Evaluation plots (PNG, matplotlib Agg): the paper's Fig. 3 (base v_x and yaw-rate tracking, push marked) and
-Fig. 4 (rear-left / rear-right foot Fz). Input: trace dicts from `warp_biped.eval.record_traces`."""
+Fig. 4 (rear-left / rear-right foot Fz, each policy step's mean over its physics substeps). Input: trace dicts
+from `warp_biped.eval.record_traces`."""
 
 from __future__ import annotations
 
