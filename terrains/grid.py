@@ -125,8 +125,9 @@ class TerrainCfg:
         return dataclasses.replace(self, **changes)
 
 
-#: tile types built of flat pieces with steps between them: every step of them is a wall (step_slope_threshold)
-STEPPED_TYPES = ("stairs", "obstacles", "stepping_stones")
+#: tile types built of flat pieces with steps between them: every step of them is a wall (step_slope_threshold);
+#: tests/test_terrains.py finds every generator whose tiles are made of steps and checks that it is listed here
+STEPPED_TYPES = ("stairs", "stairs_up", "stairs_down", "obstacles", "stepping_stones")
 
 
 def assign_columns(proportions: dict[str, float], num_cols: int) -> list[str]:

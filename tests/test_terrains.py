@@ -404,6 +404,53 @@ def test_curriculum_update_where_equals_update_on_the_masked_envs():
     torch.testing.assert_close(b.env_origins, a.env_origins)
 
 
+def _made_of_steps(h: np.ndarray) -> bool:
+    """A tile of flat pieces with steps between them: most neighbouring heights equal, every other pair at least
+    1 cm apart (a slope's or a rough tile's rises are small and everywhere)."""
+    d = np.concatenate([np.abs(np.diff(h, axis=0)).ravel(), np.abs(np.diff(h, axis=1)).ravel()])
+    rises = d[d > 1e-6]
+    return rises.size > 0 and rises.min() >= 0.01 and rises.size < 0.3 * d.size
+
+
+def test_every_stepped_type_has_vertical_walls_at_low_difficulty():
+    """Every generator whose tiles are made of steps (found from its heights, seeds 0-2 at d = 0.1) is in
+    STEPPED_TYPES, and each of those types' mesh at d = 0.1, where its rises (3 cm stairs, 2-5 cm obstacles) lie
+    below the general 7.5 cm threshold, stands vertical at every step: along the axis of each rise above 5 mm the
+    lower vertex sits right under the higher one (at a stair's corner it moves along both axes), and the mesh
+    has vertical faces. Not checked: a one-cell pit (a vertex lower than both its neighbours along the axis, which
+    obstacles can make), whose vertex can move under one side only."""
+    from warp_biped.terrains.grid import STEPPED_TYPES
+
+    stepped = {t for t in hf.TERRAIN_TYPES for seed in range(3)
+               if _made_of_steps(hf.generate(t, 0.1, 4.0, 0.1, np.random.default_rng(seed)))}
+    assert {"stairs", "stairs_up", "stairs_down", "obstacles", "stepping_stones"} <= stepped  # the detector works
+    assert not stepped & {"flat", "uniform", "wave", "slope", "slope_up", "slope_down"}, stepped
+    assert stepped <= set(STEPPED_TYPES), f"made of steps but not in STEPPED_TYPES: {stepped - set(STEPPED_TYPES)}"
+    for kind in STEPPED_TYPES:
+        grid = TerrainGrid(TerrainCfg.single(kind, 0.1, tile_size=4.0, border_width=0.5, seed=1))
+        h = grid.heights.astype(np.float64)
+        v, f = grid.mesh_arrays(closed=False)
+        xy = v[: h.size, :2].reshape(h.shape + (2,)).astype(np.float64)
+        walls = 0
+        for axis in (0, 1):
+            rise = np.diff(h, axis=axis)
+            a = xy[:-1] if axis == 0 else xy[:, :-1]
+            b = xy[1:] if axis == 0 else xy[:, 1:]
+            steps = np.abs(rise) > 0.005
+            hp = np.pad(h, [(1, 1) if k == axis else (0, 0) for k in range(2)], mode="edge")
+            n = h.shape[axis]
+            mid, before, after = (np.take(hp, range(k, k + n), axis=axis) for k in (1, 0, 2))
+            pit = (before - mid > 0.005) & (after - mid > 0.005)  # one-cell pits
+            pit_a, pit_b = (np.take(pit, range(k, k + n - 1), axis=axis) for k in (0, 1))
+            steps &= ~((rise > 0) & pit_a) & ~((rise < 0) & pit_b)  # the lower vertex is not a one-cell pit
+            gap = np.abs(a[..., axis] - b[..., axis])[steps]
+            assert gap.size and gap.max() < 1e-5, f"{kind}: {np.sum(gap > 1e-5)} of {gap.size} steps are ramps"
+            walls += gap.size
+        m = trimesh.Trimesh(v, f, process=False)
+        vertical = (np.abs(m.face_normals[:, 2]) < 0.01) & (m.area_faces > 1e-9)
+        assert vertical.sum() >= walls, (kind, vertical.sum(), walls)  # two triangles per wall cell
+
+
 @pytest.mark.parametrize("kind", ["stairs", "obstacles"])
 def test_low_steps_are_walls_not_ramps(kind):
     """At difficulty 0 stairs rise 2 cm and obstacles stand 2 cm: under the general 0.75 threshold (7.5 cm per 0.1 m
