@@ -401,7 +401,7 @@ def test_all_shapes_termination_catches_a_limb_touching_in_substeps_one_to_three
         wp.launch(T.terminations, dim=1, inputs=[
             wp.array(forces.reshape(-1, 3), dtype=wp.vec3), wp.full(1, 0.5, dtype=float),
             wp.array(np.array([[0.0, 0.0, -1.0]], np.float32), dtype=wp.vec3), wp.zeros(1, dtype=int), 1000,
-            1.0, 1.0, 0.25, 1.0], outputs=[*out, done, cause])
+            1.0, wp.full(1, 1.0, dtype=float), 0.25, 1.0], outputs=[*out, done, cause])
         return int(out[0].numpy()[0]), int(cause.numpy()[0])
 
     assert terminated(peak_step.contact_force_peak_wp.numpy()) == (1, int(T.CAUSE_CONTACT))

@@ -476,7 +476,8 @@ def test_every_stepped_type_has_vertical_walls_at_low_difficulty():
 
     stepped = {t for t in hf.TERRAIN_TYPES for seed in range(3)
                if _made_of_steps(hf.generate(t, 0.1, 4.0, 0.1, np.random.default_rng(seed)))}
-    assert {"stairs", "stairs_up", "stairs_down", "obstacles", "stepping_stones"} <= stepped  # the detector works
+    # the detector works (Table II's stepping stones rise at most 1 cm at d = 0.1: below its 5 mm steps, often)
+    assert {"stairs", "stairs_up", "stairs_down", "obstacles", "stepping_stones_gaps"} <= stepped
     assert not stepped & {"flat", "uniform", "wave", "slope", "slope_up", "slope_down"}, stepped
     assert stepped <= set(STEPPED_TYPES), f"made of steps but not in STEPPED_TYPES: {stepped - set(STEPPED_TYPES)}"
     for kind in STEPPED_TYPES:
