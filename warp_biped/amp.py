@@ -26,6 +26,7 @@ from rsl_rl.utils import reduce_gradients_in_buckets, resolve_obs_groups
 from tensordict import TensorDict
 
 from warp_biped.adaptation import LatentAdaptation
+from warp_biped.learning.logs import read_logs
 
 
 class Discriminator(nn.Module):
@@ -358,7 +359,7 @@ class AMPPPO(PPO):
             self.storage.observations = stored.exclude(ad.history_group)
             self.storage.observations[ad.TARGET_KEY] = self._roa_targets
         try:
-            loss_dict = super().update()
+            loss_dict = self._ppo_update()
         finally:
             self.storage.observations = stored
             if frozen:
@@ -374,9 +375,16 @@ class AMPPPO(PPO):
                 def reduce(params):
                     reduce_gradients_in_buckets(params, self.gpu_world_size, self.grad_reduce_bucket_mb)
             loss_dict.update(self.adaptation.update(self.storage.observations.flatten(0, 1), reduce))
-        loss_dict["style_reward"] = float(self._style_sum) / max(self._style_count, 1)
+        loss_dict["style_reward"] = self._style_sum / max(self._style_count, 1)
         self._style_sum, self._style_count = 0.0, 0
-        return loss_dict
+        return self._read_logs(loss_dict)
+
+    def _ppo_update(self) -> dict:
+        """PPO's epochs, normalizer updates and storage rewind (rsl-rl's; `warp_biped.learning.ppo_amp` has its own)."""
+        return PPO.update(self)
+
+    def _read_logs(self, logs: dict) -> dict[str, float]:
+        return read_logs(logs)
 
     def update_discriminator(self) -> dict[str, float]:
         """A few discriminator steps on replay-buffer policy pairs against fresh reference pairs."""
