@@ -1,0 +1,125 @@
+"""One training step run eagerly, replayed from a CUDA graph, or through torch.compile (`TrainCfg.update_capture`).
+
+A step is a function of no arguments that reads and writes fixed tensors (the rollout, the mini-batch indices, the
+parameters, the optimizer's state, the loss sums), so the same function is what runs eagerly and what a graph
+records. A captured graph replays with the tensors it was recorded on: the caller's `key` returns those tensors and
+the flags that shaped the step (which parameters train, train or eval mode), and a key that changes (an optimizer
+state loaded from a checkpoint, the actor frozen or released by the critic warm-up) retires the graph. A new one is
+recorded after a few eager steps on a side stream, which create whatever the step allocates lazily (optimizer
+state, gradients, cuBLAS workspaces) outside the capture, as CUDA graphs require.
+"""
+
+from __future__ import annotations
+
+import gc
+from collections.abc import Callable
+
+import torch
+
+CAPTURE_MODES = ("none", "cuda_graph", "compile")
+
+
+def check_capture(mode, device, where: str) -> str:
+    """`mode` if it is one of CAPTURE_MODES and fits `device`, else a ValueError naming `where`."""
+    if mode not in CAPTURE_MODES:
+        raise ValueError(f"{where} must be one of {', '.join(repr(m) for m in CAPTURE_MODES)}, got {mode!r}")
+    if mode == "cuda_graph" and torch.device(device).type != "cuda":
+        raise ValueError(f"{where}='cuda_graph' needs a CUDA device, got {str(device)!r} (use 'none' or 'compile')")
+    return mode
+
+
+Key = tuple[tuple[torch.Tensor, ...], tuple]
+
+
+def _same_key(a: Key | None, b: Key) -> bool:
+    # tensors by identity (the graph holds their addresses), flags by value
+    return (a is not None and len(a[0]) == len(b[0]) and all(x is y for x, y in zip(a[0], b[0]))
+            and a[1] == b[1])
+
+
+class CapturedStep:
+    """Calls `fn` as `mode` says. "cuda_graph": `warmup` eager calls on a side stream, then one capture, then
+    replays while `key()` stays the same. "compile": `torch.compile(fn, mode="reduce-overhead")`. "none": `fn`."""
+
+    def __init__(self, fn: Callable[[], None], mode: str, key: Callable[[], Key] | None = None,
+                 warmup: int = 3) -> None:
+        if mode not in CAPTURE_MODES:
+            raise ValueError(f"capture mode must be one of {CAPTURE_MODES}, got {mode!r}")
+        self.fn, self.mode, self.warmup = fn, mode, warmup
+        self._key_fn = key or (lambda: ((), ()))
+        self._graph: torch.cuda.CUDAGraph | None = None
+        self._graph_key: Key | None = None
+        self._warm_key: Key | None = None
+        self._warm_calls = 0
+        self._stream: torch.cuda.Stream | None = None
+        self.captures = 0  #: graphs recorded so far (a test reads it: a replay, not a capture per call)
+        self.replays = 0
+        self._run = torch.compile(fn, mode="reduce-overhead") if mode == "compile" else fn
+
+    def __call__(self) -> None:
+        if self.mode != "cuda_graph":
+            self._run()
+            return
+        key = self._key_fn()
+        if self._graph is not None and _same_key(self._graph_key, key):
+            self._graph.replay()
+            self.replays += 1
+            return
+        self._graph = None  # retired: its tensors are no longer the step's
+        if not _same_key(self._warm_key, key):
+            self._warm_key, self._warm_calls = key, 0
+        if self._warm_calls < self.warmup:
+            self._warm_calls += 1
+            self._eager_on_side_stream()
+            return
+        graph = self._capture()
+        self._graph, self._graph_key = graph, key
+        self.captures += 1
+        graph.replay()
+        self.replays += 1
+
+    def _capture(self) -> torch.cuda.CUDAGraph:
+        graph = torch.cuda.CUDAGraph()
+        # no garbage collection while recording: a collected Warp array would free device memory mid-capture, which
+        # invalidates it (torch.cuda.graph collects once before it starts)
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            with torch.cuda.graph(graph):  # records only: the step runs when the graph replays
+                self.fn()
+        finally:
+            if collecting:
+                gc.enable()
+        return graph
+
+    def _eager_on_side_stream(self) -> None:
+        if self._stream is None:
+            self._stream = torch.cuda.Stream()
+        main = torch.cuda.current_stream()
+        self._stream.wait_stream(main)
+        with torch.cuda.stream(self._stream):
+            self.fn()
+        main.wait_stream(self._stream)
+
+
+class StaticInputs:
+    """Named tensors a step reads at fixed addresses. `bind(name, src)` returns the tensor held under `name`: the
+    source itself the first time (and whenever its shape, dtype or device changes), so a source its owner keeps and
+    writes in place costs nothing; a source the owner has replaced by a new tensor (rsl-rl's `compute_returns`
+    rebinds the advantages every iteration) is copied into the held one. An inference tensor (made under
+    `torch.inference_mode`, as those advantages are) cannot be written outside it, so it is held as a copy."""
+
+    def __init__(self) -> None:
+        self._held: dict[str, torch.Tensor] = {}
+
+    def bind(self, name: str, src: torch.Tensor) -> torch.Tensor:
+        held = self._held.get(name)
+        if held is None or held.shape != src.shape or held.dtype != src.dtype or held.device != src.device:
+            held = self._held[name] = src.clone() if src.is_inference() else src
+            return held
+        if held is not src:
+            held.copy_(src)
+        return held
+
+    def held(self) -> tuple[torch.Tensor, ...]:
+        return tuple(self._held.values())
