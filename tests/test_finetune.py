@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from warp_biped import train
+from warp_biped.amp import AMPPPO
 
 
 def _args(root, *extra):
@@ -29,7 +30,7 @@ def test_finetune_starts_from_the_student_with_the_teachers_critic_and_trains(pa
             "--teacher", str(teacher), "--student", str(student), "--max_iterations", "3", "--save_interval", "1"]
     env, runner, tc, log_dir = train.build(train.parse_args([*argv, "--run_name", "probe"]))
     alg = runner.alg
-    assert type(alg).__name__ == "AMPPPO" and type(alg.actor).__name__ == "StudentModel"
+    assert isinstance(alg, AMPPPO) and type(alg.actor).__name__ == "StudentModel"  # (the fused update's subclass)
     actor = {k: v.clone() for k, v in alg.actor.state_dict().items()}  # copies: state_dict() is live
     for k, v in sck["student_state_dict"].items():
         want = tck["actor_state_dict"][k] if k == "distribution.std_param" else v

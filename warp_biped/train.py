@@ -82,6 +82,7 @@ class AdaptationCfg:
 
 
 STAGES = ("teacher", "student", "finetune")
+UPDATE_CAPTURES = ("none", "cuda_graph", "compile")  # warp_biped.learning.capture.CAPTURE_MODES (not imported: torch)
 
 
 @dataclass
@@ -126,6 +127,13 @@ class TrainCfg:
     #: rsl-rl's per-step NaN check and finished-episode logging each sync the host with the GPU (ten syncs a step);
     #: on, the same checks and statistics run once per iteration instead (`warp_biped.rollout_checks`)
     sync_free_rollout: bool = True
+    #: PPO's update and the AMP discriminator's steps without host reads until the iteration's one log read
+    #: (`warp_biped.learning.ppo_amp`, the same update to float rounding); false runs rsl-rl's PPO.update and
+    #: AMPPPO's discriminator steps (the A/B of `tools/bench_kernels.py --bench update`)
+    fused_update: bool = True
+    #: the fused update's mini-batch steps: "none" (eager), "cuda_graph" (replayed CUDA graphs: CUDA, one process, no
+    #: latent adaptation), "compile" (torch.compile reduce-overhead; the discriminator's double backward stays eager)
+    update_capture: str = "none"
 
     def validate(self) -> None:
         check_all_finite(self, "TrainCfg")
@@ -133,7 +141,8 @@ class TrainCfg:
             raise ValueError(f"TrainCfg.stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
         check_number(self.seed, "TrainCfg.seed", 0, integer=True)
         for where, group, name in ((None, self, "amp_enabled"), (None, self, "init_at_random_ep_len"),
-                                   (None, self, "sync_free_rollout"), ("adaptation", self.adaptation, "enabled"),
+                                   (None, self, "sync_free_rollout"), (None, self, "fused_update"),
+                                   ("adaptation", self.adaptation, "enabled"),
                                    ("adaptation", self.adaptation, "match_scale")):
             if not isinstance(getattr(group, name), bool):
                 key = name if where is None else f"{where}.{name}"
@@ -182,6 +191,15 @@ class TrainCfg:
             check_number(getattr(ad, name), f"TrainCfg.adaptation.{name}", low, integer=True)
         if ad.enabled and self.stage == "teacher" and not self.amp_enabled:
             raise ValueError("TrainCfg.adaptation.enabled needs the AMP teacher (amp_enabled): it lives in AMPPPO")
+        if self.update_capture not in UPDATE_CAPTURES:
+            raise ValueError(f"TrainCfg.update_capture must be one of {', '.join(map(repr, UPDATE_CAPTURES))}, "
+                             f"got {self.update_capture!r}")
+        if self.update_capture != "none" and not self.fused_update:
+            raise ValueError(f"TrainCfg.update_capture={self.update_capture!r} captures the fused update: it needs "
+                             "TrainCfg.fused_update true")
+        if self.update_capture == "cuda_graph" and ad.enabled and self.stage == "teacher":
+            raise ValueError("TrainCfg.update_capture='cuda_graph' does not run latent adaptation (its coefficient "
+                             "ramps every update); use 'none' with adaptation.enabled")
         if self.logger not in ("tensorboard", "wandb"):
             raise ValueError(f"TrainCfg.logger must be 'tensorboard' or 'wandb', got {self.logger!r}")
 
@@ -209,6 +227,12 @@ def student_model_cfg(tc: TrainCfg) -> dict:
     }
 
 
+def _ppo_class(tc: TrainCfg) -> str:
+    if tc.fused_update:
+        return f"warp_biped.learning.ppo_amp:{'FusedAMPPPO' if tc.amp_enabled else 'FusedPPO'}"
+    return "warp_biped.amp:AMPPPO" if tc.amp_enabled else "PPO"
+
+
 def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
     """The rsl-rl runner configuration (a plain dict) for the chosen stage."""
     common = {
@@ -221,7 +245,9 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
         "seed": tc.seed,
     }
     if tc.stage in ("teacher", "finetune"):
-        alg = {"class_name": "warp_biped.amp:AMPPPO" if tc.amp_enabled else "PPO", **dataclasses.asdict(tc.ppo)}
+        alg = {"class_name": _ppo_class(tc), **dataclasses.asdict(tc.ppo)}
+        if tc.fused_update:
+            alg["update_capture"] = tc.update_capture
         if tc.stage == "finetune":
             alg["learning_rate"] = tc.finetune_learning_rate
             alg["critic_warmup_updates"] = tc.finetune_critic_warmup
