@@ -39,17 +39,23 @@ def test_bad_bench_flags_are_clear_errors(load_tool, capsys):
     assert bench.parse_args(["--quick"]).num_worlds == [16, 64]
 
 
-def test_update_bench_times_an_update_and_sees_rsl_rl_per_mini_batch_reads(load_tool):
-    """The learning-phase benchmark on a tiny flat teacher: a timed update, and the host reads inside it, which
-    include rsl-rl's three loss reads in each of the epochs x mini-batches."""
+def test_update_bench_times_both_updates_and_sees_their_host_reads(load_tool):
+    """The learning-phase benchmark on a tiny flat teacher: rsl-rl's update and the fused one timed in one run, and
+    the host reads inside each: rsl-rl's three loss reads in each of the epochs x mini-batches, the fused update's
+    one read of all its logs."""
     bench = load_tool("bench_kernels")
     opts = bench.parse_args(["--bench", "update", "--num_worlds", "8", "--env_terrains", "plane", "--repeat", "1",
                              "--warmup", "0"])
+    assert opts.update_impls == ["rsl_rl", "fused"]
     r = bench.BENCHMARKS["update"](8, opts)["terrains"]["plane"]
-    assert r["update_s"]["best"] > 0 and r["env_steps_per_update"] == 8 * 24
-    assert r["gpu_busy_s"] is None  # CPU: no profiler pass
+    for impl in ("rsl_rl", "fused"):
+        u = r["updates"][impl]
+        assert u["update_s"]["best"] > 0 and u["env_steps_per_update"] == 8 * 24
+        assert u["gpu_busy_s"] is None  # CPU: no profiler pass
     # PPO 5 epochs x 4 mini-batches (TrainCfg defaults), 3 reads each, plus Adam's host-side step counters
-    assert r["host_syncs"]["torch.item"] >= 3 * 5 * 4, r["host_syncs"]
+    assert r["updates"]["rsl_rl"]["host_syncs"]["torch.item"] >= 3 * 5 * 4, r["updates"]["rsl_rl"]["host_syncs"]
+    assert r["updates"]["fused"]["host_syncs"] == {"torch.tolist": 1}, r["updates"]["fused"]["host_syncs"]
+    assert r["speedup_over_rsl_rl"]["fused"] > 0
 
 
 def test_rollout_bench_splits_a_step_and_finds_only_the_iterations_reads(load_tool):

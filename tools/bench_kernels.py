@@ -480,9 +480,11 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
     return {**main, "terrains": terrains, "device": opts.device}
 
 
-def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: bool = True):
+def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: bool = True,
+                     train_set: tuple[str, ...] = ()):
     """The env and rsl-rl runner that `python -m warp_biped.train` builds for n envs ("plane" = the flat teacher,
-    else a rough teacher), with --env_set applied; returns (env, runner, the temporary log folder to clean up)."""
+    else a rough teacher), with --env_set and `train_set` ("field=value" of TrainCfg) applied; returns (env, runner,
+    the temporary log folder to clean up)."""
     import contextlib
     import io
     import tempfile
@@ -495,6 +497,8 @@ def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: 
             "--set", f"train.sync_free_rollout={sync_free}"]
     for kv in opts.env_set:
         argv += ["--set", f"env.{kv}"]
+    for kv in train_set:
+        argv += ["--set", f"train.{kv}"]
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the networks
         env, runner, _, _ = train.build(train.parse_args(argv))
         runner.logger.init_logging_writer()  # without a writer, rsl-rl's logger skips its per-step work
@@ -592,13 +596,24 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
             "base_height_end": float("nan"), "terrains": terrains, "device": opts.device}
 
 
+#: --update_impls: the update each one times, as TrainCfg fields
+UPDATE_IMPLS = {
+    "rsl_rl": ("fused_update=false",),  # rsl-rl's PPO.update, then AMPPPO's discriminator steps
+    "fused": ("fused_update=true", "update_capture=none"),  # warp_biped.learning.ppo_amp, eager
+    "cuda_graph": ("fused_update=true", "update_capture=cuda_graph"),
+    "compile": ("fused_update=true", "update_capture=compile"),
+}
+
+
 @register("update")
 def bench_update(n: int, opts: argparse.Namespace) -> dict:
-    """The training update (not in the default set): seconds of one PPO + AMP update (rsl-rl's epochs x mini-batches,
-    then the discriminator's steps) on a full rollout of n envs, per --env_terrains entry ("plane" = the flat
-    teacher); on CUDA also the GPU's busy time inside it (torch profiler: its kernels' durations summed), so the
-    rest is the host's launching and waiting; and the update's host syncs (`rollout_checks.count_host_syncs`).
-    Reported as env-steps/s of learning alone: the rollout's env-steps over the update's seconds."""
+    """The training update (not in the default set): seconds of one PPO + AMP update (epochs x mini-batches, then
+    the discriminator's steps) on a full rollout of n envs, for each --update_impls entry (rsl-rl's update and the
+    fused one, eager or captured: `TrainCfg.fused_update` / `update_capture`), per --env_terrains entry ("plane" =
+    the flat teacher); on CUDA also the GPU's busy time inside it (torch profiler: its kernels' durations summed),
+    so the rest is the host's launching and waiting; and the update's host syncs (`rollout_checks.count_host_syncs`).
+    Reported as env-steps/s of learning alone: the rollout's env-steps over the update's seconds; the speed-up of
+    each impl is rsl_rl's best time over its best time (same env, same run)."""
     import torch
     import warp as wp
 
@@ -613,47 +628,60 @@ def bench_update(n: int, opts: argparse.Namespace) -> dict:
 
     terrains = {}
     for terrain in opts.env_terrains:
-        env, runner, logs = _training_runner(n, opts, terrain)
-        alg, obs = runner.alg, env.get_observations()
-        steps = alg.storage.num_transitions_per_env * n
-        for _ in range(max(1, opts.warmup // 10)):  # the first update allocates optimizer state and grads
-            obs = fill(runner, env, obs)
-            alg.update()
-        secs = []
-        for _ in range(opts.repeat):
-            obs = fill(runner, env, obs)
-            wp.synchronize()
-            t0 = time.perf_counter()
-            alg.update()
-            wp.synchronize()
-            secs.append(time.perf_counter() - t0)
-        obs = fill(runner, env, obs)
-        with rollout_checks.count_host_syncs() as syncs:
-            alg.update()
-        gpu_busy = None
-        if torch.cuda.is_available() and str(env.device).startswith("cuda"):
-            from torch.profiler import ProfilerActivity, profile
-
-            obs = fill(runner, env, obs)
-            with profile(activities=[ProfilerActivity.CUDA]) as prof:
+        impls = {}
+        for impl in opts.update_impls:
+            env, runner, logs = _training_runner(n, opts, terrain, train_set=UPDATE_IMPLS[impl])
+            alg, obs = runner.alg, env.get_observations()
+            steps = alg.storage.num_transitions_per_env * n
+            # the first updates allocate optimizer state and gradients, and capture or compile the steps (a CUDA
+            # graph is recorded after a few eager steps, the discriminator's in the second update)
+            for _ in range(max(2, opts.warmup // 10)):
+                obs = fill(runner, env, obs)
                 alg.update()
-                torch.cuda.synchronize()
-            events = prof.key_averages()
-            gpu_busy = sum(getattr(e, "self_device_time_total", getattr(e, "self_cuda_time_total", 0.0))
-                           for e in events) / 1e6
-        best = min(secs)
-        terrains[terrain] = {"update_s": {"best": best, "median": float(np.median(secs)), "windows": secs},
-                             "env_steps_per_update": steps, "learning_env_steps_per_s": steps / best,
-                             "gpu_busy_s": gpu_busy, "host_syncs": {k: v for k, v in syncs.items() if v}}
-        busy = f", GPU busy {gpu_busy:.3f} s" if gpu_busy is not None else ""
-        print(f"  update N={n} {terrain}: {best:.3f} s a PPO + AMP update (median {np.median(secs):.3f}){busy}; "
-              f"host syncs {terrains[terrain]['host_syncs']}", flush=True)
-        runner.logger.stop_logging_writer()
-        del env, runner
-        logs.cleanup()
+            secs = []
+            for _ in range(opts.repeat):
+                obs = fill(runner, env, obs)
+                wp.synchronize()
+                t0 = time.perf_counter()
+                alg.update()
+                wp.synchronize()
+                secs.append(time.perf_counter() - t0)
+            obs = fill(runner, env, obs)
+            with rollout_checks.count_host_syncs() as syncs:
+                alg.update()
+            gpu_busy = None
+            if torch.cuda.is_available() and str(env.device).startswith("cuda"):
+                from torch.profiler import ProfilerActivity, profile
+
+                obs = fill(runner, env, obs)
+                with profile(activities=[ProfilerActivity.CUDA]) as prof:
+                    alg.update()
+                    torch.cuda.synchronize()
+                events = prof.key_averages()
+                gpu_busy = sum(getattr(e, "self_device_time_total", getattr(e, "self_cuda_time_total", 0.0))
+                               for e in events) / 1e6
+            best = min(secs)
+            impls[impl] = {"update_s": {"best": best, "median": float(np.median(secs)), "windows": secs},
+                           "env_steps_per_update": steps, "learning_env_steps_per_s": steps / best,
+                           "gpu_busy_s": gpu_busy, "host_syncs": {k: v for k, v in syncs.items() if v}}
+            busy = f", GPU busy {gpu_busy:.3f} s" if gpu_busy is not None else ""
+            print(f"  update N={n} {terrain} {impl}: {best:.4f} s a PPO + AMP update (median {np.median(secs):.4f})"
+                  f"{busy}; host syncs {impls[impl]['host_syncs']}", flush=True)
+            runner.logger.stop_logging_writer()
+            del env, runner, alg
+            logs.cleanup()
+        speedup = {}
+        if "rsl_rl" in impls:
+            base = impls["rsl_rl"]["update_s"]["best"]
+            speedup = {k: base / v["update_s"]["best"] for k, v in impls.items() if k != "rsl_rl"}
+            if speedup:
+                print(f"  update N={n} {terrain}: rsl_rl's time over each one's: "
+                      + ", ".join(f"{k} {v:.2f}x" for k, v in speedup.items()), flush=True)
+        main_impl = next((k for k in ("fused", "cuda_graph", "compile") if k in impls), next(iter(impls)))
+        terrains[terrain] = {"updates": impls, "speedup_over_rsl_rl": speedup, "main": main_impl}
     main = terrains.get("plane") or next(iter(terrains.values()))
-    return {"env_steps_per_s": main["learning_env_steps_per_s"],
-            "physics_steps_per_s": main["learning_env_steps_per_s"] * DECIMATION,
+    rate = main["updates"][main["main"]]["learning_env_steps_per_s"]
+    return {"env_steps_per_s": rate, "physics_steps_per_s": rate * DECIMATION,
             "base_height_end": float("nan"), "terrains": terrains, "device": opts.device}
 
 
@@ -717,6 +745,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--terrain_tile", type=float, default=4.0, help="terrain_options: tile size [m]")
     p.add_argument("--terrain_njmax", type=int, default=128, help="terrain_options: SimCfg.njmax on terrain")
     p.add_argument("--env_terrains", nargs="+", default=["plane", "rough"], help="env_step: EnvCfg.terrain values")
+    p.add_argument("--update_impls", nargs="+", default=["rsl_rl", "fused"], choices=list(UPDATE_IMPLS),
+                   help="update: the updates to time in one run (rsl_rl: rsl-rl's PPO.update + AMPPPO's "
+                        "discriminator; fused: warp_biped.learning.ppo_amp; cuda_graph / compile: it captured)")
     p.add_argument("--env_set", nargs="+", default=[], metavar="FIELD=VALUE",
                    help="env_step/env_profile: EnvCfg overrides, e.g. solver_iterations=10")
     p.add_argument("--out", default=None, help="write results as JSON here")
