@@ -55,7 +55,8 @@ def test_update_bench_times_both_updates_and_sees_their_host_reads(load_tool):
     # PPO 5 epochs x 4 mini-batches (TrainCfg defaults), 3 reads each, plus Adam's host-side step counters
     assert r["updates"]["rsl_rl"]["host_syncs"]["torch.item"] >= 3 * 5 * 4, r["updates"]["rsl_rl"]["host_syncs"]
     assert r["updates"]["fused"]["host_syncs"] == {"torch.tolist": 1}, r["updates"]["fused"]["host_syncs"]
-    assert r["speedup_over_rsl_rl"]["fused"] > 0
+    assert r["speedup_over_rsl_rl"]["fused"] > 0 and r["host_cpu_over_rsl_rl"]["fused"] > 0
+    assert r["updates"]["fused"]["host_cpu_s"]["best"] > 0
 
 
 def test_rollout_bench_splits_a_step_and_finds_only_the_iterations_reads(load_tool):

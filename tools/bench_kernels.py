@@ -638,14 +638,15 @@ def bench_update(n: int, opts: argparse.Namespace) -> dict:
             for _ in range(max(2, opts.warmup // 10)):
                 obs = fill(runner, env, obs)
                 alg.update()
-            secs = []
+            secs, cpu = [], []
             for _ in range(opts.repeat):
                 obs = fill(runner, env, obs)
                 wp.synchronize()
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 alg.update()
                 wp.synchronize()
                 secs.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
             obs = fill(runner, env, obs)
             with rollout_checks.count_host_syncs() as syncs:
                 alg.update()
@@ -661,24 +662,31 @@ def bench_update(n: int, opts: argparse.Namespace) -> dict:
                 gpu_busy = sum(getattr(e, "self_device_time_total", getattr(e, "self_cuda_time_total", 0.0))
                                for e in events) / 1e6
             best = min(secs)
+            # host_cpu_s: this process's CPU seconds in the update (on a GPU the host's launching; on a shared CPU a
+            # measure other processes' load does not move)
             impls[impl] = {"update_s": {"best": best, "median": float(np.median(secs)), "windows": secs},
+                           "host_cpu_s": {"best": min(cpu), "median": float(np.median(cpu)), "windows": cpu},
                            "env_steps_per_update": steps, "learning_env_steps_per_s": steps / best,
                            "gpu_busy_s": gpu_busy, "host_syncs": {k: v for k, v in syncs.items() if v}}
             busy = f", GPU busy {gpu_busy:.3f} s" if gpu_busy is not None else ""
-            print(f"  update N={n} {terrain} {impl}: {best:.4f} s a PPO + AMP update (median {np.median(secs):.4f})"
-                  f"{busy}; host syncs {impls[impl]['host_syncs']}", flush=True)
+            print(f"  update N={n} {terrain} {impl}: {best:.4f} s a PPO + AMP update (median {np.median(secs):.4f}), "
+                  f"host CPU {min(cpu):.4f} s{busy}; host syncs {impls[impl]['host_syncs']}", flush=True)
             runner.logger.stop_logging_writer()
             del env, runner, alg
             logs.cleanup()
-        speedup = {}
+        speedup, cpu_ratio = {}, {}
         if "rsl_rl" in impls:
             base = impls["rsl_rl"]["update_s"]["best"]
             speedup = {k: base / v["update_s"]["best"] for k, v in impls.items() if k != "rsl_rl"}
+            base_cpu = impls["rsl_rl"]["host_cpu_s"]["best"]
+            cpu_ratio = {k: base_cpu / v["host_cpu_s"]["best"] for k, v in impls.items() if k != "rsl_rl"}
             if speedup:
                 print(f"  update N={n} {terrain}: rsl_rl's time over each one's: "
-                      + ", ".join(f"{k} {v:.2f}x" for k, v in speedup.items()), flush=True)
+                      + ", ".join(f"{k} {v:.2f}x" for k, v in speedup.items()) + "; host CPU time: "
+                      + ", ".join(f"{k} {v:.2f}x" for k, v in cpu_ratio.items()), flush=True)
         main_impl = next((k for k in ("fused", "cuda_graph", "compile") if k in impls), next(iter(impls)))
-        terrains[terrain] = {"updates": impls, "speedup_over_rsl_rl": speedup, "main": main_impl}
+        terrains[terrain] = {"updates": impls, "speedup_over_rsl_rl": speedup, "main": main_impl,
+                             "host_cpu_over_rsl_rl": cpu_ratio}
     main = terrains.get("plane") or next(iter(terrains.values()))
     rate = main["updates"][main["main"]]["learning_env_steps_per_s"]
     return {"env_steps_per_s": rate, "physics_steps_per_s": rate * DECIMATION,
