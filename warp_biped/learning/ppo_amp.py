@@ -20,9 +20,13 @@ The random draws are rsl-rl's, in its order: the mini-batch permutation from `to
 sample per mini-batch (rsl-rl's update samples the policy to refresh its distribution; it is drawn and discarded
 here too so the random stream after PPO's epochs, and with it the discriminator's batches, is the same), then the
 replay-buffer and reference draws of each discriminator step. From the same state the parameters come out as
-rsl-rl's update plus `AMPPPO.update_discriminator` gives them, to float rounding (tests/test_ppo_amp.py).
+rsl-rl's update plus `AMPPPO.update_discriminator` gives them, to float rounding (tests/test_ppo_amp.py). A
+compiled step draws its random numbers its own way, and a replayed CUDA graph's draws need not follow the eager
+stream, so with capture the random numbers after an update (the discriminator's batches, the next rollout's
+actions) may differ from rsl-rl's run.
 
-Not covered (NotImplementedError): recurrent models, RND and symmetry augmentation.
+Not covered: recurrent models, RND and symmetry augmentation (NotImplementedError); optimizers other than Adam and
+AdamW (ValueError).
 """
 
 from __future__ import annotations
