@@ -1,6 +1,7 @@
 """Training CLI on the CPU: a short teacher run learns, resume reproduces an uninterrupted run, bad input."""
 
 import functools
+from pathlib import Path
 
 import pytest
 import torch
@@ -153,8 +154,12 @@ def test_missing_cuda_device_is_a_clear_error_in_every_cli(monkeypatch, capsys):
 
 def test_interrupt_mid_save_keeps_the_last_checkpoint_and_says_how_to_resume(tmp_path, capsys, monkeypatch):
     """Ctrl-C (or a time limit's SIGINT) during the third checkpoint write: exit code 130, no half-written file, and
-    the message names the newest complete checkpoint and the --resume flags, which then continue the run."""
-    real_save, saves = train._atomic_torch_save, []
+    the message names the newest complete checkpoint and a resume command that, pasted, continues the run."""
+    import shlex
+
+    from warp_biped import checkpoints
+
+    real_save, saves = checkpoints.atomic_save, []
 
     class Interrupt:  # pickling it raises, as a SIGINT does halfway through torch.save
         def __reduce__(self):
@@ -162,22 +167,31 @@ def test_interrupt_mid_save_keeps_the_last_checkpoint_and_says_how_to_resume(tmp
 
     def save(obj, path):
         saves.append(path)
-        # model_0, resume_state_0, model_1, resume_state_1, then model_2: interrupted mid-write
+        # resume_state_0, model_0, resume_state_1, model_1, then resume_state_2: interrupted mid-write
         real_save({**obj, "cut": Interrupt()} if len(saves) == 5 else obj, path)
 
-    monkeypatch.setattr(train, "_atomic_torch_save", save)
-    argv = ["--log_root", str(tmp_path), "--num_envs", "8", "--num_steps_per_env", "8", "--max_iterations", "4",
+    monkeypatch.setattr(checkpoints, "atomic_save", save)
+    monkeypatch.chdir(tmp_path)  # a relative log root, as a user's logs/ is
+    argv = ["--log_root", "logs", "--num_envs", "8", "--num_steps_per_env", "8", "--max_iterations", "4",
             "--save_interval", "1", "--run_name", "cut"]
     assert train.main(argv) == 130
-    run = next((tmp_path / "a1_biped").iterdir())
+    run = next((tmp_path / "logs" / "a1_biped").iterdir())
     out = capsys.readouterr().out
     assert "interrupted at iteration" in out
-    assert f"newest checkpoint model_1.pt; continue with --resume --load_run {run}" in out
+    line = next(ln for ln in out.splitlines() if "newest checkpoint" in ln)
+    assert "newest checkpoint model_1.pt; continue with: " in line
+    cmd = shlex.split(line.split("continue with: ", 1)[1])
+    assert cmd[:3] == ["python", "-m", "warp_biped.train"] and "--load_run" in cmd
     assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
     assert not list(run.glob("*.tmp.*")), "the interrupted write leaves no partial file"
-    monkeypatch.setattr(train, "_atomic_torch_save", real_save)
-    resumed = train.train(_args(tmp_path, max_iterations=3, resume=True, load_run=str(run)))
+    monkeypatch.setattr(checkpoints, "atomic_save", real_save)
+    resumed = train.train(train.parse_args(cmd[3:] + ["--max_iterations", "3"]))  # the printed command, pasted
     assert resumed.current_learning_iteration == 2
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_1.pt", "model_2.pt"]
+    done = capsys.readouterr().out.splitlines()[-1]
+    assert f"done: checkpoints in {Path('logs') / 'a1_biped' / run.name}; train further with: " in done
+    cmd = shlex.split(done.split("train further with: ", 1)[1])
+    assert cmd[cmd.index("--max_iterations") + 1] == "4"  # as many iterations again as this call ran
 
 
 def test_resume_states_are_pruned_and_checked(tmp_path, capsys):

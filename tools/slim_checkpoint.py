@@ -1,35 +1,46 @@
-"""Drops the env state, RNG state and AMP replay buffer from a training checkpoint (weights, optimizers,
-normalizers and iteration kept), so it can travel: at 4,096 envs the observation history alone is ~100 MB.
-Resuming from it continues the iteration count and optimizers with fresh episodes and an empty replay buffer.
+"""Drops the resume state from a training checkpoint so it can travel (at 4,096 envs the observation history alone
+is ~100 MB); the result is a resumable "campaign state" of a few MB.
 
-python tools/slim_checkpoint.py SRC DST            # resumable
+python tools/slim_checkpoint.py SRC DST            # resumable: `train --resume --checkpoint DST`
 python tools/slim_checkpoint.py --policy SRC DST   # only what eval/play/export need (the files in assets/a1/policies)
 python tools/slim_checkpoint.py --weights SRC DST  # every network (critic, discriminator, adaptation module...) but no
                                                    # optimizer state: small enough to commit beside the policies;
                                                    # `train --init_from DST` continues all of them, optimizers fresh
+
+What the resumable file keeps, for every stage: the networks with their observation normalizers (teacher and
+finetune: actor, critic, AMP discriminator with its normalizer, latent-adaptation module; student: student and
+frozen teacher), every optimizer's state (PPO's Adam, with the learning rate the adaptive schedule reached; the
+discriminator's; the adaptation module's; the student's), the iteration, PPO's update count (so a critic warm-up
+does not start over), and the env and training configs the run used. A resume from it (`train --resume
+--checkpoint DST`, which opens a new run folder under logs/) continues the iteration count, optimizers and
+normalizers with the env config of the checkpoint.
+
+What it drops (warp_biped.checkpoints.RESUME_ENTRIES), all of it per env or per process: the env state (robot
+states, episodes under way, the randomized per-env properties, observation histories), the terrain curriculum's
+per-env levels and origins (the env keeps no curriculum state beyond them: a resumed rough run starts every robot
+on its start level again and the curriculum promotes them anew), the torch RNG, the AMP replay buffer (refilled by
+the first iterations' rollouts), rsl-rl's episode statistics (the logged mean reward and length start from the
+resumed run's own episodes), and the per-rank states of a distributed run (so a slim file resumes with any number
+of processes). Files read on a CPU machine may come from a GPU one: tensors are loaded onto the CPU.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
-DROPPED = ("env_state", "torch_rng", "amp_replay_buffer", "rank_states", "resume_state")
+from warp_biped.checkpoints import RESUME_ENTRIES, STATE_LINK, atomic_save, read_checkpoint
+
+DROPPED = RESUME_ENTRIES + STATE_LINK
 POLICY_KEPT = ("warp_biped", "iter", "actor_state_dict", "student_state_dict")  # what warp_biped.policies reads
 
 
 def slim(src: str | Path, dst: str | Path, policy_only: bool = False, weights_only: bool = False) -> dict:
-    import torch
-
-    from warp_biped.train import read_checkpoint
-
-    ck = read_checkpoint(src)  # without its resume_state_<it>.pt
+    ck = read_checkpoint(src, what="SRC")  # without its resume_state_<it>.pt
     if policy_only:
         out = {k: v for k, v in ck.items() if k in POLICY_KEPT}
         if ck["warp_biped"].get("stage") == "student":
-            out.pop("actor_state_dict", None)  # a student's "actor" is its frozen teacher: not needed to act
+            out.pop("actor_state_dict", None)  # a student acts with student_state_dict alone
     else:
         out = {k: v for k, v in ck.items() if k not in DROPPED}
         if weights_only:
@@ -39,10 +50,7 @@ def slim(src: str | Path, dst: str | Path, policy_only: bool = False, weights_on
                 out["adaptation_state_dict"] = {k: v for k, v in roa.items() if k != "optimizer"}
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=dst.parent, suffix=".tmp")  # atomic: never a half-written DST
-    os.close(fd)
-    torch.save(out, tmp)
-    os.replace(tmp, dst)
+    atomic_save(out, dst)  # never a half-written DST
     return out
 
 
@@ -54,5 +62,8 @@ if __name__ == "__main__":
     ap.add_argument("src")
     ap.add_argument("dst")
     a = ap.parse_args()
-    out = slim(a.src, a.dst, policy_only=a.policy, weights_only=a.weights)
+    try:
+        out = slim(a.src, a.dst, policy_only=a.policy, weights_only=a.weights)
+    except (ValueError, FileNotFoundError) as e:
+        ap.exit(2, f"{ap.prog}: error: {e}\n")
     print(f"{a.dst}: iteration {out['iter']}, {Path(a.dst).stat().st_size / 1e6:.1f} MB")

@@ -14,12 +14,12 @@ What this module adds to rsl-rl's multi-GPU path (which hard-codes NCCL and ``cu
 - :func:`launch_info` / :func:`rank_device` / :func:`init_process_group`: the process group for CUDA (NCCL, plus a
   gloo group for Python objects) or the CPU (gloo), initialised before the env is built.
 - :func:`configure_runner`: replaces ``OnPolicyRunner._configure_multi_gpu`` in our runner subclass.
-- Checkpoints: ``save`` is collective. Every rank hands its own state (:func:`rank_state`: env state, torch RNG,
-  AMP replay buffer) to rank 0 (:func:`gather_to_main`, over gloo, on the host), which writes one atomic
-  ``model_<it>.pt`` with ``rank_states`` (a list of K such dicts) and ``warp_biped.distributed.world_size = K``.
-  Other ranks write nothing. On resume every rank reads the same file and restores its own entry
-  (:func:`restore_rank_state`); a checkpoint written by a different number of processes is refused
-  (:func:`check_world_size`).
+- Checkpoints (their format: ``warp_biped.checkpoints``): ``save`` is collective. Every rank hands its own state
+  (:func:`rank_state`: env state, torch RNG, AMP replay buffer) to rank 0 (:func:`gather_to_main`, over gloo, on
+  the host), which alone writes the pair: ``model_<it>.pt`` with ``warp_biped.distributed.world_size = K`` and its
+  ``resume_state_<it>.pt`` with ``rank_states`` (a list of K such dicts). On resume every rank reads the same files
+  and restores its own entry (:func:`restore_rank_state`); a checkpoint holding the env states of a different
+  number of processes is refused (:func:`check_world_size`).
 """
 
 from __future__ import annotations
@@ -144,7 +144,10 @@ def meta(info: DistInfo, env_cfg, device: str) -> dict:
 
 
 def check_world_size(ck: dict, path, info: DistInfo) -> None:
-    """Refuse to resume a checkpoint written by a different number of processes."""
+    """Refuse to resume a checkpoint written by a different number of processes, when it holds their env states
+    (one without, slimmed or pruned, starts fresh episodes with any number)."""
+    if "env_state" not in ck and "rank_states" not in ck:
+        return
     written = int((ck["warp_biped"].get("distributed") or {}).get("world_size", 1))
     if written != info.world_size:
         how = (
@@ -177,22 +180,12 @@ def gather_to_main(obj, info: DistInfo) -> list | None:
 
 
 # ---------------------------------------------------------------------------- per-rank state
-def _rng_state(device: str) -> dict:
-    s = {"cpu": torch.get_rng_state()}
-    if device.startswith("cuda"):
-        s["cuda_device"] = torch.cuda.get_rng_state(device)  # this rank's GPU only
-    return s
-
-
-def _set_rng_state(s: dict, device: str) -> None:
-    torch.set_rng_state(s["cpu"])
-    if "cuda_device" in s and device.startswith("cuda"):
-        torch.cuda.set_rng_state(s["cuda_device"], device)
-
-
 def rank_state(runner) -> dict:
-    """What differs between ranks and a resume needs: env state, torch RNG, AMP replay buffer (host copies)."""
-    s = {"env_state": runner.env.state_dict(), "torch_rng": _rng_state(str(runner.device))}
+    """What differs between ranks and a resume needs: env state, torch RNG (this rank's GPU only), AMP replay buffer
+    (host copies)."""
+    from warp_biped.checkpoints import rng_state
+
+    s = {"env_state": runner.env.state_dict(), "torch_rng": rng_state(str(runner.device))}
     buf = getattr(runner.alg, "replay_buffer", None)
     if buf is not None:
         s["amp_replay_buffer"] = {k: v.cpu() if torch.is_tensor(v) else v for k, v in buf.state_dict().items()}
@@ -203,9 +196,11 @@ def restore_rank_state(runner, ck: dict, info: DistInfo) -> None:
     states = ck.get("rank_states")
     if not isinstance(states, list) or len(states) != info.world_size:
         raise ValueError(f"checkpoint has no per-rank states for {info.world_size} processes")
+    from warp_biped.checkpoints import set_rng_state
+
     s = states[info.rank]
     runner.env.load_state_dict(s["env_state"])
-    _set_rng_state(s["torch_rng"], str(runner.device))
+    set_rng_state(s["torch_rng"], str(runner.device))
     buf = getattr(runner.alg, "replay_buffer", None)
     if buf is not None and "amp_replay_buffer" in s:
         buf.load_state_dict(s["amp_replay_buffer"])

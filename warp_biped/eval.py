@@ -457,7 +457,10 @@ def run(policy, cfg: EvalCfg, out: str | Path | None = None, parts=("table", "pu
 
 
 def _floats(s: str) -> tuple[float, ...]:
-    return tuple(float(x) for x in s.split(",") if x.strip())
+    try:
+        return tuple(float(x) for x in s.split(",") if x.strip())
+    except ValueError:  # argparse then names the flag: "argument --speeds: expected ..."
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers (e.g. 0.5,1.0), got {s!r}") from None
 
 
 def _names(s: str) -> tuple[str, ...]:
@@ -513,9 +516,9 @@ def main(argv=None) -> dict:
     from warp_biped.policies import load_policy
 
     try:
-        policy = load_policy(a.checkpoint, a.device)
-    except ValueError as e:
-        raise SystemExit(f"eval: cannot use {a.checkpoint}: {e}") from e
+        policy = load_policy(a.checkpoint, a.device, what="--checkpoint")
+    except (ValueError, FileNotFoundError) as e:  # one line naming the path and what was expected, no traceback
+        ap.exit(2, f"{ap.prog}: error: {e}\n")
     try:
         base = EnvCfg.from_yaml(a.env_cfg) if a.env_cfg else None
     except (OSError, ValueError) as e:

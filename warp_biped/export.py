@@ -25,8 +25,10 @@ def _inputs(stage: str, obs):
     return (obs["policy"], obs["history"])
 
 
-def export(checkpoint: str, out_dir: str, onnx: bool = False, atol: float = 1e-5) -> list[Path]:
-    policy = load_policy(checkpoint, device="cpu")
+def export(checkpoint: str, out_dir: str, onnx: bool = False, atol: float = 1e-5,
+           what: str = "checkpoint") -> list[Path]:
+    """`what` names the checkpoint in errors (the CLI: "--checkpoint")."""
+    policy = load_policy(checkpoint, device="cpu", what=what)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     obs = dummy_obs(8)
@@ -83,9 +85,9 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     try:
-        export(a.checkpoint, a.out, a.onnx)
+        export(a.checkpoint, a.out, a.onnx, what="--checkpoint")
     except (ValueError, FileNotFoundError, RuntimeError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"{p.prog}: error: {e}", file=sys.stderr)
         return 2
     return 0
 

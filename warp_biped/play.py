@@ -117,9 +117,9 @@ def main(argv=None) -> dict:
     from warp_biped.policies import load_policy
 
     try:
-        policy = load_policy(a.checkpoint, a.device)
-    except ValueError as e:
-        raise SystemExit(f"play: cannot use {a.checkpoint}: {e}") from e
+        policy = load_policy(a.checkpoint, a.device, what="--checkpoint")
+    except (ValueError, FileNotFoundError) as e:  # one line naming the path and what was expected, no traceback
+        ap.exit(2, f"{ap.prog}: error: {e}\n")
     res = play(policy, a.terrain, a.speed, a.out, a.seconds, a.num_envs, a.device, a.fps, a.width, a.height,
                a.push, a.seed)
     print(f"[play] wrote {res['path']} ({res['frames']} frames, {res['falls']} falls)")

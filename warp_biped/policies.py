@@ -4,8 +4,9 @@
     actions = policy(env.get_observations())      # deterministic (mean) actions, (N, 12)
     policy = load_policy("student")                 # a shipped policy: assets/a1/policies/student_policy.pt
 
-The checkpoint carries its training and env configs (see warp_biped.train), so the network is rebuilt exactly;
-a checkpoint of another shape or kind is a ValueError that says what does not fit.
+The checkpoint carries its training and env configs (format: warp_biped.checkpoints), so the network is rebuilt
+exactly; a checkpoint of another shape or kind is a one-line ValueError (FileNotFoundError for a missing file) that
+names the path and says what does not fit.
 """
 
 from __future__ import annotations
@@ -46,34 +47,33 @@ class Policy:
         return self.model.as_jit()
 
 
-def resolve_checkpoint(path: str | Path) -> Path:
+def resolve_checkpoint(path: str | Path, what: str = "checkpoint") -> Path:
     """A file path, or the name of a policy shipped in assets/a1/policies ("teacher", "student")."""
     from warp_biped.paths import POLICIES_DIR
 
     p = Path(path)
-    if p.is_file() or p.suffix or len(p.parts) > 1:
-        return p  # a path (read_checkpoint names it if it does not exist)
+    if p.exists() or p.suffix or len(p.parts) > 1:
+        return p  # a path (read_checkpoint names it if it is no checkpoint file)
     shipped = POLICIES_DIR / f"{p.name}_policy.pt"
     if shipped.is_file():
         return shipped
     have = sorted(f.name.removesuffix("_policy.pt") for f in POLICIES_DIR.glob("*_policy.pt"))
-    raise FileNotFoundError(f"checkpoint {str(path)!r}: no such file, and no shipped policy of that name "
+    raise FileNotFoundError(f"{what} {str(path)!r}: no such file, and no shipped policy of that name "
                             f"(shipped in {POLICIES_DIR}: {', '.join(have) or 'none'})")
 
 
-def load_policy(path: str | Path, device: str = "cpu") -> Policy:
+def load_policy(path: str | Path, device: str = "cpu", what: str = "checkpoint") -> Policy:
+    """`what` names the path in errors (a CLI passes its flag, "--checkpoint")."""
     from rsl_rl.utils import resolve_class
 
-    from warp_biped.train import TrainCfg, _from_plain, read_checkpoint, runner_cfg
+    from warp_biped import checkpoints
+    from warp_biped.train import runner_cfg
 
-    path = resolve_checkpoint(path)
-    ck = read_checkpoint(path, map_location=device)
+    path = resolve_checkpoint(path, what)
+    ck = checkpoints.read_checkpoint(path, map_location=device, what=what)
     meta = ck["warp_biped"]
-    stage = meta.get("stage")
-    if stage not in ("teacher", "student", "finetune"):
-        raise ValueError(f"checkpoint {str(path)!r}: unknown stage {stage!r}")
-    env_cfg = EnvCfg.from_saved(meta["env_cfg"])
-    tc = _from_plain(TrainCfg, meta["train_cfg"], "TrainCfg")
+    stage = meta["stage"]  # (read_checkpoint checked it)
+    env_cfg, tc = checkpoints.saved_configs(ck, path, what)
     cfg = runner_cfg(tc, env_cfg) if stage == "student" or not tc.amp_enabled else _teacher_cfg_without_clips(tc)
     obs = dummy_obs(1, device)
     if stage in ("teacher", "finetune"):  # RL checkpoints; a finetune's actor is a student model
@@ -87,11 +87,12 @@ def load_policy(path: str | Path, device: str = "cpu") -> Policy:
         model = cls(obs, groups, "student", 12, **kw).to(device)
         state = ck.get("student_state_dict")
     if state is None:
-        raise ValueError(f"checkpoint {str(path)!r}: a {stage} checkpoint without its {stage} weights")
+        raise ValueError(f"{what} {str(path)!r}: a {stage} checkpoint without its {stage} weights")
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as e:
-        raise ValueError(f"checkpoint {str(path)!r} does not fit a {stage} network: {e}") from e
+        raise ValueError(f"{what} {str(path)!r} does not fit a {stage} network: "
+                         f"{checkpoints.one_line(e, 300)}") from e
     # a finetuned student reads what a distilled one reads: eval, play and export treat it as a student
     return Policy(model, "student" if stage == "finetune" else stage, env_cfg, meta["train_cfg"], str(path))
 

@@ -29,12 +29,13 @@ from pathlib import Path
 
 import yaml
 
+from warp_biped import checkpoints
 from warp_biped.checks import check_all_finite, check_device, check_number, check_positive_ints
-from warp_biped.config import EnvCfg, _coerce, _from_plain
+from warp_biped.config import EnvCfg, _coerce, _from_plain  # noqa: F401 (policies and tests import it from here)
 from warp_biped.config import _to_plain as _plain
 from warp_biped.paths import MOTIONS_DIR, default_motion_files
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = checkpoints.FORMAT
 
 
 @dataclass
@@ -282,17 +283,15 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
 
 
 # ---------------------------------------------------------------------------- runners with our checkpoints
-def _atomic_torch_save(obj, path: str) -> None:
-    import torch
-
-    tmp = f"{path}.tmp.{os.getpid()}"
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)  # atomic on POSIX: a reader sees the old file or the new one, never half of one
-    except BaseException:  # an interrupt mid-save (a GPU call's time limit sends SIGINT) left half a .tmp behind
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+# the checkpoint format lives in warp_biped.checkpoints; these names stay importable from here
+_atomic_torch_save = checkpoints.atomic_save
+RESUME_STATE_PREFIX = checkpoints.RESUME_STATE_PREFIX
+_prune_resume_states = checkpoints.prune_resume_states
+_rng_state = checkpoints.rng_state
+_set_rng_state = checkpoints.set_rng_state
+read_checkpoint = checkpoints.read_checkpoint
+read_stage_checkpoint = checkpoints.read_stage_checkpoint
+newest_checkpoint = checkpoints.newest_checkpoint
 
 
 def _make_runner_class(base):
@@ -325,17 +324,15 @@ def _make_runner_class(base):
             # (TrainCfg.keep_resume_states); eval, export and an older checkpoint's resume do without
             buf = saved.pop("amp_replay_buffer", None)
             if ranks is None:
-                state = {"env_state": self.env.state_dict(), "torch_rng": _rng_state()}
+                state = {"env_state": self.env.state_dict(), "torch_rng": checkpoints.rng_state()}
             else:  # rank 0's entries where single-process tools look for them, every rank's in rank_states
                 state = {"env_state": ranks[0]["env_state"], "torch_rng": ranks[0]["torch_rng"], "rank_states": ranks}
                 buf = ranks[0].get("amp_replay_buffer", buf)
             if buf is not None:
                 state["amp_replay_buffer"] = buf
-            state_path = Path(path).with_name(f"{RESUME_STATE_PREFIX}{it}.pt")
-            _atomic_torch_save({**state, "iter": it}, state_path)  # first: a model file never names a missing state
-            saved["resume_state"] = state_path.name
-            _atomic_torch_save(saved, path)
-            _prune_resume_states(state_path, self.meta.get("train_cfg", {}).get("keep_resume_states", 1))
+            state["logger_state"] = checkpoints.logger_state(self.logger)  # rank 0 logs for all
+            keep = self.meta.get("train_cfg", {}).get("keep_resume_states", 1)
+            checkpoints.save_checkpoint(path, saved, state, keep)
             self.logger.save_model(path, it)
 
         def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
@@ -349,88 +346,6 @@ def _make_runner_class(base):
 
     Runner.__name__ = f"WarpBiped{base.__name__}"
     return Runner
-
-
-RESUME_STATE_PREFIX = "resume_state_"
-
-
-def _prune_resume_states(newest: Path, keep: int) -> None:
-    """Removes all but the `keep` most recently written resume states of the run folder (0: keep all). By write
-    time, not iteration: a run resumed from an older checkpoint writes lower iterations than ones it abandoned."""
-    if keep <= 0:
-        return
-    others = [p for p in newest.parent.glob(f"{RESUME_STATE_PREFIX}*.pt") if p != newest]
-    others.sort(key=lambda p: p.stat().st_mtime_ns, reverse=True)
-    for p in others[keep - 1 :]:
-        p.unlink(missing_ok=True)
-
-
-def _rng_state() -> dict:
-    import torch
-
-    s = {"cpu": torch.get_rng_state()}
-    if torch.cuda.is_available():
-        s["cuda"] = torch.cuda.get_rng_state_all()
-    return s
-
-
-def _set_rng_state(s: dict) -> None:
-    import torch
-
-    torch.set_rng_state(s["cpu"])
-    if "cuda" in s and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(s["cuda"])
-
-
-def read_checkpoint(path: str | Path, map_location="cpu", resume_state: bool = False) -> dict:
-    """Loads a warp_biped checkpoint, with errors that name the file and what is wrong. resume_state: also merge in
-    its resume_state_<it>.pt (env state, RNG, AMP replay buffer, per-rank states) when that file is still there."""
-    import torch
-
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"checkpoint {str(p)!r} does not exist")
-    try:
-        ck = torch.load(p, map_location=map_location, weights_only=False)
-    except Exception as e:
-        raise ValueError(f"checkpoint {str(p)!r} could not be read: {e}") from e
-    if (
-        not isinstance(ck, dict)
-        or "warp_biped" not in ck
-        or "actor_state_dict" not in ck
-        and "student_state_dict" not in ck
-    ):
-        raise ValueError(f"checkpoint {str(p)!r} is not a warp_biped training checkpoint")
-    if resume_state and "resume_state" in ck:
-        sp = p.with_name(ck["resume_state"])
-        if sp.is_file():
-            try:
-                st = torch.load(sp, map_location=map_location, weights_only=False)
-            except Exception as e:
-                raise ValueError(f"resume state {str(sp)!r} of {str(p)!r} could not be read: {e}") from e
-            if not isinstance(st, dict) or st.get("iter") != ck.get("iter"):
-                got = st.get("iter") if isinstance(st, dict) else type(st).__name__
-                raise ValueError(
-                    f"resume state {str(sp)!r} is from iteration {got}, not {ck.get('iter')} of {str(p)!r}"
-                )
-            ck.update({k: v for k, v in st.items() if k != "iter"})
-    return ck
-
-
-def read_stage_checkpoint(path: str | Path, flag: str, stage: str = "teacher", needs: tuple[str, ...] = ()) -> dict:
-    """read_checkpoint of a `stage` checkpoint holding the entries `needs`; `flag` names the CLI option in errors."""
-    ck = read_checkpoint(path)
-    got = ck["warp_biped"].get("stage")
-    if got != stage:
-        raise ValueError(f"{flag} {str(path)!r} is a {got} checkpoint, not a {stage}'s")
-    missing = [k for k in needs if k not in ck]
-    if missing:
-        raise ValueError(
-            f"{flag} {str(path)!r} has no {' or '.join(missing)}: it is a policy-only checkpoint (a shipped or "
-            "slim --policy one); this needs the training checkpoint (model_<it>.pt, or tools/slim_checkpoint.py "
-            "without --policy)"
-        )
-    return ck
 
 
 #: what --stage finetune takes from its teacher's checkpoint (a policy-only one lacks them)
@@ -479,8 +394,9 @@ def device_defaults(device: str) -> dict:
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m warp_biped.train", description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:<i>")
-    p.add_argument("--stage", default="teacher", choices=list(STAGES),
-                   help="finetune: PPO + AMP on a distilled student (--student) with the teacher's critic (--teacher)")
+    p.add_argument("--stage", default=None, choices=list(STAGES),
+                   help="default teacher; with --resume, the checkpoint's. finetune: PPO + AMP on a distilled student "
+                        "(--student) with the teacher's critic (--teacher)")
     p.add_argument("--terrain", default=None, choices=["flat", "rough"], help="default: flat on CPU, rough on CUDA")
     p.add_argument("--num_envs", type=int, default=None)
     p.add_argument("--max_iterations", type=int, default=None)
@@ -489,8 +405,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--experiment", default="a1_biped")
     p.add_argument("--log_root", default="logs")
     p.add_argument("--resume", action="store_true", help="continue a run (--load_run, --checkpoint)")
-    p.add_argument("--load_run", default=None, help="run folder name under logs/<experiment>/ (default: latest)")
-    p.add_argument("--checkpoint", default=None, help="model_<it>.pt in that run (default: latest) or a path")
+    p.add_argument("--load_run", default=None,
+                   help="run folder: its name under <log_root>/<experiment>/, or its path (default: the newest run)")
+    p.add_argument("--checkpoint", default=None,
+                   help="model_<it>.pt in that run (default: its newest complete one), or a checkpoint file's path "
+                        "(one outside a run folder, e.g. a slimmed campaign state, continues in a new run folder)")
     p.add_argument("--teacher", default=None, help="teacher checkpoint for --stage student and --stage finetune")
     p.add_argument("--student", default=None, help="distilled student checkpoint for --stage finetune")
     p.add_argument(
@@ -525,6 +444,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="one of K processes started by torchrun --nproc_per_node=K; --num_envs is the total (docs/multi_gpu.md)",
     )
     a = p.parse_args(argv)
+    if a.stage is None and not a.resume:
+        a.stage = "teacher"
     for name in ("num_envs", "max_iterations", "save_interval", "num_steps_per_env"):
         v = getattr(a, name)
         if v is not None and v <= 0:
@@ -542,7 +463,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                 "discriminator and action noise), or --resume")
     if a.stage == "finetune" and not a.amp:
         p.error("--stage finetune continues its teacher's PPO + AMP (discriminator, critic warm-up): drop --no-amp")
-    if a.student and a.stage != "finetune":
+    if a.student and a.stage not in ("finetune", None):  # (None: --resume, where check_resume_flags names it)
         p.error(f"--student is for --stage finetune (this is --stage {a.stage})")
     if (a.load_run or a.checkpoint) and not a.resume and a.stage == "teacher":
         p.error("--load_run/--checkpoint are for --resume")
@@ -625,7 +546,7 @@ def check_resume_flags(args, env_cfg: EnvCfg, tc: TrainCfg, resume_path: Path) -
         clash.append(f"--num_envs {args.num_envs} (the run has {env_cfg.num_envs})")
     if args.terrain is not None and ("plane" if args.terrain == "flat" else "rough") != env_cfg.terrain:
         clash.append(f"--terrain {args.terrain} (the run's terrain is {env_cfg.terrain!r})")
-    if args.stage != tc.stage:
+    if args.stage is not None and args.stage != tc.stage:
         clash.append(f"--stage {args.stage} (the run is a {tc.stage} run)")
     if args.seed != 0 and args.seed != tc.seed:
         clash.append(f"--seed {args.seed} (the run has {tc.seed})")
@@ -642,25 +563,7 @@ def check_resume_flags(args, env_cfg: EnvCfg, tc: TrainCfg, resume_path: Path) -
                          + "; ".join(clash) + ". Drop them, or start a new run (--init_from for a teacher's weights).")
 
 
-def resolve_resume(log_root: Path, experiment: str, load_run: str | None, checkpoint: str | None) -> Path:
-    if checkpoint and Path(checkpoint).is_file():
-        return Path(checkpoint)
-    exp = log_root / experiment
-    runs = sorted(d for d in exp.glob("*") if d.is_dir()) if exp.is_dir() else []
-    if load_run:
-        run = exp / load_run
-        if not run.is_dir():
-            raise FileNotFoundError(f"--load_run {load_run!r}: no folder {run}")
-    elif runs:
-        run = runs[-1]
-    else:
-        raise FileNotFoundError(f"--resume: no runs under {exp}")
-    if checkpoint:
-        ck = run / checkpoint
-        if not ck.is_file():
-            raise FileNotFoundError(f"--checkpoint {checkpoint!r}: no file {ck}")
-        return ck
-    return newest_checkpoint(run)
+resolve_resume = checkpoints.resolve_resume
 
 
 def _new_run_dir(log_root: Path, tc: TrainCfg) -> Path:
@@ -670,14 +573,6 @@ def _new_run_dir(log_root: Path, tc: TrainCfg) -> Path:
     while d.exists():  # two runs started within the same second must not share a folder
         d, k = log_root / tc.experiment / f"{name}_{k}", k + 1
     return d
-
-
-def newest_checkpoint(run: str | Path) -> Path:
-    """The run folder's model_<it>.pt with the highest iteration (by number: model_525 after model_75)."""
-    cks = sorted(Path(run).glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
-    if not cks:
-        raise FileNotFoundError(f"--resume: no model_<it>.pt in {run}")
-    return cks[-1]
 
 
 def set_threads() -> None:
@@ -715,12 +610,12 @@ def build(args: argparse.Namespace):
     log_root = Path(args.log_root)
     resume_path, changes = None, []
     if args.resume:
-        resume_path = resolve_resume(log_root, args.experiment, args.load_run, args.checkpoint)
-        ck = read_checkpoint(resume_path, resume_state=True)  # read once: config here, state after the env is built
+        resume_path = checkpoints.resolve_resume(log_root, args.experiment, args.load_run, args.checkpoint,
+                                                 log=print if info.is_main else None)
+        ck = checkpoints.read_resume_checkpoint(resume_path)  # read once: config here, state after the env is built
         distributed.check_world_size(ck, resume_path, info)
-        meta = ck["warp_biped"]
-        env_cfg = EnvCfg.from_saved(meta["env_cfg"], log=lambda m: print(f"[warp_biped] {resume_path}: {m}"))
-        tc = _from_plain(TrainCfg, meta["train_cfg"], "TrainCfg")
+        env_cfg, tc = checkpoints.saved_configs(ck, resume_path, "--resume",
+                                                log=lambda m: print(f"[warp_biped] {resume_path}: {m}"))
         env_cfg.device = args.device
         check_resume_flags(args, env_cfg, tc, resume_path)
         if args.max_iterations:
@@ -732,6 +627,9 @@ def build(args: argparse.Namespace):
             print(f"[warp_biped] resume with --set {c}", flush=True)
         if (resume_path.parent / "train.yaml").is_file():
             log_dir = resume_path.parent  # the run's own folder: its checkpoints and events continue there
+            if info.is_main:
+                for t in checkpoints.remove_stale_temporaries(log_dir):  # what a killed writer left
+                    print(f"[warp_biped] removed {t.name}, a checkpoint write that was cut off", flush=True)
         else:  # a loose file (shipped, slimmed, carried): the continuation gets a run folder of its own
             if args.run_name:
                 tc.run_name = args.run_name
@@ -756,9 +654,8 @@ def build(args: argparse.Namespace):
         if args.stage in ("student", "finetune"):
             ft = args.stage == "finetune"  # finetune continues the teacher's critic and discriminator
             tck = read_stage_checkpoint(args.teacher, "--teacher", needs=FINETUNE_TEACHER_NEEDS if ft else ())
-            tc = _from_plain(TrainCfg, tck["warp_biped"]["train_cfg"], "TrainCfg")
+            teacher_env, tc = checkpoints.saved_configs(tck, args.teacher, "--teacher")
             tc.stage = args.stage
-            teacher_env = EnvCfg.from_saved(tck["warp_biped"]["env_cfg"])
             env_cfg.terrain = teacher_env.terrain
             env_cfg.height_walls = teacher_env.height_walls  # the teacher labels from the height scan it learned on
             if ft:  # before the env is built: fail fast
@@ -819,9 +716,11 @@ def build(args: argparse.Namespace):
             distributed.restore_rank_state(runner, ck, info)  # this rank's env, RNG and replay buffer
         else:
             env.load_state_dict(ck["env_state"])
-            _set_rng_state(ck["torch_rng"])
+            checkpoints.set_rng_state(ck["torch_rng"])
             if "amp_replay_buffer" in ck and getattr(runner.alg, "replay_buffer", None) is not None:
                 runner.alg.replay_buffer.load_state_dict(ck["amp_replay_buffer"])  # (restore_rank_state does its own)
+        if "env_state" in ck and "logger_state" in ck and info.is_main:  # rank 0 logs for all
+            checkpoints.load_logger_state(runner.logger, ck["logger_state"])
     elif getattr(args, "init_from", None):
         try:  # a policy-only checkpoint: the actor (normalizer and action noise included); the rest starts fresh
             load_cfg = ({"actor": True} if init_policy_only
@@ -846,11 +745,13 @@ def build(args: argparse.Namespace):
         runner.current_learning_iteration = 0
         runner.meta["finetune_from"] = {"teacher": str(args.teacher), "student": str(args.student)}
     if info.is_main:
-        env_cfg.to_yaml(log_dir / "env.yaml")
-        (log_dir / "train.yaml").write_text(yaml.safe_dump(_plain(tc), sort_keys=False))
-        (log_dir / "runner.yaml").write_text(yaml.safe_dump(_plain(cfg), sort_keys=False))
+        # atomic: a resume rewrites them in a folder a kill must not leave half-written
+        checkpoints.atomic_write_text(log_dir / "env.yaml", yaml.safe_dump(env_cfg.to_dict(), sort_keys=False))
+        checkpoints.atomic_write_text(log_dir / "train.yaml", yaml.safe_dump(_plain(tc), sort_keys=False))
+        checkpoints.atomic_write_text(log_dir / "runner.yaml", yaml.safe_dump(_plain(cfg), sort_keys=False))
         if info.enabled:
-            (log_dir / "distributed.yaml").write_text(yaml.safe_dump(runner.meta["distributed"], sort_keys=False))
+            checkpoints.atomic_write_text(log_dir / "distributed.yaml",
+                                          yaml.safe_dump(runner.meta["distributed"], sort_keys=False))
     return env, runner, tc, log_dir
 
 
@@ -866,21 +767,25 @@ def train(args: argparse.Namespace):
         flush=True,
     )
     if remaining <= 0:
-        print(f"[warp_biped] nothing to do: the run already reached {tc.max_iterations} iterations")
+        more = checkpoints.resume_command(log_dir, args.device, k, max_iterations=2 * tc.max_iterations)
+        print(f"[warp_biped] nothing to do: the run already reached {tc.max_iterations} iterations; train further "
+              f"with: {more}")
         return runner
     try:
         runner.learn(remaining, init_at_random_ep_len=tc.init_at_random_ep_len and start == 0)
     except KeyboardInterrupt:  # Ctrl-C, or SIGINT from a time limit: say where to pick up, then stop
         if runner.gpu_global_rank == 0:
             try:
-                newest = newest_checkpoint(log_dir).name
-                where = f"newest checkpoint {newest}; continue with --resume --load_run {log_dir}"
-            except FileNotFoundError:
+                newest = checkpoints.newest_checkpoint(log_dir).name
+                cmd = checkpoints.resume_command(log_dir, args.device, k)
+                where = f"newest checkpoint {newest}; continue with: {cmd}"
+            except (FileNotFoundError, ValueError):
                 where = "no checkpoint written yet"
             print(f"\n[warp_biped] interrupted at iteration {runner.current_learning_iteration}: {where}", flush=True)
         raise
     if runner.gpu_global_rank == 0:
-        print(f"[warp_biped] done: checkpoints in {log_dir}", flush=True)
+        more = checkpoints.resume_command(log_dir, args.device, k, max_iterations=tc.max_iterations + remaining)
+        print(f"[warp_biped] done: checkpoints in {log_dir}; train further with: {more}", flush=True)
     return runner
 
 
