@@ -29,7 +29,6 @@ import re
 import shlex
 import uuid
 import warnings
-import zipfile
 from pathlib import Path
 
 #: version of the layout above; a file of a higher one was written by a newer warp_biped
@@ -226,7 +225,11 @@ def _load(p: Path, map_location, what: str, mmap: bool = False):
             warnings.simplefilter("ignore")  # torch.load's note that it hands a TorchScript file to torch.jit.load
             return torch.load(p, map_location=map_location, weights_only=False, mmap=mmap)
     except Exception as e:
-        kind = "a damaged or truncated torch file" if zipfile.is_zipfile(p) else "not a torch file"
+        with open(p, "rb") as f:
+            head = f.read(4)
+        # torch.save writes a zip archive (legacy files: a pickle); a cut-off copy keeps the start, not the end
+        torch_like = head == b"PK\x03\x04" or head[:1] == b"\x80"
+        kind = "a damaged or truncated torch file" if torch_like else "not a torch file"
         raise ValueError(f"{what} {str(p)!r} could not be read: {kind} ({one_line(e)}); expected {EXPECTED}") from e
 
 
@@ -327,7 +330,7 @@ def read_stage_checkpoint(path: str | Path, flag: str, stage: str = "teacher", n
 def read_resume_checkpoint(path: str | Path, map_location="cpu") -> dict:
     """What `train --resume` loads: a checkpoint with every network and optimizer of its stage, and its resume
     state when there is one."""
-    ck = read_checkpoint(path, map_location=map_location, resume_state=True, what="--resume")
+    ck = read_checkpoint(path, map_location=map_location, resume_state=True, what="--resume checkpoint")
     meta = ck["warp_biped"]
     needs = RESUME_NEEDS[meta["stage"]]
     if meta["stage"] != "student" and meta["train_cfg"].get("amp_enabled", True):
@@ -341,8 +344,8 @@ def read_resume_checkpoint(path: str | Path, map_location="cpu") -> dict:
         else:
             kind = "a policy-only file (a shipped policy, or slim --policy)"
         hint = " (--init_from PATH starts a new teacher run from its weights)" if meta["stage"] == "teacher" else ""
-        raise ValueError(f"--resume {str(path)!r} lacks {', '.join(missing)}: it is {kind}; resuming needs a "
-                         f"training checkpoint of the {meta['stage']} stage (model_<it>.pt, or a "
+        raise ValueError(f"--resume checkpoint {str(path)!r} lacks {', '.join(missing)}: it is {kind}; resuming "
+                         f"needs a training checkpoint of the {meta['stage']} stage (model_<it>.pt, or a "
                          f"tools/slim_checkpoint.py SRC DST file){hint}")
     return ck
 
@@ -442,7 +445,12 @@ def resolve_resume(log_root: Path, experiment: str, load_run: str | None, checkp
                              f"as --load_run{_newest_in(p)}")
         if len(p.parts) > 1 and not load_run:
             raise FileNotFoundError(f"--checkpoint {checkpoint!r} does not exist; expected {EXPECTED}")
-    run = resolve_run(log_root, experiment, load_run)
+    try:
+        run = resolve_run(log_root, experiment, load_run)
+    except FileNotFoundError as e:
+        if checkpoint:  # a name to look up in a run, or a mistyped path: say both
+            raise FileNotFoundError(f"--checkpoint {checkpoint!r} is no file, and no run folder to look in: {e}") from e
+        raise
     if checkpoint:
         ck = run / checkpoint
         if not ck.is_file():

@@ -8,9 +8,11 @@ blind student learns to act on what its history cannot tell it (the terrain ahea
 that sees it.
 
 Runs go to logs/<experiment>/<timestamp>_<run_name>/ with env.yaml and train.yaml (the full configuration),
-tensorboard events, and checkpoints model_<it>.pt written atomically (temporary file, then rename) every
-`save_interval` iterations. `--resume` continues from a run's checkpoint: iteration count, weights, optimizers,
-discriminator, and the env's own state (so a resumed run continues the same episodes).
+tensorboard events, and checkpoints model_<it>.pt with their resume_state_<it>.pt every `save_interval` iterations,
+written so that a kill at any moment, SIGKILL included, leaves the newest complete pair readable
+(`warp_biped.checkpoints`, which owns the format). `--resume` continues from a run's newest complete checkpoint:
+iteration count, weights, optimizers, discriminator, the env's own state and the logged statistics (so a resumed
+run continues the same episodes and logs what the uninterrupted run would have).
 """
 
 from __future__ import annotations
@@ -614,7 +616,7 @@ def build(args: argparse.Namespace):
                                                  log=print if info.is_main else None)
         ck = checkpoints.read_resume_checkpoint(resume_path)  # read once: config here, state after the env is built
         distributed.check_world_size(ck, resume_path, info)
-        env_cfg, tc = checkpoints.saved_configs(ck, resume_path, "--resume",
+        env_cfg, tc = checkpoints.saved_configs(ck, resume_path, "--resume checkpoint",
                                                 log=lambda m: print(f"[warp_biped] {resume_path}: {m}"))
         env_cfg.device = args.device
         check_resume_flags(args, env_cfg, tc, resume_path)
