@@ -80,6 +80,16 @@ def test_stale_temporaries_are_removed_but_a_live_writers_stay(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["model_2.pt", "notes.tmp", live.name])
 
 
+def test_only_a_checkpoint_with_env_states_is_tied_to_its_number_of_processes():
+    """A slim (or pruned) checkpoint of a 2-process run has no per-rank env state: one process may resume it."""
+    from warp_biped import distributed
+
+    ck = {"warp_biped": {"distributed": {"world_size": 2}}, "actor_state_dict": {}}
+    distributed.check_world_size(ck, "slim.pt", distributed.SINGLE)
+    with pytest.raises(ValueError, match="written by 2 process"):
+        distributed.check_world_size({**ck, "env_state": {}, "rank_states": [{}, {}]}, "full.pt", distributed.SINGLE)
+
+
 # ---------------------------------------------------------------------------- foreign, old and broken files
 def _bad_files(tmp: Path, teacher_ck: Path) -> dict[str, tuple[Path, str]]:
     """name -> (file, what its one-line error must say)."""
