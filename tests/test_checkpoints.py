@@ -150,6 +150,8 @@ def test_eval_play_export_and_train_name_a_bad_checkpoint_in_one_line(tmp_path, 
                                                    str(p)]),
         "train --teacher": lambda p: train.main(["--log_root", str(tmp_path / "logs"), *TINY, "--stage", "student",
                                                  "--teacher", str(p)]),
+        "train --student": lambda p: train.main(["--log_root", str(tmp_path / "logs"), *TINY, "--stage", "finetune",
+                                                 "--teacher", str(teacher_run / "model_1.pt"), "--student", str(p)]),
     }
     for name, (path, says) in _bad_files(tmp_path, teacher_run / "model_1.pt").items():
         for cli, call in clis.items():
@@ -157,6 +159,8 @@ def test_eval_play_export_and_train_name_a_bad_checkpoint_in_one_line(tmp_path, 
                 continue  # it takes the weights alone, not the training config
             if name == "folder" and cli == "train --resume":
                 says_here = "is a folder; pass a model_<it>.pt file, or the run folder as --load_run"
+            elif name == "other_version" and cli == "train --student":  # (a teacher's file, refused for that first)
+                says_here = "is a teacher checkpoint, not a student's"
             else:
                 says_here = says
             try:
