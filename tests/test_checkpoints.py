@@ -16,6 +16,7 @@ torch.set_num_threads(1)
 
 from warp_biped import checkpoints, train  # noqa: E402
 from warp_biped.paths import POLICIES_DIR  # noqa: E402
+from warp_biped.learning.optim import plain_state_dict  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--num_envs", "8", "--num_steps_per_env", "8", "--max_iterations", "1"]  # (cut short a wrong success)
@@ -300,7 +301,8 @@ def test_campaign_state_resumes_from_a_slim_file_outside_any_run(stage, tmp_path
     for key, net in nets.items():  # normalizers included: they are in the state dicts
         _assert_equal_state(net.state_dict(), kept[key], key)
     for key, opt in optims.items():
-        _assert_equal_state(opt.state_dict(), kept[key], key)
+        # the fused update steps its optimizers fused and on the device; they save in plain Adam's form
+        _assert_equal_state(plain_state_dict(opt), kept[key], key)
     runner.learn(1)
     assert (log_dir / "model_2.pt").is_file()
     meta = checkpoints.read_checkpoint(log_dir / "model_2.pt")["warp_biped"]

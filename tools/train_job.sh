@@ -43,11 +43,23 @@ else
 fi
 echo "train_job: $stage ${src[*]} for $secs s, $envs envs on $device"
 t0=$(date +%s)
-# SIGINT at the deadline: train saves a checkpoint and exits; SIGKILL 60 s later if it has not
-timeout -s INT -k 60 "$secs" python3 -m warp_biped.train --device "$device" --stage "$stage" "${shape[@]}" \
-  --max_iterations 1000000 --save_interval 50 --run_name "campaign_$stage" --log_root "$logs" "${src[@]}" "$@" \
-  > "$out/${stage}_train.log" 2>&1
+run_train() {  # seconds, extra flags...: SIGINT at the deadline (train stops after a checkpoint), SIGKILL 60 s later
+  local t=$1; shift
+  timeout -s INT -k 60 "$t" python3 -m warp_biped.train --device "$device" --stage "$stage" "${shape[@]}" \
+    --max_iterations 1000000 --save_interval "${SAVE_INTERVAL:-25}" --run_name "campaign_$stage" --log_root "$logs" \
+    "${src[@]}" "$@" >> "$out/${stage}_train.log" 2>&1
+}
+: > "$out/${stage}_train.log"
+run_train "$secs" "$@"
 rc=$?
+left=$(( secs - ($(date +%s) - t0) ))
+if [ "$rc" -ne 0 ] && [ "$rc" -ne 124 ] && ! grep -q "Learning iteration" "$out/${stage}_train.log" && [ "$left" -gt 120 ]; then
+  # a failure before the first iteration: once more with rsl-rl's own update, which the fused one must equal
+  echo "train_job: failed before its first iteration (exit $rc); again with train.fused_update=false for $left s"
+  tail -n 5 "$out/${stage}_train.log"
+  run_train "$left" "$@" --set train.fused_update=false
+  rc=$?
+fi
 echo "train_job: training ended after $(( $(date +%s) - t0 )) s (exit $rc)"
 grep -E "Learning iteration|Error|Traceback" "$out/${stage}_train.log" | tail -n 3
 run=$(ls -dt "$logs"/a1_biped/*_campaign_"$stage" 2>/dev/null | head -1)
