@@ -15,8 +15,8 @@ import torch
 torch.set_num_threads(1)
 
 from warp_biped import checkpoints, train  # noqa: E402
-from warp_biped.paths import POLICIES_DIR  # noqa: E402
 from warp_biped.learning.optim import plain_state_dict  # noqa: E402
+from warp_biped.paths import POLICIES_DIR  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--num_envs", "8", "--num_steps_per_env", "8", "--max_iterations", "1"]  # (cut short a wrong success)
