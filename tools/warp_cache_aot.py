@@ -1,11 +1,12 @@
-"""Compiles the env's CUDA kernels ahead of time on a machine without a GPU, into a kernel cache for the GPU machine.
+"""Compiles the env's CUDA kernels ahead of time on a machine without a GPU, into a kernel cache for a GPU machine.
 
-A fresh GPU machine spends ~170 s of its first env build compiling CUDA modules (README, 2026-12-13 21:20): device
-time that a session pays every time the machine is new. Warp's NVRTC runs without a GPU, so this builds the env
-(and steps it) on the CPU, which creates every module the env uses (mujoco_warp's specialised closures included),
-then compiles each of them for the GPU's architecture with `warp.compile_aot_module` into a fresh cache folder,
-packed as `gpu_session.sh cacheout` packs a machine's cache: carry the parts as `.warpcache/` and every call
-restores them before anything compiles.
+A fresh GPU machine otherwise spends minutes of its first env build compiling CUDA modules (docs/performance.md).
+Warp's NVRTC runs without a GPU, so this builds the envs that training, eval and play build (and steps them) on
+the CPU, which creates every module they use (mujoco_warp's specialised closures included), then compiles each for
+the GPU's architecture with `warp.compile_aot_module`, and packs the cache as xz parts of 15 MB
+(`warpcache.part.NN`). On the GPU machine, `cat warpcache.part.* | xz -d | tar xf - -C ~/.cache/warp` restores it
+(`tools/train_job.sh` does so from `.warpcache/`). Compiled modules are kept in `--keep`, so a later run compiles
+only the modules whose source changed.
 
 Both outputs Warp may pick are written (it chooses PTX when the driver is at least as new as its NVRTC, else
 CUBIN), for the modules' default block size. Modules that exist only on CUDA, or launches with another block size
