@@ -118,11 +118,13 @@ def policy_obs(
     noise_enabled: wp.array[int],  # [0]: 1 = on (an array, so a captured graph follows runtime changes)
     seed: int,
     step: wp.array[int],
+    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
+    world0: int,  # this env's first world in it
     obs: wp.array2d[float],
 ):
     w = wp.tid()
     noise_on = noise_enabled[0]
-    base = (step[0] * obs.shape[0] + w) * POLICY_DIM
+    base = (step[0] * rng_worlds + world0 + w) * POLICY_DIM
     s_lin = scales[0]
     c = scales[4]
     s_ang = scales[1]
@@ -222,6 +224,8 @@ def push_history(
 def scan_noise_and_scale(
     seed: int,
     step: wp.array[int],
+    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
+    world0: int,  # this env's first world in it
     level: float,  # U(-level, level) [m], before scaling
     enabled: wp.array[int],  # [0]: 1 = noise on
     scale: float,  # ObsScalesCfg.height_scan
@@ -231,6 +235,6 @@ def scan_noise_and_scale(
     w, k = wp.tid()
     v = scan[w, k]
     if enabled[0] != 0 and level > 0.0:
-        rng = wp.rand_init(seed, (step[0] * scan.shape[0] + w) * 256 + k + 7)
+        rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 256 + k + 7)
         v = v + level * (2.0 * wp.randf(rng) - 1.0)
     scan[w, k] = v * scale

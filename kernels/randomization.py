@@ -40,6 +40,8 @@ def sample_properties(
     mask: wp.array[wp.bool],
     seed: int,
     step: wp.array[int],
+    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
+    world0: int,  # this env's first world in it
     enabled: int,
     ranges: wp.array[
         float
@@ -69,7 +71,7 @@ def sample_properties(
     w = wp.tid()
     if not mask[w]:
         return
-    rng = wp.rand_init(seed, (step[0] * mask.shape[0] + w) * 8 + _RNG_PROPS)
+    rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + _RNG_PROPS)
     mu = 1.0
     e = 0.0
     pm = 0.0
@@ -132,6 +134,8 @@ def sample_commands(
     resample_steps: int,
     seed: int,
     step: wp.array[int],
+    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
+    world0: int,  # this env's first world in it
     ranges: wp.array[float],  # vx lo,hi, vy lo,hi, yaw lo,hi, zero_below
     fixed: int,
     fixed_cmd: wp.vec3,
@@ -146,7 +150,7 @@ def sample_commands(
         commands[w, 1] = fixed_cmd[1]
         commands[w, 2] = fixed_cmd[2]
         return
-    rng = wp.rand_init(seed, (step[0] * mask.shape[0] + w) * 8 + _RNG_CMD)
+    rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + _RNG_CMD)
     vx = wp.randf(rng, ranges[0], ranges[1])
     vy = wp.randf(rng, ranges[2], ranges[3])
     yaw = wp.randf(rng, ranges[4], ranges[5])
@@ -163,6 +167,8 @@ def sample_initial_states(
     mask: wp.array[wp.bool],
     seed: int,
     step: wp.array[int],
+    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
+    world0: int,  # this env's first world in it
     origins: wp.array[wp.vec3],
     default_root: wp.array[float],  # (7,) pose on flat ground at z = 0
     default_q: wp.array[float],
@@ -185,7 +191,7 @@ def sample_initial_states(
     w = wp.tid()
     if not mask[w]:
         return
-    rng = wp.rand_init(seed, (step[0] * mask.shape[0] + w) * 8 + _RNG_STATE)
+    rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + _RNG_STATE)
     yaw = 0.0
     if random_yaw != 0:
         yaw = wp.randf(rng, -wp.pi, wp.pi)
@@ -254,6 +260,8 @@ def _start_force_push(
 def kicks_and_pushes(
     seed: int,
     step: wp.array[int],
+    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
+    world0: int,  # this env's first world in it
     episode_length: wp.array[int],
     disturb: wp.array[float],  # DISTURBANCE_PARAMS, from the config (a device array: captured graphs follow edits)
     next_kick: wp.array[int],
@@ -277,7 +285,7 @@ def kicks_and_pushes(
     w = wp.tid()
     own_timer = disturb[10] > 0.0
     if disturb[0] != 0.0 and episode_length[w] >= next_kick[w]:
-        rng = wp.rand_init(seed, (step[0] * next_kick.shape[0] + w) * 8 + _RNG_KICK)
+        rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + _RNG_KICK)
         kick_vel = disturb[3]
         force = False
         if disturb[5] > 0.0 and not own_timer:  # no extra draw without force pushes: the kick stream stays
@@ -289,7 +297,7 @@ def kicks_and_pushes(
             joint_qd[w, 1] = joint_qd[w, 1] + wp.randf(rng, -kick_vel, kick_vel)
         next_kick[w] = episode_length[w] + int(wp.randf(rng, disturb[1], disturb[2]))
     if disturb[0] != 0.0 and own_timer and disturb[5] > 0.0 and episode_length[w] >= next_force[w]:
-        rng = wp.rand_init(seed, (step[0] * next_force.shape[0] + w) * 8 + _RNG_FORCE)
+        rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + _RNG_FORCE)
         if push_steps_left[w] == 0:
             rng = _start_force_push(rng, w, disturb, push_force, push_point, push_steps_left)
         next_force[w] = episode_length[w] + int(wp.randf(rng, disturb[10], disturb[11]))

@@ -39,6 +39,8 @@ class TerrainCurriculum:
     tile_origins: (num_rows, num_cols, 3) array (``TerrainGrid.tile_origins``), metres.
     tile_size: m (``TerrainGrid.tile_size``). max_init_level: initial levels uniform in [0, max_init_level].
     enabled: False freezes levels (evaluation on a fixed difficulty). mode, promote_ratio: see the module docstring.
+    worlds=(start, stop): keep only those environments of the num_envs, with the levels, types and random draws they
+    have among all num_envs (every draw is made for all of them and sliced), so slices concatenate to the whole.
 
     Attributes: levels (N,) long, types (N,) long (columns, spread evenly over environments),
     env_origins (N, 3) float, the origin of each environment's tile.
@@ -55,6 +57,7 @@ class TerrainCurriculum:
         seed: int = 0,
         mode: str = "distance",
         promote_ratio: float = 0.8,
+        worlds: tuple[int, int] | None = None,
     ):
         origins = torch.as_tensor(np.asarray(tile_origins), dtype=torch.float32, device=device)
         if origins.ndim != 3 or origins.shape[2] != 3:
@@ -76,18 +79,22 @@ class TerrainCurriculum:
             raise ValueError(f"max_init_level must be in [0, {self.num_rows - 1}], got {max_init_level!r}")
         self.tile_size = float(tile_size)
         self.enabled = enabled
+        start, stop = worlds or (0, num_envs)
+        if not 0 <= start < stop <= num_envs:
+            raise ValueError(f"curriculum worlds must be (start, stop) within [0, {num_envs}], got {worlds!r}")
+        self._all, self._slice = num_envs, slice(start, stop)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
         self.levels = torch.randint(
             0, max_init_level + 1, (num_envs,), device=self.device, generator=self.generator
-        )
+        )[self._slice].clone()
         # equal blocks of environments per column, so every type gets the same share of robots
         self.types = torch.div(
-            torch.arange(num_envs, device=self.device) * self.num_cols, num_envs, rounding_mode="floor"
+            torch.arange(start, stop, device=self.device) * self.num_cols, num_envs, rounding_mode="floor"
         )
         self.env_origins = self.tile_origins[self.levels, self.types].clone()
 
-    def _new_levels(self, levels, distance_walked, commanded_distance, fell=None):
+    def _new_levels(self, levels, distance_walked, commanded_distance, fell=None, every_env: bool = False):
         up = distance_walked > 0.5 * self.tile_size
         short = (commanded_distance > 0) & (distance_walked < 0.5 * commanded_distance)
         if self.mode == "command":
@@ -97,7 +104,11 @@ class TerrainCurriculum:
         else:
             down = short & ~up
         lv = (levels + up.long() - down.long()).clamp_min(0)
-        rand = torch.randint(0, self.num_rows, lv.shape, device=self.device, generator=self.generator)
+        if every_env:  # one draw per env of all num_envs, this slice's kept: the whole env's stream
+            rand = torch.randint(0, self.num_rows, (self._all,), device=self.device, generator=self.generator)
+            rand = rand[self._slice]
+        else:
+            rand = torch.randint(0, self.num_rows, lv.shape, device=self.device, generator=self.generator)
         return torch.where(lv >= self.num_rows, rand, lv)
 
     def update(self, env_ids: torch.Tensor, distance_walked: torch.Tensor, commanded_distance: torch.Tensor,
@@ -118,7 +129,8 @@ class TerrainCurriculum:
         and no ``nonzero``, so the env step needs no host synchronisation on terrain either."""
         if not self.enabled:
             return
-        lv = torch.where(mask, self._new_levels(self.levels, distance_walked, commanded_distance, fell), self.levels)
+        new = self._new_levels(self.levels, distance_walked, commanded_distance, fell, every_env=True)
+        lv = torch.where(mask, new, self.levels)
         self.levels.copy_(lv)
         self.env_origins.copy_(torch.where(mask[:, None], self.tile_origins[lv, self.types], self.env_origins))
 

@@ -18,7 +18,9 @@ MIXED_TYPES = ("slope", "stairs")
 
 
 class TerrainScene:
-    def __init__(self, env_cfg):
+    """worlds=(start, stop): the scene of those worlds of the `env_cfg.num_envs` (BipedEnv worlds=)."""
+
+    def __init__(self, env_cfg, worlds: tuple[int, int] | None = None):
         name = env_cfg.terrain
         common = dict(tile_size=env_cfg.terrain_tile_size, seed=env_cfg.seed, stone_pit_ramp=env_cfg.stone_pit_ramp)
         if name == "rough":
@@ -48,11 +50,13 @@ class TerrainScene:
             seed=env_cfg.seed,
             mode=env_cfg.curriculum_mode,
             promote_ratio=env_cfg.curriculum_promote_ratio,
+            worlds=worlds,
         )
         if not curriculum and name != "rough":
             # one type: spread the robots over all its tiles, row by row
             rows, cols = self.grid.tile_origins.shape[:2]
-            i = torch.arange(env_cfg.num_envs, device=tdev)
+            start, stop = worlds or (0, env_cfg.num_envs)
+            i = torch.arange(start, stop, device=tdev)
             self.curriculum.levels[:] = i % rows
             self.curriculum.env_origins[:] = self.curriculum.tile_origins[i % rows, (i // rows) % cols]
         self._origins = self.curriculum.env_origins.contiguous()
@@ -90,5 +94,5 @@ class TerrainScene:
         return {f"terrain_level/{name}": means[k] for k, name in enumerate(self.level_type_names)}
 
 
-def make_terrain(env_cfg) -> TerrainScene:
-    return TerrainScene(env_cfg)
+def make_terrain(env_cfg, worlds: tuple[int, int] | None = None) -> TerrainScene:
+    return TerrainScene(env_cfg, worlds)

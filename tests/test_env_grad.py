@@ -134,6 +134,8 @@ def _run(s: dict, grad: bool):
                 wp.zeros(1, dtype=int, device=dev),  # noise off
                 0,
                 step,
+                N,  # RNG stream width and first world (noise is off here anyway)
+                0,
             ],
             outputs=[obs],
             device=dev,

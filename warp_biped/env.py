@@ -37,15 +37,23 @@ NUM_ACTIONS = 12
 
 
 class BipedEnv(VecEnv):
-    """See the module docstring. Construct from an `EnvCfg`; `cfg` is kept (and saved by the trainer)."""
+    """See the module docstring. Construct from an `EnvCfg`; `cfg` is kept (and saved by the trainer).
 
-    def __init__(self, cfg: EnvCfg | None = None, **overrides):
+    `worlds=(start, stop)`: simulate only worlds start..stop-1 of the env `cfg` describes (`cfg.num_envs` worlds).
+    They get exactly the random streams, terrain tiles and curriculum draws they have in the whole env, so envs of
+    the slices of 0..num_envs, stepped with the matching rows of the actions, concatenate to the whole env's
+    rollout (the per-process shares of `warp_biped.vec_workers`). `num_envs` is then stop - start."""
+
+    def __init__(self, cfg: EnvCfg | None = None, *, worlds: tuple[int, int] | None = None, **overrides):
         cfg = cfg or EnvCfg()
         if overrides:
             cfg = dataclasses.replace(cfg, **overrides)
         cfg.validate()
         self.cfg = cfg
-        self.num_envs = n = cfg.num_envs
+        start, stop = check_world_slice(worlds, cfg.num_envs)
+        self.worlds = (start, stop)
+        self._rng_worlds, self._world0 = cfg.num_envs, start  # the kernels' RNG counters: (step, world of the whole)
+        self.num_envs = n = stop - start
         self.num_actions = NUM_ACTIONS
         self.max_episode_length = cfg.max_episode_length
         self.step_dt = cfg.step_dt
@@ -97,7 +105,7 @@ class BipedEnv(VecEnv):
             return None
         from warp_biped.terrains.scene import make_terrain  # lazily: only terrain runs need trimesh
 
-        return make_terrain(cfg)
+        return make_terrain(cfg, worlds=self.worlds)
 
     def _alloc(self, n: int) -> None:
         cfg, dev = self.cfg, self.wp_device
@@ -389,6 +397,8 @@ class BipedEnv(VecEnv):
             [
                 self._seed,
                 self.step_wp,
+                self._rng_worlds,
+                self._world0,
                 self.episode_length_wp,
                 self.disturb_wp,
                 self.next_kick_wp,
@@ -534,6 +544,8 @@ class BipedEnv(VecEnv):
                 max(1, int(round(cfg.commands.resampling_time / self.step_dt))),
                 self._seed,
                 self.step_wp,
+                self._rng_worlds,
+                self._world0,
                 self.cmd_ranges_wp,
                 int(cfg.commands.fixed is not None),
                 wp.vec3(*(cfg.commands.fixed or (0.0, 0.0, 0.0))),
@@ -560,6 +572,8 @@ class BipedEnv(VecEnv):
                 self._reset_mask,
                 self._seed,
                 self.step_wp,
+                self._rng_worlds,
+                self._world0,
                 int(r.enabled),
                 self.rand_ranges_wp,
                 self.nominal_mass_wp,
@@ -597,6 +611,8 @@ class BipedEnv(VecEnv):
                 self._reset_mask,
                 self._seed,
                 self.step_wp,
+                self._rng_worlds,
+                self._world0,
                 self.origins_wp,
                 self.default_root_wp,
                 self.default_q_wp,
@@ -617,7 +633,7 @@ class BipedEnv(VecEnv):
         self._launch(
             resets.clear_env_buffers,
             n,
-            [self._reset_mask, self._seed, self.step_wp, self.disturb_wp],
+            [self._reset_mask, self._seed, self.step_wp, self._rng_worlds, self._world0, self.disturb_wp],
             [
                 self.episode_length_wp,
                 self.episode_sums_wp,
@@ -674,6 +690,8 @@ class BipedEnv(VecEnv):
                 self.noise_flag_wp,
                 self._seed,
                 self.step_wp,
+                self._rng_worlds,
+                self._world0,
             ],
             [self.obs_policy_wp],
         )
@@ -702,7 +720,8 @@ class BipedEnv(VecEnv):
             self._launch(
                 observations.scan_noise_and_scale,
                 (n, self.heights.num_points),
-                [self._seed, self.step_wp, cfg.noise.height_scan, self.noise_flag_wp, cfg.obs_scales.height_scan],
+                [self._seed, self.step_wp, self._rng_worlds, self._world0, cfg.noise.height_scan, self.noise_flag_wp,
+                 cfg.obs_scales.height_scan],
                 [self.heights.scan_out],
             )
         self._amp(self.obs_amp_wp)
@@ -823,6 +842,21 @@ class BipedEnv(VecEnv):
             raise ValueError(f"set_commands: expected (v_x, v_y, yaw rate) as (3,) or ({self.num_envs}, 3), "
                              f"got shape {tuple(c.shape)}")
         self.commands.copy_(c.expand(self.num_envs, 3))
+
+
+def check_world_slice(worlds, num_envs: int) -> tuple[int, int]:
+    """(start, stop) of `BipedEnv(worlds=...)`, checked; None is all the worlds."""
+    if worlds is None:
+        return 0, num_envs
+    try:
+        start, stop = (int(v) for v in worlds)
+        ok = tuple(worlds) == (start, stop) and 0 <= start < stop <= num_envs
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"BipedEnv worlds must be (start, stop) with 0 <= start < stop <= num_envs ({num_envs}), "
+                         f"got {worlds!r}")
+    return start, stop
 
 
 @wp.kernel
