@@ -1,0 +1,151 @@
+"""WorkerVecEnv (warp_biped/vec_workers.py): K worker processes give the same rollout as one, resume through their
+saved state, refuse a state of another split, and report workers that fail, die or hang instead of waiting.
+
+The module starts its worker envs once, at the same time (each worker imports Warp and Newton and builds its env:
+the slow part), on a small rough grid so the curriculum's levels and draws are covered too. The failure tests end
+the envs they use, so they come last."""
+
+from __future__ import annotations
+
+import copy
+import os
+import signal
+import threading
+
+import pytest
+import torch
+
+from warp_biped.config import EnvCfg
+from warp_biped.env import check_world_slice
+from warp_biped.vec_workers import WorkerError, WorkerVecEnv, check_num_workers, split_worlds
+
+torch.set_num_threads(1)
+
+N = 5  # split 3 + 2 by two workers: unequal shares, so the offsets matter
+CFG = dict(num_envs=N, device="cpu", terrain="rough", terrain_rows=4, terrain_cols=3, terrain_tile_size=4.0)
+
+
+def _start(out: dict, key, cfg: EnvCfg, k: int) -> None:
+    try:
+        out[key] = WorkerVecEnv(cfg, k)
+    except BaseException as e:  # the test that needs it reports it
+        out[key] = e
+
+
+@pytest.fixture(scope="module")
+def envs():
+    cfg = EnvCfg(**CFG)
+    bad = EnvCfg(num_envs=N, device="cpu")  # passes EnvCfg.validate here; the worker fails reading the clip
+    bad.motion_files = ("/nonexistent/clip.npz",)
+    bad.init.reference_state_init = 0.5
+    out = {}
+    threads = [threading.Thread(target=_start, args=(out, key, c, k))
+               for key, c, k in ((1, copy.deepcopy(cfg), 1), (2, copy.deepcopy(cfg), 2), ("bad", bad, 1))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    yield out
+    for e in out.values():
+        if isinstance(e, WorkerVecEnv):
+            e.close()
+            assert not any(p.is_alive() for p in e._procs)
+
+
+def _live(envs, key) -> WorkerVecEnv:
+    e = envs[key]
+    if isinstance(e, BaseException):
+        raise e
+    return e
+
+
+def _outputs(step_result, env) -> dict:
+    obs, rew, done, extras = step_result
+    out = {f"obs.{k}": v.clone() for k, v in obs.items()}
+    out.update(rew=rew.clone(), done=done.clone(), time_outs=extras["time_outs"].clone(),
+               amp_obs_next=extras["amp_obs_next"].clone(), episode_length=env.episode_length_buf.clone())
+    out.update({f"episode.{k}": v.clone() for k, v in extras["episode"].items()})
+    return out
+
+
+def _assert_same(a: dict, b: dict, where: str) -> None:
+    assert a.keys() == b.keys(), where
+    for k in a:
+        assert torch.equal(a[k], b[k]), f"{where}: {k} differs (max |diff| {(a[k].float() - b[k].float()).abs().max()})"
+
+
+def test_two_workers_give_the_rollout_of_one_and_resume_from_their_state(envs):
+    one, two = _live(envs, 1), _live(envs, 2)
+    assert two.worlds == [(0, 3), (3, 5)] and one.worlds == [(0, 5)]
+    _assert_same({"obs": one.get_observations()["policy"]}, {"obs": two.get_observations()["policy"]}, "start")
+    # as rsl-rl's init_at_random_ep_len: episodes part-way, two of them about to time out
+    lengths = torch.tensor([one.max_episode_length - 3, 0, 500, one.max_episode_length - 12, 7], dtype=torch.int32)
+    one.episode_length_buf = lengths
+    two.episode_length_buf = lengths
+    g = torch.Generator().manual_seed(0)
+    actions = [2.0 * torch.randn(N, 12, generator=g) for _ in range(20)]
+    rollout, dones, time_outs = [], 0, 0
+    for i, a in enumerate(actions):
+        if i == 10:
+            saved = two.state_dict()
+        r1, r2 = _outputs(one.step(a), one), _outputs(two.step(a), two)
+        _assert_same(r1, r2, f"step {i}")
+        rollout.append(r2)
+        dones += int(r1["done"].sum())
+        time_outs += int(r1["time_outs"].sum())
+    assert time_outs >= 2 and dones > time_outs, "the rollout should cover time-outs and terminations"
+    assert "episode.terrain_level" in rollout[-1]
+    # the saved state continues the same episodes
+    two.load_state_dict(saved)
+    for i in range(10, 20):
+        _assert_same(rollout[i], _outputs(two.step(actions[i]), two), f"resumed step {i}")
+
+
+def test_a_state_of_another_split_is_refused_naming_the_flag(envs):
+    one, two = _live(envs, 1), _live(envs, 2)
+    with pytest.raises(ValueError, match="saved by 1 workers over 5 envs.*resume with --num_workers 1"):
+        two.load_state_dict(one.state_dict())
+    with pytest.raises(ValueError, match="saved by an env in one process.*--num_workers 1"):
+        two.load_state_dict({"host_steps": 0, "episode_log": {}})
+
+
+def test_bad_worker_counts_and_world_slices_are_clear_errors():
+    assert split_worlds(7, 3) == [(0, 3), (3, 5), (5, 7)]
+    assert check_num_workers(0, 4, "cpu") == 0 and check_num_workers(4, 4, "cpu") == 4
+    for args, message in (((-1, 4, "cpu"), "--num_workers must be an integer >= 0 .* got -1"),
+                          ((5, 4, "cpu"), "--num_workers 5 is more than the 4 envs"),
+                          ((2.0, 4, "cpu"), "got 2.0"),
+                          ((2, 4, "cuda:0"), "--num_workers 2 is for --device cpu")):
+        with pytest.raises(ValueError, match=message):
+            check_num_workers(*args)
+    assert check_world_slice(None, 4) == (0, 4) and check_world_slice((1, 3), 4) == (1, 3)
+    for bad in ((2, 2), (0, 5), (-1, 2), (0.5, 2), "ab", 3):
+        with pytest.raises(ValueError, match="worlds must be"):
+            check_world_slice(bad, 4)
+
+
+def test_a_worker_that_raises_is_reported_with_its_traceback(envs):
+    bad = envs["bad"]
+    assert isinstance(bad, WorkerError), bad
+    text = str(bad)
+    assert "worker 0 of 1 (envs 0..4" in text and "Traceback" in text
+    assert "/nonexistent/clip.npz: cannot read motion clip" in text
+
+
+def test_a_killed_worker_is_reported_not_waited_for(envs):
+    two = _live(envs, 2)
+    os.kill(two._procs[1].pid, signal.SIGKILL)
+    with pytest.raises(WorkerError, match=r"worker 1 of 2 \(envs 3..4.*died without a report, exit code -9"):
+        two.step(torch.zeros(N, 12))
+    assert not any(p.is_alive() for p in two._procs)  # the other worker was stopped too
+    with pytest.raises(WorkerError, match="earlier failure"):
+        two.step(torch.zeros(N, 12))
+
+
+def test_a_silent_worker_is_an_error_after_the_timeout(envs):
+    one = _live(envs, 1)
+    os.kill(one._procs[0].pid, signal.SIGSTOP)  # alive, never answers
+    one.step_timeout = 0.5
+    with pytest.raises(WorkerError, match=r"step: no answer within 0.5 s from worker 0 of 1"):
+        one.step(torch.zeros(N, 12))
+    assert not one._procs[0].is_alive()
