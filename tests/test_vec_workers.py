@@ -8,6 +8,7 @@ the envs they use, so they come last."""
 from __future__ import annotations
 
 import copy
+import functools
 import os
 import signal
 import threading
@@ -149,3 +150,44 @@ def test_a_silent_worker_is_an_error_after_the_timeout(envs):
     with pytest.raises(WorkerError, match=r"step: no answer within 0.5 s from worker 0 of 1"):
         one.step(torch.zeros(N, 12))
     assert not one._procs[0].is_alive()
+
+
+def test_worker_count_defaults_follow_cores_envs_and_the_saved_state(monkeypatch):
+    from warp_biped import vec_workers
+
+    monkeypatch.setattr(vec_workers, "usable_cores", lambda: 8)
+    cpu = lambda n: EnvCfg(num_envs=n, device="cpu")  # noqa: E731
+    msgs = []
+    resolve = functools.partial(vec_workers.resolve_num_workers, log=lambda m, **kw: msgs.append(m))
+    assert resolve(cpu(64)) == 4 and resolve(cpu(512)) == 8 and resolve(cpu(8)) == 1  # >= 16 envs a worker
+    assert resolve(cpu(64), 3) == 3 and resolve(cpu(64), 0) == 1
+    assert resolve(cpu(64), distributed=True) == 1 and resolve(EnvCfg(num_envs=64, device="cuda:0")) == 1
+    saved = {"vec_workers": {"num_envs": 64, "worlds": [[0, 22], [22, 43], [43, 64]], "states": []}}
+    assert resolve(cpu(64), saved_state=saved) == 3
+    assert resolve(cpu(64), saved_state={"host_steps": 0}) == 1 and "resumes in one process" in msgs[0]
+    with pytest.raises(ValueError, match="--num_workers 2 does not combine with --distributed"):
+        resolve(cpu(64), 2, distributed=True)
+
+
+def test_training_with_workers_resumes_into_the_run_of_one_process(tmp_path, monkeypatch):
+    """The trainer on a 2-worker env, interrupted after iteration 0 and resumed (the checkpoint's worker count
+    is the default), ends with the weights of an uninterrupted in-process run: same rollouts, same updates."""
+    from warp_biped import train
+
+    monkeypatch.setattr(train, "set_threads", lambda *a: None)  # one torch thread in both runs: the same sums
+    base = ["--num_envs", "4", "--num_steps_per_env", "4", "--save_interval", "1"]
+    full = train.train(train.parse_args(base + ["--log_root", str(tmp_path / "a"), "--max_iterations", "2",
+                                                "--num_workers", "1"]))
+    part = train.train(train.parse_args(base + ["--log_root", str(tmp_path / "b"), "--max_iterations", "1",
+                                                "--num_workers", "2"]))
+    assert isinstance(part.env, WorkerVecEnv) and part.env.num_workers == 2
+    part.env.close()
+    resumed = train.train(train.parse_args(["--log_root", str(tmp_path / "b"), "--resume", "--max_iterations", "2"]))
+    try:
+        assert isinstance(resumed.env, WorkerVecEnv) and resumed.env.num_workers == 2
+        assert resumed.current_learning_iteration == 1
+        want = full.alg.actor.state_dict()
+        for k, v in resumed.alg.actor.state_dict().items():
+            torch.testing.assert_close(v, want[k], rtol=0, atol=0, msg=f"actor {k} differs")
+    finally:
+        resumed.env.close()

@@ -159,6 +159,83 @@ def bench_mujoco_c(n: int, opts: argparse.Namespace) -> dict:
 
 
 
+def _env_step_workers(n: int, opts: argparse.Namespace) -> dict:
+    """env_step for each K of --num_workers (0: the env in this process; K >= 1: WorkerVecEnv, K processes), then
+    MuJoCo C's rollout with max(K, 1) threads right after it. Reported per run, in order, plus for each K > 1 its
+    speed-up over K = 1 from the neighbouring K = 1 run (the one just before, else just after), so every ratio
+    compares runs minutes apart on the same machine."""
+    import torch
+
+    from warp_biped.env import BipedEnv
+    from warp_biped.vec_workers import WorkerVecEnv
+
+    terrains = {}
+    for terrain in opts.env_terrains:
+        runs = []
+        for k in opts.num_workers:
+            t0 = time.perf_counter()
+            cfg = _env_cfg(n, terrain, opts)
+            env = BipedEnv(cfg) if k == 0 else WorkerVecEnv(cfg, k)
+            try:
+                actions = torch.zeros(n, env.num_actions)
+                step = lambda env=env, actions=actions: env.step(actions)  # noqa: E731
+                for _ in range(opts.warmup):
+                    step()
+                build = time.perf_counter() - t0
+                pids = [p.pid for p in env._procs] if k > 0 else []
+                rates, cpu0, steps = [], _cpu_seconds(pids), 0
+                for _ in range(opts.repeat):
+                    calls, el = _timed(step, lambda: None, opts.seconds / opts.repeat, batch=10)
+                    rates.append(calls * n / el)
+                    steps += calls
+                cpu1 = _cpu_seconds(pids)
+            finally:
+                if k > 0:
+                    env.close()
+            del env
+            r = _best_of(rates)
+            # CPU time a step (all threads; load from other processes shows in wall time, hardly here): the
+            # main process's share is serial with the workers' (it waits while they step, they wait while it runs)
+            cpu_ms = {"main": 1e3 * (cpu1["main"] - cpu0["main"]) / steps,
+                      "workers": [1e3 * (b - a) / steps for a, b in zip(cpu0["workers"], cpu1["workers"])]}
+            mj = BENCHMARKS["mujoco_c"](n, argparse.Namespace(**{**vars(opts), "mj_threads": max(k, 1)}))
+            run = {"num_workers": k, "env_steps_per_s": r["best"], "env_steps_per_s_windows": r,
+                   "cpu_ms_per_step": cpu_ms, "build_and_warmup_s": build, "mujoco_c_threads": max(k, 1),
+                   "mujoco_c_env_steps_per_s": mj["env_steps_per_s"],
+                   "ratio_to_mujoco_c": r["best"] / mj["env_steps_per_s"], "load_avg": os.getloadavg()}
+            runs.append(run)
+            print(f"  env_step N={n} {terrain} workers={k}: {r['best']:,.0f} env/s, MuJoCo C {max(k, 1)} threads "
+                  f"{mj['env_steps_per_s']:,.0f} env/s ({run['ratio_to_mujoco_c']:.2f}x), load "
+                  f"{run['load_avg'][0]:.1f} (build {build:.0f} s); CPU ms a step: main {cpu_ms['main']:.2f}, workers "
+                  + (" ".join(f"{w:.2f}" for w in cpu_ms["workers"]) or "-"), flush=True)
+        for i, run in enumerate(runs):
+            if run["num_workers"] <= 1:
+                continue
+            ones = [j for j, o in enumerate(runs) if o["num_workers"] == 1]
+            before = [j for j in ones if j < i]
+            j = before[-1] if before else next((j for j in ones if j > i), None)
+            if j is not None:
+                run["speedup_over_1_worker"] = run["env_steps_per_s"] / runs[j]["env_steps_per_s"]
+                print(f"  env_step N={n} {terrain}: {run['num_workers']} workers / 1 worker (runs {j + 1} and "
+                      f"{i + 1}) = {run['speedup_over_1_worker']:.2f}x", flush=True)
+        terrains[terrain] = {"runs": runs}
+    main = (terrains.get("plane") or next(iter(terrains.values())))["runs"][-1]
+    return {"env_steps_per_s": main["env_steps_per_s"], "physics_steps_per_s": main["env_steps_per_s"] * DECIMATION,
+            "base_height_end": float("nan"), "terrains": terrains, "device": "cpu"}
+
+
+def _cpu_seconds(pids: list[int]) -> dict:
+    """CPU seconds (user + system) used so far by this process and by each of `pids` (Linux /proc; NaN elsewhere)."""
+    def of(pid: int) -> float:
+        try:
+            fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            return float("nan")
+
+    return {"main": time.process_time(), "workers": [of(p) for p in pids]}
+
+
 def _bench_grid(opts: argparse.Namespace):
     """The terrain of terrain_options: the curriculum grid of every type (rows = difficulty 0..1), 4 m tiles."""
     from warp_biped.terrains import TerrainCfg, TerrainGrid
@@ -271,7 +348,12 @@ def bench_env_step(n: int, opts: argparse.Namespace) -> dict:
     """Full BipedEnv.step (actions -> targets, physics, observations incl. the 187-point height scan, rewards,
     terminations, resets) with zero actions, on the plane and on "rough" terrain (EnvCfg defaults: the 10 x 12
     curriculum grid of 8 m tiles, trimesh), env-steps/s; plus MuJoCo C's rollout (the mujoco_c benchmark: bare
-    physics on a plane, --mj_threads threads, always on the CPU) at the same N and the ratios to it."""
+    physics on a plane, --mj_threads threads, always on the CPU) at the same N and the ratios to it.
+    With --num_workers: the same N envs stepped by K worker processes (`warp_biped.vec_workers`, CPU) for each K
+    listed, in the order listed (1 2 1 2 alternates them on a shared machine), each against MuJoCo C with K
+    threads; see _env_step_workers."""
+    if opts.num_workers:
+        return _env_step_workers(n, opts)
     import torch
     import warp as wp
 
@@ -480,9 +562,11 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
     return {**main, "terrains": terrains, "device": opts.device}
 
 
-def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: bool = True):
+def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: bool = True,
+                     num_workers: int | None = None):
     """The env and rsl-rl runner that `python -m warp_biped.train` builds for n envs ("plane" = the flat teacher,
-    else a rough teacher), with --env_set applied; returns (env, runner, the temporary log folder to clean up)."""
+    else a rough teacher), with --env_set applied (and --num_workers when given); returns (env, runner, the
+    temporary log folder to clean up)."""
     import contextlib
     import io
     import tempfile
@@ -495,6 +579,8 @@ def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: 
             "--set", f"train.sync_free_rollout={sync_free}"]
     for kv in opts.env_set:
         argv += ["--set", f"env.{kv}"]
+    if num_workers is not None:
+        argv += ["--num_workers", str(num_workers)]
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the networks
         env, runner, _, _ = train.build(train.parse_args(argv))
         runner.logger.init_logging_writer()  # without a writer, rsl-rl's logger skips its per-step work
@@ -540,6 +626,8 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
     critic inference, env step, AMP style reward, storage, logging; `rollout_checks.rollout_step`) with rsl-rl's
     per-step NaN check and episode logging (ten host syncs a step) and with `train.sync_free_rollout`, against
     `BipedEnv.step` alone on the same env, per --env_terrains entry ("plane" = the flat teacher)."""
+    if opts.num_workers:
+        return _rollout_workers(n, opts)
     import torch
     import warp as wp
 
@@ -590,6 +678,53 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
     return {"env_steps_per_s": main["rollout_sync_free_env_steps_per_s"],
             "physics_steps_per_s": main["rollout_sync_free_env_steps_per_s"] * DECIMATION,
             "base_height_end": float("nan"), "terrains": terrains, "device": opts.device}
+
+
+def _rollout_workers(n: int, opts: argparse.Namespace) -> dict:
+    """rollout with --num_workers: the sync-free training rollout (policy, env step, book-keeping) for each K in
+    order (0 / 1: the env in this process; K > 1: K worker processes), with the trainer's torch threads
+    (train.set_threads), and each part alone; the env step's share is what the workers speed up, the rest (the
+    learner's share of a rollout) stays in this process."""
+    import torch
+
+    from warp_biped import rollout_checks
+
+    terrains = {}
+    for terrain in opts.env_terrains:
+        runs = []
+        for k in opts.num_workers:
+            env, runner, logs = _training_runner(n, opts, terrain, True, num_workers=k)
+            try:
+                state = {"obs": env.get_observations()}
+
+                def step(runner=runner, env=env, state=state):
+                    state["obs"] = rollout_checks.rollout_step(runner, env, state["obs"])
+
+                for _ in range(opts.warmup):
+                    step()
+                windows = []
+                for _ in range(opts.repeat):
+                    calls, el = _timed(step, lambda: None, opts.seconds / opts.repeat, batch=8)
+                    windows.append(calls * n / el)
+                parts = _rollout_parts(runner, env, state, n)
+                run = {"num_workers": getattr(env, "num_workers", 0), "torch_threads": torch.get_num_threads(),
+                       "rollout_env_steps_per_s": _best_of(windows), **parts, "load_avg": os.getloadavg()}
+            finally:
+                runner.logger.stop_logging_writer()
+                if hasattr(env, "close"):
+                    env.close()
+                del env, runner
+                logs.cleanup()
+            runs.append(run)
+            ms = run["serial_ms_per_step"]
+            print(f"  rollout N={n} {terrain} workers={run['num_workers']} (torch threads {run['torch_threads']}): "
+                  f"{run['rollout_env_steps_per_s']['best']:,.0f} env-steps/s; ms a step: act {ms['act']:.2f}, env "
+                  f"{ms['env']:.2f}, book-keeping {ms['book']:.2f}; load {run['load_avg'][0]:.1f}", flush=True)
+        terrains[terrain] = {"runs": runs}
+    main = (terrains.get("plane") or next(iter(terrains.values())))["runs"][-1]
+    rate = main["rollout_env_steps_per_s"]["best"]
+    return {"env_steps_per_s": rate, "physics_steps_per_s": rate * DECIMATION, "base_height_end": float("nan"),
+            "terrains": terrains, "device": opts.device}
 
 
 @register("update")
@@ -719,6 +854,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--env_terrains", nargs="+", default=["plane", "rough"], help="env_step: EnvCfg.terrain values")
     p.add_argument("--env_set", nargs="+", default=[], metavar="FIELD=VALUE",
                    help="env_step/env_profile: EnvCfg overrides, e.g. solver_iterations=10")
+    p.add_argument("--num_workers", type=int, nargs="+", default=None, metavar="K",
+                   help="CPU, for each K in order (e.g. 1 2 1 2): env_step with K worker processes (0: the env in "
+                        "this process); rollout: the trainer's rollout with train --num_workers K (0, 1: in process)")
     p.add_argument("--out", default=None, help="write results as JSON here")
     opts = p.parse_args(argv)
     if opts.num_worlds is None:
@@ -740,6 +878,14 @@ def parse_args(argv=None) -> argparse.Namespace:
         for k in opts.collide_intervals:
             check_number(k, "--collide_intervals entry", 1, integer=True)
         check_terrains(opts.env_terrains, "--env_terrains")
+        if opts.num_workers:
+            from warp_biped.vec_workers import check_num_workers
+
+            if opts.device != "cpu":
+                raise ValueError(f"--num_workers is for --device cpu, got --device {opts.device}")
+            for k in opts.num_workers:
+                for n in opts.num_worlds:
+                    check_num_workers(k, n, "cpu", flag="--num_workers entry")
     except ValueError as e:
         p.error(str(e))
     return opts

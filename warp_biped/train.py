@@ -468,12 +468,21 @@ def load_finetune(alg, teacher_ck: dict, student_ck: dict, teacher_path, student
 
 
 # ---------------------------------------------------------------------------- CLI
-def device_defaults(device: str) -> dict:
-    """CPU: a small flat-ground teacher that learns visibly in ~10 minutes on 2 cores. CUDA: the full setup."""
+#: --preset: named run sizes for new runs (flags given beside one still win)
+PRESETS = {
+    "smoke": {"num_envs": 64, "max_iterations": 100},  # the CPU default's setup, shortened to a few-minute check
+}
+
+
+def device_defaults(device: str, preset: str | None = None) -> dict:
+    """CPU: a small flat-ground teacher that learns visibly in ~10 minutes on 2 cores. CUDA: the full setup.
+    `preset` (PRESETS) replaces some of them."""
     if device == "cpu":
         # the discriminator's 1024 x 512 MLP dominates small CPU runs: fewer, smaller AMP batches there
-        return {"num_envs": 64, "max_iterations": 500, "terrain": "flat", "amp_mini_batch": 256, "amp_batches": 2}
-    return {"num_envs": 4096, "max_iterations": 5000, "terrain": "rough", "amp_mini_batch": 4096, "amp_batches": 4}
+        d = {"num_envs": 64, "max_iterations": 500, "terrain": "flat", "amp_mini_batch": 256, "amp_batches": 2}
+        return {**d, **PRESETS.get(preset, {})}
+    d = {"num_envs": 4096, "max_iterations": 5000, "terrain": "rough", "amp_mini_batch": 4096, "amp_batches": 4}
+    return {**d, **PRESETS.get(preset, {})}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -483,6 +492,12 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="finetune: PPO + AMP on a distilled student (--student) with the teacher's critic (--teacher)")
     p.add_argument("--terrain", default=None, choices=["flat", "rough"], help="default: flat on CPU, rough on CUDA")
     p.add_argument("--num_envs", type=int, default=None)
+    p.add_argument("--num_workers", type=int, default=None, metavar="K",
+                   help="CPU: step the envs in K worker processes, one core each (0 or 1: in this process). Default: "
+                        "the usable cores, at most one per 16 envs; on --resume, the checkpoint's number")
+    p.add_argument("--preset", default=None, choices=sorted(PRESETS),
+                   help="smoke: the CPU default's setup for 100 iterations, a check that training runs (--num_envs "
+                        "and --max_iterations still override it)")
     p.add_argument("--max_iterations", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--run_name", default="")
@@ -529,6 +544,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         v = getattr(a, name)
         if v is not None and v <= 0:
             p.error(f"--{name} must be a positive integer, got {v}")
+    if a.num_workers is not None and a.num_workers < 0:
+        p.error(f"--num_workers must be an integer >= 0 (0 or 1: the env in this process), got {a.num_workers}")
+    if a.preset and a.resume:
+        p.error(f"--preset {a.preset} sizes a new run; --resume continues a run with its own size")
     try:
         check_device(a.device)
     except ValueError as e:
@@ -680,13 +699,20 @@ def newest_checkpoint(run: str | Path) -> Path:
     return cks[-1]
 
 
-def set_threads() -> None:
+def set_threads(num_workers: int = 0) -> None:
     """Small CPUs: one torch thread per core at most, and never more than 4 (oversubscription of 2 shared
-    cores made small runs 30x slower); Warp's CPU kernels are single-threaded anyway."""
+    cores made small runs 30x slower); Warp's CPU kernels are single-threaded anyway. With env worker processes
+    (num_workers > 1) the learner and the workers take turns (the workers wait while the policy acts and learns,
+    the learner waits while they step), so the learner may use every usable core, up to 4."""
     import torch
 
-    n = os.cpu_count() or 1
-    torch.set_num_threads(max(1, min(4, n // 2 if n > 2 else 1)))
+    from warp_biped.vec_workers import usable_cores
+
+    n = usable_cores()
+    if num_workers > 1:
+        torch.set_num_threads(max(1, min(4, n)))
+    else:
+        torch.set_num_threads(max(1, min(4, n // 2 if n > 2 else 1)))
 
 
 def set_matmul_precision(tc: TrainCfg, device: str) -> str:
@@ -703,8 +729,7 @@ def build(args: argparse.Namespace):
     import warp as wp
     from rsl_rl.runners import DistillationRunner, OnPolicyRunner
 
-    from warp_biped import distributed, rollout_checks
-    from warp_biped.env import BipedEnv
+    from warp_biped import distributed, rollout_checks, vec_workers
 
     info = distributed.launch_info(getattr(args, "distributed", False))
     device = distributed.rank_device(args.device, info)  # cuda:LOCAL_RANK with K > 1 processes
@@ -737,7 +762,7 @@ def build(args: argparse.Namespace):
                 tc.run_name = args.run_name
             log_dir = _new_run_dir(log_root, tc)
     else:
-        d = device_defaults(args.device)
+        d = device_defaults(args.device, getattr(args, "preset", None))
         env_cfg = EnvCfg(
             num_envs=args.num_envs or d["num_envs"],
             device=args.device,
@@ -791,7 +816,10 @@ def build(args: argparse.Namespace):
         log_dir = Path(distributed.broadcast_object(str(log_dir), info))  # rank 0's time stamp names the run
     torch.manual_seed(tc.seed + info.rank)
     set_matmul_precision(tc, device)
-    env = BipedEnv(rank_cfg)
+    env = vec_workers.make_env(rank_cfg, getattr(args, "num_workers", None), distributed=info.enabled,
+                               saved_state=ck.get("env_state") if resume_path is not None else None)
+    if getattr(env, "num_workers", 0) > 1:
+        set_threads(env.num_workers)
     cfg = runner_cfg(tc, env_cfg)
     base = DistillationRunner if tc.stage == "student" else OnPolicyRunner
     runner_cls = _make_runner_class(base)

@@ -454,3 +454,52 @@ def _close_at_exit(ref) -> None:
     env = ref()
     if env is not None:
         env.close()
+
+
+# ---------------------------------------------------------------------------- the trainer's env
+#: the default gives each worker at least this many envs: a step costs ~1.3 ms of fixed Warp launch work plus
+#: ~0.33 ms per env on one core, so smaller shares spend a fifth or more of their time on the fixed part
+MIN_ENVS_PER_WORKER = 16
+
+
+def default_num_workers(num_envs: int) -> int:
+    """The usable cores, at most one per MIN_ENVS_PER_WORKER envs (1: the env stays in this process)."""
+    return max(1, min(usable_cores(), num_envs // MIN_ENVS_PER_WORKER))
+
+
+def resolve_num_workers(cfg: EnvCfg, num_workers: int | None = None, *, saved_state: dict | None = None,
+                        distributed: bool = False, log=print) -> int:
+    """How many worker processes the trainer's env gets (1: the env in this process). num_workers None (the flag
+    not given): a resumed run's saved env state decides (its worker split, or one process for a state saved by
+    an in-process env), else `default_num_workers` on the CPU, and 1 on a GPU or under --distributed (its
+    processes already share the cores)."""
+    if num_workers is not None:
+        k = check_num_workers(num_workers, cfg.num_envs, cfg.device)
+        if k > 1 and distributed:
+            raise ValueError(f"--num_workers {k} does not combine with --distributed (its processes already step "
+                             "the envs in parallel); drop --num_workers")
+        return max(k, 1)
+    if str(cfg.device) != "cpu" or distributed:
+        return 1
+    if saved_state is not None:
+        if "vec_workers" in saved_state:
+            return len(saved_state["vec_workers"]["worlds"])
+        if default_num_workers(cfg.num_envs) > 1:
+            log("[warp_biped] the saved env state is of an env in one process, so the run resumes in one process "
+                "(--num_workers 1): a saved state does not move between worker splits", flush=True)
+        return 1
+    return default_num_workers(cfg.num_envs)
+
+
+def make_env(cfg: EnvCfg, num_workers: int | None = None, *, saved_state: dict | None = None,
+             distributed: bool = False, log=print):
+    """The env `python -m warp_biped.train` trains on: WorkerVecEnv(cfg, K) for K > 1 (`resolve_num_workers`),
+    else BipedEnv(cfg)."""
+    from warp_biped.env import BipedEnv
+
+    k = resolve_num_workers(cfg, num_workers, saved_state=saved_state, distributed=distributed, log=log)
+    if k <= 1:
+        return BipedEnv(cfg)
+    log(f"[warp_biped] {cfg.num_envs} envs in {k} worker processes (--num_workers {k}): envs "
+        + ", ".join(f"{a}..{b - 1}" for a, b in split_worlds(cfg.num_envs, k)), flush=True)
+    return WorkerVecEnv(cfg, k)
