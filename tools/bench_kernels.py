@@ -579,8 +579,7 @@ def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: 
             "--set", f"train.sync_free_rollout={sync_free}"]
     for kv in opts.env_set:
         argv += ["--set", f"env.{kv}"]
-    if num_workers is not None:
-        argv += ["--num_workers", str(num_workers)]
+    argv += ["--num_workers", str(num_workers or 0)]  # not given: the env in this process, as these benches were
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the networks
         env, runner, _, _ = train.build(train.parse_args(argv))
         runner.logger.init_logging_writer()  # without a writer, rsl-rl's logger skips its per-step work

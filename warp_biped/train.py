@@ -699,20 +699,18 @@ def newest_checkpoint(run: str | Path) -> Path:
     return cks[-1]
 
 
-def set_threads(num_workers: int = 0) -> None:
-    """Small CPUs: one torch thread per core at most, and never more than 4 (oversubscription of 2 shared
-    cores made small runs 30x slower); Warp's CPU kernels are single-threaded anyway. With env worker processes
-    (num_workers > 1) the learner and the workers take turns (the workers wait while the policy acts and learns,
-    the learner waits while they step), so the learner may use every usable core, up to 4."""
+def set_threads() -> None:
+    """Small CPUs: one torch thread per usable core at most, and never more than 4 (oversubscription of 2 shared
+    cores made small runs 30x slower); Warp's CPU kernels are single-threaded anyway. The same with env worker
+    processes (--num_workers), which take one torch thread each: they wait while the learner acts and updates,
+    and giving it more threads there made a 2-worker rollout 3-6x and the update 5-7x slower on a shared 2-core
+    machine (docs/performance.md)."""
     import torch
 
     from warp_biped.vec_workers import usable_cores
 
     n = usable_cores()
-    if num_workers > 1:
-        torch.set_num_threads(max(1, min(4, n)))
-    else:
-        torch.set_num_threads(max(1, min(4, n // 2 if n > 2 else 1)))
+    torch.set_num_threads(max(1, min(4, n // 2 if n > 2 else 1)))
 
 
 def set_matmul_precision(tc: TrainCfg, device: str) -> str:
@@ -818,8 +816,6 @@ def build(args: argparse.Namespace):
     set_matmul_precision(tc, device)
     env = vec_workers.make_env(rank_cfg, getattr(args, "num_workers", None), distributed=info.enabled,
                                saved_state=ck.get("env_state") if resume_path is not None else None)
-    if getattr(env, "num_workers", 0) > 1:
-        set_threads(env.num_workers)
     cfg = runner_cfg(tc, env_cfg)
     base = DistillationRunner if tc.stage == "student" else OnPolicyRunner
     runner_cls = _make_runner_class(base)

@@ -39,6 +39,8 @@ from tensordict import TensorDict
 from warp_biped.config import EnvCfg
 
 _STEP, _DONE = b"s", b"d"
+_START_HINT = (". Its stderr (above) says why; a script that starts workers must do so under "
+               "`if __name__ == \"__main__\":`, since each spawned worker imports the script first")
 
 
 class WorkerError(RuntimeError):
@@ -300,7 +302,8 @@ class WorkerVecEnv(VecEnv):
                     continue
                 self._procs[i].join(1.0)
                 self._fail(f"{what}: {self._describe(i)} died without a report, exit code "
-                           f"{self._procs[i].exitcode} (a negative code is the signal that killed it)")
+                           f"{self._procs[i].exitcode} (a negative code is the signal that killed it)"
+                           + (_START_HINT if what == "start" else ""))
         return got
 
     def _reply(self, i: int, timeout: float, what: str):
