@@ -191,3 +191,21 @@ def test_training_with_workers_resumes_into_the_run_of_one_process(tmp_path, mon
             torch.testing.assert_close(v, want[k], rtol=0, atol=0, msg=f"actor {k} differs")
     finally:
         resumed.env.close()
+
+
+def test_the_learner_runs_one_torch_thread_while_workers_step_and_its_own_in_updates():
+    from types import SimpleNamespace
+
+    from warp_biped import vec_workers
+
+    seen = []
+    runner = SimpleNamespace(alg=SimpleNamespace(update=lambda: seen.append(torch.get_num_threads()) or "losses"))
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        vec_workers.learner_threads(runner)
+        assert torch.get_num_threads() == 1  # the rollout's
+        assert runner.alg.update() == "losses" and seen == [2]
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

@@ -597,17 +597,19 @@ def _rollout_parts(runner, env, state: dict, n: int) -> dict:
 
     steps = runner.alg.storage.num_transitions_per_env
     totals = dict.fromkeys(("act", "env", "book"), 0.0)
-    clock = {"t": 0.0}
+    cpu = dict.fromkeys(totals, 0.0)  # this process's CPU time (worker processes not included)
+    clock = {"t": 0.0, "c": 0.0}
 
     def mark(part):
         wp.synchronize()  # the whole device: torch's stream too
-        now = time.perf_counter()
+        now, c = time.perf_counter(), time.process_time()
         totals[part] += now - clock["t"]
-        clock["t"] = now
+        cpu[part] += c - clock["c"]
+        clock["t"], clock["c"] = now, c
 
     for _ in range(steps):
         wp.synchronize()
-        clock["t"] = time.perf_counter()
+        clock["t"], clock["c"] = time.perf_counter(), time.process_time()
         state["obs"] = rollout_checks.rollout_step(runner, env, state["obs"], mark)
     with rollout_checks.count_host_syncs() as syncs:
         for _ in range(steps):
@@ -615,7 +617,8 @@ def _rollout_parts(runner, env, state: dict, n: int) -> dict:
     ms = {k: 1e3 * v / steps for k, v in totals.items()}
     ms["sum"] = sum(ms.values())
     ms["sum_env_steps_per_s"] = n / (ms["sum"] / 1e3)
-    return {"serial_ms_per_step": ms, "steps_counted": steps,
+    return {"serial_ms_per_step": ms, "cpu_ms_per_step": {k: 1e3 * v / steps for k, v in cpu.items()},
+            "steps_counted": steps,
             "host_syncs_per_iteration": {k: v for k, v in syncs.items() if v}}
 
 
@@ -716,9 +719,11 @@ def _rollout_workers(n: int, opts: argparse.Namespace) -> dict:
                 logs.cleanup()
             runs.append(run)
             ms = run["serial_ms_per_step"]
+            c = run["cpu_ms_per_step"]
             print(f"  rollout N={n} {terrain} workers={run['num_workers']} (torch threads {run['torch_threads']}): "
                   f"{run['rollout_env_steps_per_s']['best']:,.0f} env-steps/s; ms a step: act {ms['act']:.2f}, env "
-                  f"{ms['env']:.2f}, book-keeping {ms['book']:.2f}; load {run['load_avg'][0]:.1f}", flush=True)
+                  f"{ms['env']:.2f}, book-keeping {ms['book']:.2f} (CPU ms here: {c['act']:.2f}, {c['env']:.2f}, "
+                  f"{c['book']:.2f}); load {run['load_avg'][0]:.1f}", flush=True)
         terrains[terrain] = {"runs": runs}
     main = (terrains.get("plane") or next(iter(terrains.values())))["runs"][-1]
     rate = main["rollout_env_steps_per_s"]["best"]
@@ -753,14 +758,15 @@ def bench_update(n: int, opts: argparse.Namespace) -> dict:
         for _ in range(max(1, opts.warmup // 10)):  # the first update allocates optimizer state and grads
             obs = fill(runner, env, obs)
             alg.update()
-        secs = []
+        secs, cpu = [], []
         for _ in range(opts.repeat):
             obs = fill(runner, env, obs)
             wp.synchronize()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             alg.update()
             wp.synchronize()
             secs.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)  # all of this process's threads: on a shared CPU, the steadier
         obs = fill(runner, env, obs)
         with rollout_checks.count_host_syncs() as syncs:
             alg.update()
@@ -777,10 +783,13 @@ def bench_update(n: int, opts: argparse.Namespace) -> dict:
                            for e in events) / 1e6
         best = min(secs)
         terrains[terrain] = {"update_s": {"best": best, "median": float(np.median(secs)), "windows": secs},
+                             "update_cpu_s": {"best": min(cpu), "median": float(np.median(cpu)), "windows": cpu},
+                             "torch_threads": torch.get_num_threads(),
                              "env_steps_per_update": steps, "learning_env_steps_per_s": steps / best,
                              "gpu_busy_s": gpu_busy, "host_syncs": {k: v for k, v in syncs.items() if v}}
         busy = f", GPU busy {gpu_busy:.3f} s" if gpu_busy is not None else ""
-        print(f"  update N={n} {terrain}: {best:.3f} s a PPO + AMP update (median {np.median(secs):.3f}){busy}; "
+        print(f"  update N={n} {terrain}: {best:.3f} s a PPO + AMP update (median {np.median(secs):.3f}, CPU "
+              f"{min(cpu):.3f} s, {torch.get_num_threads()} torch threads){busy}; "
               f"host syncs {terrains[terrain]['host_syncs']}", flush=True)
         runner.logger.stop_logging_writer()
         del env, runner

@@ -701,10 +701,10 @@ def newest_checkpoint(run: str | Path) -> Path:
 
 def set_threads() -> None:
     """Small CPUs: one torch thread per usable core at most, and never more than 4 (oversubscription of 2 shared
-    cores made small runs 30x slower); Warp's CPU kernels are single-threaded anyway. The same with env worker
-    processes (--num_workers), which take one torch thread each: they wait while the learner acts and updates,
-    and giving it more threads there made a 2-worker rollout 3-6x and the update 5-7x slower on a shared 2-core
-    machine (docs/performance.md)."""
+    cores made small runs 30x slower); Warp's CPU kernels are single-threaded anyway. The same for the updates
+    with env worker processes (--num_workers), which take one torch thread each; their rollouts run this
+    process on one thread (vec_workers.learner_threads). More threads made a 2-worker rollout 3-6x and the
+    update 5-7x slower on a 2-core machine that others were using too (docs/performance.md)."""
     import torch
 
     from warp_biped.vec_workers import usable_cores
@@ -825,6 +825,8 @@ def build(args: argparse.Namespace):
     runner = runner_cls(env, copy.deepcopy(cfg), log_dir=str(log_dir) if info.is_main else None, device=env.device)
     if tc.sync_free_rollout:
         rollout_checks.install(runner)
+    if getattr(env, "num_workers", 0) > 1:
+        vec_workers.learner_threads(runner)  # one torch thread while the workers step, set_threads' for updates
     runner.meta = {"stage": tc.stage, "env_cfg": env_cfg.to_dict(), "train_cfg": _plain(tc)}
     if resume_path is not None and log_dir != resume_path.parent:
         runner.meta["resumed_from"] = str(resume_path)

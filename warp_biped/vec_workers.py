@@ -494,6 +494,26 @@ def resolve_num_workers(cfg: EnvCfg, num_workers: int | None = None, *, saved_st
     return default_num_workers(cfg.num_envs)
 
 
+def learner_threads(runner) -> None:
+    """With workers, torch in this process runs one thread during the rollout and the threads it has now (train's
+    set_threads) during the update: between a rollout's parallel regions torch's idle threads spin on the cores the
+    workers step on (a 2-worker rollout measured ~10 ms of this process's CPU a step with 2 threads, ~1 ms with
+    one), while the update, which the workers wait for, gains from them on an otherwise idle machine."""
+    threads = torch.get_num_threads()
+    alg = runner.alg
+    update = alg.update
+
+    def update_with_threads(*args, **kwargs):
+        torch.set_num_threads(threads)
+        try:
+            return update(*args, **kwargs)
+        finally:
+            torch.set_num_threads(1)
+
+    alg.update = update_with_threads
+    torch.set_num_threads(1)
+
+
 def make_env(cfg: EnvCfg, num_workers: int | None = None, *, saved_state: dict | None = None,
              distributed: bool = False, log=print):
     """The env `python -m warp_biped.train` trains on: WorkerVecEnv(cfg, K) for K > 1 (`resolve_num_workers`),
