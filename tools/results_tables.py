@@ -299,6 +299,7 @@ def blocks(root: Path = ROOT) -> dict[str, dict[str, str]]:
             "gpu_training": block_training_throughput(root),
             "gpu_other": block_perf(root, perf, "gpu_other"),
             "cpu": block_perf(root, perf, "cpu"),
+            "cpu_workers": block_perf(root, perf, "cpu_workers"),
         },
         "README.md": {"results": block_readme(results, perf)},
     }
