@@ -185,8 +185,9 @@ class WorkerVecEnv(VecEnv):
                  step_timeout: float = 300.0):
         cfg.validate()
         self.num_workers = k = check_num_workers(num_workers, cfg.num_envs, cfg.device)
-        if k < 1:
-            raise ValueError(f"WorkerVecEnv needs num_workers >= 1, got {num_workers}")
+        if k < 1 or str(cfg.device) != "cpu":
+            raise ValueError(f"WorkerVecEnv steps CPU envs in num_workers >= 1 processes, got {num_workers} and "
+                             f"device {cfg.device!r}")
         self.cfg = cfg
         self.num_envs = n = cfg.num_envs
         self.num_actions = 12
