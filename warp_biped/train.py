@@ -411,12 +411,21 @@ def load_finetune(alg, teacher_ck: dict, student_ck: dict, teacher_path, student
 
 
 # ---------------------------------------------------------------------------- CLI
-def device_defaults(device: str) -> dict:
-    """CPU: a small flat-ground teacher that learns visibly in ~10 minutes on 2 cores. CUDA: the full setup."""
+#: --preset: named run sizes for new runs (flags given beside one still win)
+PRESETS = {
+    "smoke": {"num_envs": 64, "max_iterations": 100},  # the CPU default's setup, shortened to a few-minute check
+}
+
+
+def device_defaults(device: str, preset: str | None = None) -> dict:
+    """CPU: a small flat-ground teacher that learns visibly in ~10 minutes on 2 cores. CUDA: the full setup.
+    `preset` (PRESETS) replaces some of them."""
     if device == "cpu":
         # the discriminator's 1024 x 512 MLP dominates small CPU runs: fewer, smaller AMP batches there
-        return {"num_envs": 64, "max_iterations": 500, "terrain": "flat", "amp_mini_batch": 256, "amp_batches": 2}
-    return {"num_envs": 4096, "max_iterations": 5000, "terrain": "rough", "amp_mini_batch": 4096, "amp_batches": 4}
+        d = {"num_envs": 64, "max_iterations": 500, "terrain": "flat", "amp_mini_batch": 256, "amp_batches": 2}
+        return {**d, **PRESETS.get(preset, {})}
+    d = {"num_envs": 4096, "max_iterations": 5000, "terrain": "rough", "amp_mini_batch": 4096, "amp_batches": 4}
+    return {**d, **PRESETS.get(preset, {})}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -427,6 +436,12 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "(--student) with the teacher's critic (--teacher)")
     p.add_argument("--terrain", default=None, choices=["flat", "rough"], help="default: flat on CPU, rough on CUDA")
     p.add_argument("--num_envs", type=int, default=None)
+    p.add_argument("--num_workers", type=int, default=None, metavar="K",
+                   help="CPU: step the envs in K worker processes, one core each (0 or 1: in this process). Default: "
+                        "the usable cores, at most one per 16 envs; on --resume, the checkpoint's number")
+    p.add_argument("--preset", default=None, choices=sorted(PRESETS),
+                   help="smoke: the CPU default's setup for 100 iterations, a check that training runs (--num_envs "
+                        "and --max_iterations still override it)")
     p.add_argument("--max_iterations", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--run_name", default="")
@@ -478,6 +493,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         v = getattr(a, name)
         if v is not None and v <= 0:
             p.error(f"--{name} must be a positive integer, got {v}")
+    if a.num_workers is not None and a.num_workers < 0:
+        p.error(f"--num_workers must be an integer >= 0 (0 or 1: the env in this process), got {a.num_workers}")
+    if a.preset and a.resume:
+        p.error(f"--preset {a.preset} sizes a new run; --resume continues a run with its own size")
     try:
         check_device(a.device)
     except ValueError as e:
@@ -604,11 +623,16 @@ def _new_run_dir(log_root: Path, tc: TrainCfg) -> Path:
 
 
 def set_threads() -> None:
-    """Small CPUs: one torch thread per core at most, and never more than 4 (oversubscription of 2 shared
-    cores made small runs 30x slower); Warp's CPU kernels are single-threaded anyway."""
+    """Small CPUs: one torch thread per usable core at most, and never more than 4 (oversubscription of 2 shared
+    cores made small runs 30x slower); Warp's CPU kernels are single-threaded anyway. The same for the updates
+    with env worker processes (--num_workers), which take one torch thread each; their rollouts run this
+    process on one thread (vec_workers.learner_threads). More threads made a 2-worker rollout 3-6x and the
+    update 5-7x slower on a 2-core machine that others were using too (docs/performance.md)."""
     import torch
 
-    n = os.cpu_count() or 1
+    from warp_biped.vec_workers import usable_cores
+
+    n = usable_cores()
     torch.set_num_threads(max(1, min(4, n // 2 if n > 2 else 1)))
 
 
@@ -626,8 +650,7 @@ def build(args: argparse.Namespace):
     import warp as wp
     from rsl_rl.runners import DistillationRunner, OnPolicyRunner
 
-    from warp_biped import distributed, rollout_checks
-    from warp_biped.env import BipedEnv
+    from warp_biped import distributed, rollout_checks, vec_workers
 
     info = distributed.launch_info(getattr(args, "distributed", False))
     device = distributed.rank_device(args.device, info)  # cuda:LOCAL_RANK with K > 1 processes
@@ -663,7 +686,7 @@ def build(args: argparse.Namespace):
                 tc.run_name = args.run_name
             log_dir = _new_run_dir(log_root, tc)
     else:
-        d = device_defaults(args.device)
+        d = device_defaults(args.device, getattr(args, "preset", None))
         env_cfg = EnvCfg(
             num_envs=args.num_envs or d["num_envs"],
             device=args.device,
@@ -716,7 +739,8 @@ def build(args: argparse.Namespace):
         log_dir = Path(distributed.broadcast_object(str(log_dir), info))  # rank 0's time stamp names the run
     torch.manual_seed(tc.seed + info.rank)
     set_matmul_precision(tc, device)
-    env = BipedEnv(rank_cfg)
+    env = vec_workers.make_env(rank_cfg, getattr(args, "num_workers", None), distributed=info.enabled,
+                               saved_state=ck.get("env_state") if resume_path is not None else None)
     cfg = runner_cfg(tc, env_cfg)
     base = DistillationRunner if tc.stage == "student" else OnPolicyRunner
     runner_cls = _make_runner_class(base)
@@ -726,6 +750,8 @@ def build(args: argparse.Namespace):
     runner = runner_cls(env, copy.deepcopy(cfg), log_dir=str(log_dir) if info.is_main else None, device=env.device)
     if tc.sync_free_rollout:
         rollout_checks.install(runner)
+    if getattr(env, "num_workers", 0) > 1:
+        vec_workers.learner_threads(runner)  # one torch thread while the workers step, set_threads' for updates
     runner.meta = {"stage": tc.stage, "env_cfg": env_cfg.to_dict(), "train_cfg": _plain(tc)}
     if resume_path is not None and log_dir != resume_path.parent:
         runner.meta["resumed_from"] = str(resume_path)
