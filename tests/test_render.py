@@ -87,7 +87,7 @@ def test_play_writes_a_gif(tmp_path):
     assert np.abs(first - last).mean() > 0.1  # the robots moved
 
 
-def test_play_starts_robots_on_flat_ground_on_stepping_stones():
+def test_play_starts_robots_on_flat_ground_on_gapped_stepping_stones():
     """Spread 1 m apart, robots used to start across stepping-stone gaps and fall at once; each now starts where
     the ground under its trunk is flat, at the stones' top, and the robots stay apart."""
     import warp as wp
@@ -95,7 +95,7 @@ def test_play_starts_robots_on_flat_ground_on_stepping_stones():
     from warp_biped import eval as ev
     from warp_biped.play import spread_robots
 
-    env = ev.make_eval_env("stepping_stones", 4, 1.0, 1.0, ev.EvalCfg(device="cpu", start_rows=1))
+    env = ev.make_eval_env("stepping_stones_gaps", 4, 1.0, 1.0, ev.EvalCfg(device="cpu", start_rows=1))
     centre = wp.to_torch(env.origins_wp).cpu().numpy()[0, :2].copy()
     spread_robots(env)
     o = wp.to_torch(env.origins_wp).cpu().numpy()
