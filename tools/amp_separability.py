@@ -7,8 +7,9 @@ samples as many reference transitions from the MotionLibrary of the training cli
 - mean and std in the policy and the reference sets (s_t);
 - the AUC of that feature alone, for s_t, for s_t+1, and for the pair (the larger of the two one-feature AUCs
   is a lower bound on the pair's; the pair's AUC here is that of the pair's mean, (s_t + s_t+1) / 2, plus the AUC
-  of the difference s_t+1 - s_t, the feature's per-step change); AUCs are folded to >= 0.5 (0.5: inseparable,
-  1.0: a threshold on that feature alone separates the sets);
+  of the difference s_t+1 - s_t, the feature's per-step change), and the AUC of |s_t - median_ref|, which sees a
+  difference of spread where the means agree; AUCs are folded to >= 0.5 (0.5: inseparable, 1.0: a threshold on
+  that feature alone separates the sets);
 - the standardized mean difference under the discriminator's own normalizer, (mean_pol - mean_ref) / sigma_norm,
   and under the reference's own spread, (mean_pol - mean_ref) / std_ref;
 - the trained discriminator's input-gradient magnitude by feature: mean |dD/dx| with x the normalized input
@@ -22,7 +23,9 @@ can learn, not a training run): the campaign's architecture and optimizer, a few
 for feature drops, reference noise, normalizer statistics, weight decay and gradient penalty.
 
 Run: PYTHONPATH=. python tools/amp_separability.py [--checkpoint assets/a1/campaign/teacher.pt]
-     [--policy PATH] [--num_envs 32] [--steps 300] [--speeds 0.5,1.5] [--levers] [--out JSON] [--md MD]
+     [--policy PATH] [--num_envs 32] [--steps 300] [--warmup 50] [--speeds 0.5,1.5 | train] [--stochastic]
+     [--levers] [--out JSON] [--md MD]
+The markdown's "## Findings" section (hand-written) is kept when the tables are regenerated.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CHECKPOINT = "assets/a1/campaign/teacher.pt"
+FINDINGS = "## Findings"  #: a section of the markdown from this heading on is kept when the tables are rewritten
 
 _JOINTS = ("RR_hip", "RR_thigh", "RR_calf", "RL_hip", "RL_thigh", "RL_calf")
 #: names of the 31 AMP dims in kernels/amp_frames.py's layout
@@ -146,12 +150,12 @@ def disc_stats(disc, s, sn) -> dict:
 
 # ------------------------------------------------------------------------------------------------------- levers
 def train_fresh(pol_s, pol_n, ref_s, ref_n, *, steps=300, batch=512, hidden=(1024, 512), lr=1e-4, wd=0.0,
-                gp=10.0, keep=None, ref_noise=None, norm="pooled", seed=0) -> dict:
+                gp=10.0, keep=None, ref_noise=None, shared_noise=False, norm="pooled", seed=0) -> dict:
     """A fresh discriminator trained `steps` Adam steps on the first half of each set (as AMPPPO trains it: least
     squares, gradient penalty on reference, normalizer updated from both sets after each step), evaluated on the
     second half. keep: feature indices kept; ref_noise: (31,) std of Gaussian noise on reference samples (train and
-    test); norm: "pooled" (training's), "reference" (reference samples only), "clip" (pooled, std clamped >= the
-    policy set's std / 4... see below)."""
+    test); shared_noise: one draw offsets s_t and s_t+1 alike; norm: "pooled" (training's: both sets), "reference"
+    (reference samples only), "clip" (pooled, each std clamped at >= 0.25 x the median std over features)."""
     from warp_biped.amp import Discriminator
 
     g = torch.Generator().manual_seed(seed)
@@ -163,8 +167,12 @@ def train_fresh(pol_s, pol_n, ref_s, ref_n, *, steps=300, batch=512, hidden=(102
     te = [t[half:] for t in sets]
     noise = None if ref_noise is None else torch.as_tensor(ref_noise, dtype=torch.float32)[keep]
 
-    def noisy(r):
-        return r if noise is None else r + noise * torch.randn(r.shape, generator=g)
+    def noisy_pair(rs, rn):
+        if noise is None:
+            return rs, rn
+        e = noise * torch.randn(rs.shape, generator=g)
+        # shared: one draw offsets s_t and s_t+1 alike (the pair's change stays the clip's)
+        return rs + e, rn + (e if shared_noise else noise * torch.randn(rn.shape, generator=g))
 
     disc = Discriminator(len(keep), hidden_dims=hidden, grad_penalty_coef=gp)
     opt = torch.optim.Adam(disc.parameters(), lr=lr, weight_decay=wd)
@@ -172,7 +180,8 @@ def train_fresh(pol_s, pol_n, ref_s, ref_n, *, steps=300, batch=512, hidden=(102
     for _ in range(steps):
         i = torch.randint(0, n, (batch,), generator=g)
         j = torch.randint(0, tr[2].shape[0], (batch,), generator=g)
-        ps, pn, rs, rn = tr[0][i], tr[1][i], noisy(tr[2][j]), noisy(tr[3][j])
+        ps, pn = tr[0][i], tr[1][i]
+        rs, rn = noisy_pair(tr[2][j], tr[3][j])
         loss, _ = disc.compute_loss(rs, rn, ps, pn)
         opt.zero_grad()
         loss.backward()
@@ -186,7 +195,7 @@ def train_fresh(pol_s, pol_n, ref_s, ref_n, *, steps=300, batch=512, hidden=(102
             st.clamp_(min=float(st.median()) * 0.25)
     with torch.no_grad():
         d_pol = disc(te[0], te[1])
-        d_ref = disc(noisy(te[2]), noisy(te[3]))
+        d_ref = disc(*noisy_pair(te[2], te[3]))
     return {
         "acc_policy": float((d_pol < 0).float().mean()),
         "acc_reference": float((d_ref > 0).float().mean()),
@@ -194,9 +203,12 @@ def train_fresh(pol_s, pol_n, ref_s, ref_n, *, steps=300, batch=512, hidden=(102
     }
 
 
-def run_levers(pol_s, pol_n, ref_s, ref_n, ranked: list[int], steps: int, hidden) -> list[dict]:
+def run_levers(pol_s, pol_n, ref_s, ref_n, ranked: list[int], steps: int, hidden, narrow: list[int]) -> list[dict]:
     names = FEATURE_NAMES
     pol_std = pol_s.std(0)
+    ref_std = ref_s.std(0)
+    # noise that widens each reference feature to the policy's spread (zero where the reference is already wider)
+    fill = (pol_std.pow(2) - ref_std.pow(2)).clamp(min=0).sqrt()
     ang = [27, 28, 29]
     height = [30]
     top = ranked[:5]
@@ -207,15 +219,25 @@ def run_levers(pol_s, pol_n, ref_s, ref_n, ranked: list[int], steps: int, hidden
         ("drop base_angvel_xyz", {"keep": [i for i in all_i if i not in ang]}),
         ("drop base_height", {"keep": [i for i in all_i if i not in height]}),
         ("drop base_angvel_xyz + base_height", {"keep": [i for i in all_i if i not in ang + height]}),
-        (f"drop top-5 AUC features ({', '.join(names[i] for i in top)})",
+        (f"drop the top-5 single-feature AUC features ({', '.join(names[i] for i in top)})",
          {"keep": [i for i in all_i if i not in top]}),
         ("reference noise: 0.5 x policy std per feature", {"ref_noise": 0.5 * pol_std}),
         ("reference noise: 1.0 x policy std per feature", {"ref_noise": 1.0 * pol_std}),
+        ("reference noise: 0.5 x policy std, one draw for s_t and s_t+1", {"ref_noise": 0.5 * pol_std,
+                                                                          "shared_noise": True}),
+        ("reference noise: sqrt(std_pol^2 - std_ref^2), one draw for s_t and s_t+1",
+         {"ref_noise": fill, "shared_noise": True}),
+        (f"drop the narrow-reference features ({', '.join(names[i] for i in narrow)})",
+         {"keep": [i for i in all_i if i not in narrow]}),
+        ("drop the narrow-reference features + base_height",
+         {"keep": [i for i in all_i if i not in narrow + height]}),
         ("normalizer: reference samples only", {"norm": "reference"}),
         ("normalizer: pooled, std clamped >= 0.25 x median std", {"norm": "clip"}),
         ("weight decay 1e-2", {"wd": 1e-2}),
         ("gradient penalty 100 (x10)", {"gp": 100.0}),
         ("discriminator 64x64", {"hidden": (64, 64)}),
+        ("discriminator 64x64 + gradient penalty 100 + widening noise",
+         {"hidden": (64, 64), "gp": 100.0, "ref_noise": fill, "shared_noise": True}),
     ]
     out = []
     for label, kw in variants:
@@ -251,6 +273,10 @@ def analyse(pol_s, pol_n, ref_s, ref_n, disc) -> dict:
             "auc_s_next": folded_auc(Pn[:, i], Rn[:, i]),
             "auc_pair_mean": folded_auc(0.5 * (P[:, i] + Pn[:, i]), 0.5 * (R[:, i] + Rn[:, i])),
             "auc_delta": folded_auc(Pn[:, i] - P[:, i], Rn[:, i] - R[:, i]),
+            # spread, not location: |x - median_ref| alone (a reference narrower than the policy separates here)
+            "auc_abs_dev": folded_auc(np.abs(P[:, i] - np.median(R[:, i])), np.abs(R[:, i] - np.median(R[:, i]))),
+            "std_ratio_policy_reference": stdp / max(stdr, 1e-12),
+            "auc_single": 0.0,  # filled below: max of the location and spread AUCs
             "normalizer_mean": mu_norm[i], "normalizer_std": sig[i],
             "smd_normalizer": (mp - mr) / sig[i],
             "std_ratio_normalized": (stdp / sig[i], stdr / sig[i]),
@@ -258,6 +284,8 @@ def analyse(pol_s, pol_n, ref_s, ref_n, disc) -> dict:
             "grad_abs_policy": float(g_pol), "grad_abs_reference": float(g_ref),
             "grad_abs_both": float(0.5 * (g_pol + g_ref)),
         })
+    for f in feats:
+        f["auc_single"] = max(f["auc_s"], f["auc_abs_dev"])
     # share of the total input-gradient magnitude
     tot = sum(f["grad_abs_both"] for f in feats)
     for f in feats:
@@ -277,6 +305,11 @@ def analyse(pol_s, pol_n, ref_s, ref_n, disc) -> dict:
     }
 
 
+def narrow_features(feats: list[dict], ratio: float = 2.5) -> list[int]:
+    """Features whose policy std is more than `ratio` times the reference's."""
+    return [f["index"] for f in feats if f["std_ratio_policy_reference"] > ratio]
+
+
 def _f(v, nd=3):
     if abs(v) >= 1e4 or (v != 0 and abs(v) < 10 ** -nd):
         return f"{v:.2e}"
@@ -292,7 +325,8 @@ def markdown(res: dict) -> str:
         f"Generated by `tools/amp_separability.py` (JSON: `{m['json']}`). Device {m['device']}, {m['date']}, "
         f"commit {m['commit']}. Policy `{m['policy']}`, discriminator of `{m['checkpoint']}` (its normalizer "
         f"included). N = {m['n_policy']} policy transitions ({m['num_envs']} envs x {m['steps']} steps on the "
-        f"plane after {m['warmup']} uncollected steps from the reset, commands {m['commands']}) and N = {m['n_reference']} reference transitions from "
+        f"plane after {m['warmup']} uncollected steps from the reset, {m.get('actions', 'mean')} actions, "
+        f"commands {m['commands']}) and N = {m['n_reference']} reference transitions from "
         f"{', '.join(Path(p).name for p in m['motion_files'])} at dt = {m['dt']} s.",
         "",
         "## Discriminator on both sets",
@@ -303,22 +337,24 @@ def markdown(res: dict) -> str:
         f"| {d['acc_reference']:.4f} | {d['acc_policy']:.4f} | {d['d_reference_mean']:.3f} | "
         f"{d['d_policy_mean']:.3f} | {d['style_reward_policy_mean']:.4f} | {d['frac_policy_style_positive']:.4f} |",
         "",
-        "## Per feature, sorted by the AUC of s_t",
+        "## Per feature, sorted by the larger of AUC s_t and AUC |x - med_ref|",
         "",
         "AUC: of that feature alone, folded to >= 0.5. SMD_norm: (mean_pol - mean_ref) / the discriminator "
-        "normalizer's std. SMD_ref: the same over the reference's own std. |dD/dx|: mean over both sets of the "
+        "normalizer's std. AUC |x - med_ref|: of the distance to the reference's median (spread, not location). "
+        "SMD_ref: the same over the reference's own std. |dD/dx|: mean over both sets of the "
         "trained discriminator's input gradient with respect to the normalized input (mean of the s_t and s_t+1 "
-        "halves); share: of the sum over features.",
+        "halves); share: of the sum over features. AUC delta: of s_t+1 - s_t.",
         "",
         "| # | feature | mean pol | std pol | mean ref | std ref | AUC s_t | AUC s_t+1 | AUC pair mean | "
-        "AUC delta | norm std | SMD_norm | SMD_ref | \\|dD/dx\\| | share |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "AUC delta | AUC \\|x - med_ref\\| | std pol / std ref | norm std | SMD_norm | SMD_ref | \\|dD/dx\\| | share |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for f in sorted(res["features"], key=lambda f: -f["auc_s"]):
+    for f in sorted(res["features"], key=lambda f: -f["auc_single"]):
         lines.append(
             f"| {f['index']} | {f['name']} | {_f(f['mean_policy'])} | {_f(f['std_policy'])} | "
             f"{_f(f['mean_reference'])} | {_f(f['std_reference'])} | {f['auc_s']:.3f} | {f['auc_s_next']:.3f} | "
-            f"{f['auc_pair_mean']:.3f} | {f['auc_delta']:.3f} | {_f(f['normalizer_std'])} | "
+            f"{f['auc_pair_mean']:.3f} | {f['auc_delta']:.3f} | {f['auc_abs_dev']:.3f} | "
+            f"{_f(f['std_ratio_policy_reference'], 1)} | {_f(f['normalizer_std'])} | "
             f"{_f(f['smd_normalizer'], 2)} | {_f(f['smd_reference_std'], 1)} | {_f(f['grad_abs_both'])} | "
             f"{f['grad_share']:.3f} |")
     if res.get("levers"):
@@ -362,6 +398,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--speeds", default="0.5,1.5",
                     help="forward-speed range lo,hi with no lateral/yaw command; 'train': the checkpoint's commands")
     ap.add_argument("--warmup", type=int, default=50, help="steps after the reset that are not collected")
+    ap.add_argument("--stochastic", action="store_true",
+                    help="sample actions from the policy's distribution, as training's rollouts do (default: mean)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--levers", action="store_true", help="offline lever proxies (fresh discriminators)")
     ap.add_argument("--lever_steps", type=int, default=300)
@@ -383,6 +421,12 @@ def main(argv=None) -> dict:
     env_cfg, tc = checkpoints.saved_configs(ck, a.checkpoint, "--checkpoint")
     policy_path = a.policy or a.checkpoint
     policy = load_policy(policy_path, device="cpu", what="--policy")
+    if a.stochastic:
+        model = policy.model
+
+        def policy(obs):  # noqa: F811 - training's exploration noise
+            with torch.inference_mode():
+                return model(obs, stochastic_output=True)
     speeds = None if a.speeds == "train" else tuple(float(v) for v in a.speeds.split(","))
     t0 = time.time()
     pol_s, pol_n, dt = collect_policy(policy, env_cfg, a.num_envs, a.steps, speeds, a.seed, a.warmup)
@@ -392,28 +436,35 @@ def main(argv=None) -> dict:
     ref_s, ref_n = lib.sample(pol_s.shape[0])
     disc = load_discriminator(ck, tc)
     res = analyse(pol_s, pol_n, ref_s, ref_n, disc)
-    ranked = [f["index"] for f in sorted(res["features"], key=lambda f: -f["auc_s"])]
+    ranked = [f["index"] for f in sorted(res["features"], key=lambda f: -f["auc_single"])]
     if a.levers:
-        res["levers"] = run_levers(pol_s, pol_n, ref_s, ref_n, ranked, a.lever_steps, tuple(tc.amp.hidden_dims))
+        res["levers"] = run_levers(pol_s, pol_n, ref_s, ref_n, ranked, a.lever_steps, tuple(tc.amp.hidden_dims),
+                                   narrow_features(res["features"]))
     c = env_cfg.commands
     res["meta"] = {
         "device": "CPU", "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
         "commit": _commit(), "checkpoint": a.checkpoint, "policy": policy_path,
-        "num_envs": a.num_envs, "steps": a.steps, "warmup": a.warmup, "n_policy": int(pol_s.shape[0]), "n_reference": int(ref_s.shape[0]),
+        "num_envs": a.num_envs, "steps": a.steps, "warmup": a.warmup,
+        "n_policy": int(pol_s.shape[0]), "n_reference": int(ref_s.shape[0]),
         "commands": (f"v_x U({speeds[0]}, {speeds[1]}) m/s, no lateral or yaw" if speeds else
                      f"as in training: v_x {c.lin_vel_x}, v_y {c.lin_vel_y}, yaw {c.ang_vel_yaw}"),
         "motion_files": [str(Path(p).relative_to(ROOT)) if Path(p).is_absolute() and ROOT in Path(p).parents
                          else str(p) for p in files],
         "dt": dt, "style_reward_weight_trained": tc.amp.style_reward_weight, "seed": a.seed,
-        "lever_steps": a.lever_steps if a.levers else None, "json": a.out,
+        "lever_steps": a.lever_steps if a.levers else None, "actions": "sampled" if a.stochastic else "mean",
+        "json": a.out,
     }
     res = _jsonable(res)
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         Path(a.out).write_text(json.dumps(res, indent=1) + "\n")
     if a.md:
-        Path(a.md).write_text(markdown(res))
-    for f in sorted(res["features"], key=lambda f: -f["auc_s"])[:8]:
+        text = markdown(res)
+        old = Path(a.md).read_text() if Path(a.md).is_file() else ""
+        if FINDINGS in old:  # the hand-written reading of the numbers stays below the regenerated tables
+            text += "\n" + old[old.index(FINDINGS):]
+        Path(a.md).write_text(text)
+    for f in sorted(res["features"], key=lambda f: -f["auc_single"])[:8]:
         print(f"  {f['name']:>18}: AUC {f['auc_s']:.3f}  SMD_norm {f['smd_normalizer']:+.2f}  "
               f"grad share {f['grad_share']:.3f}", flush=True)
     d = res["discriminator"]
