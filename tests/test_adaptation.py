@@ -9,9 +9,10 @@ from rsl_rl.runners import DistillationRunner, OnPolicyRunner  # noqa: E402
 from test_models import fill_history, make_student, make_teacher, student_train_cfg, teacher_train_cfg  # noqa: E402
 from toy_env import ToyBipedEnv, synthetic_clips  # noqa: E402
 
-from warp_biped import train  # noqa: E402
 from warp_biped.adaptation import LatentAdaptation  # noqa: E402
 from warp_biped.amp import MotionLibrary  # noqa: E402
+from warp_biped.learning.config import TrainCfg  # noqa: E402
+from warp_biped.learning.rsl_cfg import runner_cfg  # noqa: E402
 
 
 def _teacher_and_obs(n=32, seed=0):
@@ -129,11 +130,11 @@ def test_bad_adaptation_arguments_are_named():
         LatentAdaptation(teacher, (45, 40), "cpu")
     with pytest.raises(TypeError, match="TeacherModel"):
         LatentAdaptation(make_student(obs), obs["history"].shape[1:], "cpu")
-    tc = train.TrainCfg()
+    tc = TrainCfg()
     tc.adaptation.coef = -0.5
     with pytest.raises(ValueError, match="adaptation"):
         tc.validate()
-    tc = train.TrainCfg(amp_enabled=False)
+    tc = TrainCfg(amp_enabled=False)
     tc.adaptation.enabled = True
     with pytest.raises(ValueError, match="amp_enabled"):
         tc.validate()
@@ -226,13 +227,13 @@ def test_cached_targets_give_the_update_of_per_mini_batch_estimates(monkeypatch)
 
 
 def test_runner_cfg_passes_adaptation_to_the_teacher_stage_only():
-    tc = train.TrainCfg()
+    tc = TrainCfg()
     from warp_biped.config import EnvCfg
 
-    assert "adaptation_cfg" not in train.runner_cfg(tc, EnvCfg())["algorithm"]
+    assert "adaptation_cfg" not in runner_cfg(tc, EnvCfg())["algorithm"]
     tc.adaptation.enabled = True
-    alg = train.runner_cfg(tc, EnvCfg())["algorithm"]
+    alg = runner_cfg(tc, EnvCfg())["algorithm"]
     assert alg["adaptation_cfg"]["hidden_dims"] == list(tc.memory_encoder_dims)
     assert alg["adaptation_cfg"]["ramp_updates"] == tc.adaptation.ramp_iterations
     tc.stage = "student"  # a student of an adaptation teacher: distillation, no module of its own
-    assert "adaptation_cfg" not in train.runner_cfg(tc, EnvCfg())["algorithm"]
+    assert "adaptation_cfg" not in runner_cfg(tc, EnvCfg())["algorithm"]

@@ -16,6 +16,7 @@ torch.set_num_threads(1)
 
 from warp_biped import checkpoints, train  # noqa: E402
 from warp_biped.learning.optim import plain_state_dict  # noqa: E402
+from warp_biped.learning.runner import build  # noqa: E402
 from warp_biped.paths import POLICIES_DIR  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -283,7 +284,7 @@ def test_campaign_state_resumes_from_a_slim_file_outside_any_run(stage, tmp_path
             torch.load(dst, weights_only=False)  # the file really is a GPU machine's
     assert not any(k in kept for k in checkpoints.RESUME_ENTRIES + checkpoints.STATE_LINK)
     args = train.parse_args(["--log_root", str(logs), "--resume", "--checkpoint", str(dst), "--max_iterations", "3"])
-    env, runner, tc, log_dir = train.build(args)
+    env, runner, tc, log_dir = build(args)
     assert tc.stage == stage and runner.current_learning_iteration == 2
     assert log_dir.parent == logs / "a1_biped" and log_dir != src.parent and not (dst.parent / "train.yaml").exists()
     saved_env = dict(kept["warp_biped"]["env_cfg"], device="cpu")

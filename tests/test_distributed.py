@@ -181,9 +181,9 @@ def test_only_rank0_writes(fresh):
     assert not [n for n in names if ".tmp." in n]
     assert len(list(run.glob("events.out.tfevents.*"))) == 1, "one tensorboard writer (rank 0)"
 
-    from warp_biped import train
+    from warp_biped import checkpoints
 
-    ck = train.read_checkpoint(run / "model_1.pt", resume_state=True)
+    ck = checkpoints.read_checkpoint(run / "model_1.pt", resume_state=True)
     meta = ck["warp_biped"]
     assert meta["distributed"]["world_size"] == NPROC
     assert meta["distributed"]["num_envs_per_rank"] == ENVS_PER_RANK
@@ -215,12 +215,13 @@ def test_resume_with_same_world_size_continues_exactly(fresh):
 
 def test_resume_with_other_world_size_is_refused(fresh):
     from warp_biped import train
+    from warp_biped.learning.runner import build
 
     args = train.parse_args(
         ["--device", "cpu", "--log_root", str(fresh["log_root"]), "--resume", "--load_run", fresh["run_dir"].name]
     )
     with pytest.raises(ValueError, match=r"written by 2 process\(es\), this run has 1.*--nproc_per_node=2"):
-        train.build(args)
+        build(args)
 
 
 def test_distributed_cli_errors(tmp_path, monkeypatch, capsys):

@@ -870,7 +870,7 @@ def _numeric_fields(obj, prefix=""):
 def test_nan_in_any_numeric_config_field_is_refused_by_name(make):
     """Every number of EnvCfg and TrainCfg, present and future: NaN in it (or in one entry of a tuple) fails
     validate with the field's path in the message."""
-    from warp_biped.train import TrainCfg
+    from warp_biped.learning.config import TrainCfg
 
     cls, prefix = (EnvCfg, "EnvCfg") if make == "env" else (TrainCfg, "TrainCfg")
     names = list(_numeric_fields(cls()))

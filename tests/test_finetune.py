@@ -3,8 +3,9 @@
 import pytest
 import torch
 
-from warp_biped import train
+from warp_biped import checkpoints, train
 from warp_biped.amp import AMPPPO
+from warp_biped.learning.runner import build
 
 
 def _args(root, *extra):
@@ -16,10 +17,10 @@ def pair(tmp_path_factory):
     """A 2-iteration teacher and a 2-iteration student distilled from it (CPU, flat, 8 envs)."""
     root = tmp_path_factory.mktemp("pair")
     train.train(_args(root / "t", "--max_iterations", "2", "--save_interval", "1"))
-    teacher = train.newest_checkpoint(next((root / "t" / "a1_biped").iterdir()))
+    teacher = checkpoints.newest_checkpoint(next((root / "t" / "a1_biped").iterdir()))
     train.train(_args(root / "s", "--stage", "student", "--teacher", str(teacher), "--max_iterations", "2",
                       "--save_interval", "1"))
-    student = train.newest_checkpoint(next((root / "s" / "a1_biped").iterdir()))
+    student = checkpoints.newest_checkpoint(next((root / "s" / "a1_biped").iterdir()))
     return root, teacher, student
 
 
@@ -28,7 +29,7 @@ def test_finetune_starts_from_the_student_with_the_teachers_critic_and_trains(pa
     tck, sck = torch.load(teacher, weights_only=False), torch.load(student, weights_only=False)
     argv = ["--log_root", str(root / "f"), "--num_envs", "8", "--num_steps_per_env", "8", "--stage", "finetune",
             "--teacher", str(teacher), "--student", str(student), "--max_iterations", "3", "--save_interval", "1"]
-    env, runner, tc, log_dir = train.build(train.parse_args([*argv, "--run_name", "probe"]))
+    env, runner, tc, log_dir = build(train.parse_args([*argv, "--run_name", "probe"]))
     alg = runner.alg
     assert isinstance(alg, AMPPPO) and type(alg.actor).__name__ == "StudentModel"  # (the fused update's subclass)
     actor = {k: v.clone() for k, v in alg.actor.state_dict().items()}  # copies: state_dict() is live
@@ -69,8 +70,8 @@ def test_finetune_starts_from_the_student_with_the_teachers_critic_and_trains(pa
     after = done.alg.actor.state_dict()
     assert any(not torch.equal(after[k], before[k]) for k in before), "PPO moved the student's weights"
     run = next((root / "f" / "a1_biped").glob("*_finetune_ft"))
-    ck = train.newest_checkpoint(run)
-    meta = train.read_checkpoint(ck)["warp_biped"]
+    ck = checkpoints.newest_checkpoint(run)
+    meta = checkpoints.read_checkpoint(ck)["warp_biped"]
     assert meta["stage"] == "finetune" and meta["finetune_from"] == {"teacher": str(teacher), "student": str(student)}
     # eval, play and export take it as a student (it reads policy + history)
     pol = load_policy(ck)
@@ -102,12 +103,12 @@ def test_finetune_flags_are_checked(pair, capsys):
         train.parse_args(["--stage", "finetune", "--teacher", str(teacher), "--student", str(student), "--no-amp"])
     assert "drop --no-amp" in capsys.readouterr().err
     with pytest.raises(ValueError, match="--student .* is a teacher checkpoint, not a student's"):
-        train.build(_args(root / "bad", "--stage", "finetune", "--teacher", str(teacher), "--student", str(teacher)))
+        build(_args(root / "bad", "--stage", "finetune", "--teacher", str(teacher), "--student", str(teacher)))
     with pytest.raises(ValueError, match="--teacher .* is a student checkpoint"):
-        train.build(_args(root / "bad", "--stage", "finetune", "--teacher", str(student), "--student", str(student)))
+        build(_args(root / "bad", "--stage", "finetune", "--teacher", str(student), "--student", str(student)))
     from warp_biped.paths import POLICIES_DIR
 
     with pytest.raises(ValueError, match="has no critic_state_dict or discriminator_state_dict.*: it is a policy-only"):
-        train.build(_args(root / "bad", "--stage", "finetune", "--teacher", str(POLICIES_DIR / "teacher_policy.pt"),
+        build(_args(root / "bad", "--stage", "finetune", "--teacher", str(POLICIES_DIR / "teacher_policy.pt"),
                           "--student", str(student)))
     assert not (root / "bad").exists(), "nothing written for a refused start"

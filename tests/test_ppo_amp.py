@@ -360,27 +360,28 @@ def test_unsupported_options_are_clear_errors():
 
 
 def test_train_config_selects_the_update():
-    from warp_biped import train
     from warp_biped.config import EnvCfg
+    from warp_biped.learning.config import TrainCfg
+    from warp_biped.learning.rsl_cfg import runner_cfg
 
-    tc = train.TrainCfg()
-    alg = train.runner_cfg(tc, EnvCfg())["algorithm"]
+    tc = TrainCfg()
+    alg = runner_cfg(tc, EnvCfg())["algorithm"]
     assert alg["class_name"] == FUSED and alg["update_capture"] == "none"
     tc.update_capture = "cuda_graph"
-    assert train.runner_cfg(tc, EnvCfg())["algorithm"]["update_capture"] == "cuda_graph"
-    tc = train.TrainCfg(fused_update=False)
-    alg = train.runner_cfg(tc, EnvCfg())["algorithm"]
+    assert runner_cfg(tc, EnvCfg())["algorithm"]["update_capture"] == "cuda_graph"
+    tc = TrainCfg(fused_update=False)
+    alg = runner_cfg(tc, EnvCfg())["algorithm"]
     assert alg["class_name"] == OLD and "update_capture" not in alg
-    assert train.runner_cfg(train.TrainCfg(amp_enabled=False), EnvCfg())["algorithm"]["class_name"] == \
+    assert runner_cfg(TrainCfg(amp_enabled=False), EnvCfg())["algorithm"]["class_name"] == \
         "warp_biped.learning.ppo_amp:FusedPPO"
-    assert train.runner_cfg(train.TrainCfg(amp_enabled=False, fused_update=False), EnvCfg())["algorithm"][
+    assert runner_cfg(TrainCfg(amp_enabled=False, fused_update=False), EnvCfg())["algorithm"][
         "class_name"] == "PPO"
     for kw, message in (({"update_capture": "graph"}, "TrainCfg.update_capture must be one of"),
                         ({"update_capture": "compile", "fused_update": False}, "needs TrainCfg.fused_update"),
                         ({"fused_update": 1}, "TrainCfg.fused_update must be true or false")):
         with pytest.raises(ValueError, match=message):
-            train.TrainCfg(**kw).validate()
-    tc = train.TrainCfg(update_capture="cuda_graph")
+            TrainCfg(**kw).validate()
+    tc = TrainCfg(update_capture="cuda_graph")
     tc.adaptation.enabled = True
     with pytest.raises(ValueError, match="latent adaptation"):
         tc.validate()

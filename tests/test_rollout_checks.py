@@ -6,6 +6,7 @@ from rsl_rl.utils.logger import Logger
 from tensordict import TensorDict
 
 from warp_biped import rollout_checks, train
+from warp_biped.learning.runner import build
 
 torch.set_num_threads(1)
 
@@ -85,7 +86,7 @@ def test_training_rollout_steps_make_no_host_sync(tmp_path, stage):
         del teacher
     counts = {}
     for sync_free in (False, True):
-        env, runner, tc, _ = train.build(train.parse_args(argv + ["--set", f"train.sync_free_rollout={sync_free}"]))
+        env, runner, tc, _ = build(train.parse_args(argv + ["--set", f"train.sync_free_rollout={sync_free}"]))
         runner.logger.init_logging_writer()
         _rollout_steps(runner, env, 1)  # first step: Warp's graph capture and lazy initialisation
         counts[sync_free] = _count_syncs(_rollout_steps, runner, env, 3)  # steps 2-4 of 8

@@ -8,7 +8,11 @@ import torch
 
 torch.set_num_threads(1)
 
-from warp_biped import train  # noqa: E402
+from warp_biped import checkpoints, train  # noqa: E402
+from warp_biped.config import _from_plain, _to_plain  # noqa: E402
+from warp_biped.learning.config import POLICY_ONLY_CRITIC_WARMUP, TrainCfg  # noqa: E402
+from warp_biped.learning.overrides import apply_overrides  # noqa: E402
+from warp_biped.learning.runner import build, set_matmul_precision  # noqa: E402
 
 
 def _args(tmp_path, **kw):
@@ -50,7 +54,7 @@ def test_short_teacher_run_task_reward_rises(tmp_path):
     args = _args(tmp_path, max_iterations=40, save_interval=100)
     args.num_envs = 48
     args.num_steps_per_env = 24
-    env, runner, tc, _ = train.build(args)
+    env, runner, tc, _ = build(args)
     seen = []
     orig = runner.logger.log
 
@@ -76,11 +80,11 @@ def test_bad_cli_values_are_clear_errors(tmp_path, capsys):
         train.parse_args(["--stage", "student"])  # needs --teacher
     missing = tmp_path / "nope.pt"
     with pytest.raises(FileNotFoundError, match="nope.pt"):
-        train.read_checkpoint(missing)
+        checkpoints.read_checkpoint(missing)
     junk = tmp_path / "junk.pt"
     torch.save({"hello": 1}, junk)
     with pytest.raises(ValueError, match="not a warp_biped training checkpoint"):
-        train.read_checkpoint(junk)
+        checkpoints.read_checkpoint(junk)
     assert train.main(["--log_root", str(tmp_path), "--resume", "--load_run", "nothing"]) == 2
 
 
@@ -115,17 +119,17 @@ def test_bad_cli_values_are_clear_errors(tmp_path, capsys):
 def test_bad_train_config_values_raise_naming_the_field(path, value, match):
     """Every TrainCfg number is checked before the env builds (these were accepted before 2026-12-18: a NaN or
     negative learning rate surfaced only as NaN weights or a diverging run)."""
-    tc = train.TrainCfg()
+    tc = TrainCfg()
     *groups, name = path.split(".")
     setattr(functools.reduce(getattr, groups, tc), name, value)
     with pytest.raises(ValueError, match=match):
         tc.validate()
-    train.TrainCfg().validate()  # the defaults pass
+    TrainCfg().validate()  # the defaults pass
 
 
 def test_bad_train_override_is_refused_before_the_env_builds(tmp_path):
     with pytest.raises(ValueError, match="TrainCfg.ppo.learning_rate must be a finite number > 0, got -0.001"):
-        train.build(_args(tmp_path / "a", max_iterations=1, overrides=["train.ppo.learning_rate=-0.001"]))
+        build(_args(tmp_path / "a", max_iterations=1, overrides=["train.ppo.learning_rate=-0.001"]))
     assert not (tmp_path / "a").exists() or not any((tmp_path / "a").rglob("*.pt")), "nothing written"
 
 
@@ -202,9 +206,9 @@ def test_resume_states_are_pruned_and_checked(tmp_path, capsys):
     train.train(a)
     run = next((tmp_path / "a1_biped").iterdir())
     assert sorted(p.name for p in run.glob("resume_state_*.pt")) == ["resume_state_2.pt", "resume_state_3.pt"]
-    st = train.read_checkpoint(run / "model_3.pt", resume_state=True)
+    st = checkpoints.read_checkpoint(run / "model_3.pt", resume_state=True)
     assert st["env_state"] and st["torch_rng"] and st["amp_replay_buffer"]["size"] > 0
-    assert "env_state" not in train.read_checkpoint(run / "model_3.pt"), "eval and export skip the state file"
+    assert "env_state" not in checkpoints.read_checkpoint(run / "model_3.pt"), "eval and export skip the state file"
     resumed = train.train(_args(tmp_path, max_iterations=2, resume=True, load_run=run.name, checkpoint="model_0.pt"))
     assert resumed.current_learning_iteration == 1
     assert "resume_state_0.pt was removed" in capsys.readouterr().out
@@ -212,7 +216,7 @@ def test_resume_states_are_pruned_and_checked(tmp_path, capsys):
     assert sorted(p.name for p in run.glob("resume_state_*.pt")) == ["resume_state_1.pt", "resume_state_3.pt"]
     (run / "resume_state_1.pt").replace(run / "resume_state_3.pt")  # the wrong iteration under model_3's name
     with pytest.raises(ValueError, match="resume_state_3.pt.*from iteration 1, not 3"):
-        train.read_checkpoint(run / "model_3.pt", resume_state=True)
+        checkpoints.read_checkpoint(run / "model_3.pt", resume_state=True)
     bad = _args(tmp_path / "bad", max_iterations=1)
     bad.overrides = ["train.keep_resume_states=-1"]
     with pytest.raises(ValueError, match="keep_resume_states.*-1"):
@@ -244,7 +248,7 @@ def test_resume_from_a_slimmed_checkpoint(tmp_path):
     assert sorted(p.name for p in (tmp_path / "slim").iterdir()) == ["teacher.pt"], "nothing written beside it"
     cont = max((tmp_path / "a" / "a1_biped").iterdir(), key=lambda d: d.stat().st_mtime_ns)
     assert cont != run and (cont / "train.yaml").is_file() and (cont / "model_2.pt").is_file()
-    meta = train.read_checkpoint(cont / "model_2.pt")["warp_biped"]
+    meta = checkpoints.read_checkpoint(cont / "model_2.pt")["warp_biped"]
     assert meta["resumed_from"] == str(tmp_path / "slim" / "teacher.pt")
     # --policy: only what eval/play need; it acts like the full checkpoint
     from warp_biped.policies import dummy_obs, load_policy
@@ -259,8 +263,8 @@ def test_resume_from_a_slimmed_checkpoint(tmp_path):
 def test_set_overrides_config_fields_with_clear_errors(tmp_path, capsys):
     from warp_biped.config import EnvCfg
 
-    env_cfg, tc = EnvCfg(), train.TrainCfg()
-    train.apply_overrides(
+    env_cfg, tc = EnvCfg(), TrainCfg()
+    apply_overrides(
         env_cfg,
         tc,
         ["env.init.reference_state_init=0.5", "env.commands.lin_vel_x=[0, 1]", "train.ppo.learning_rate=3e-4",
@@ -269,16 +273,16 @@ def test_set_overrides_config_fields_with_clear_errors(tmp_path, capsys):
     assert env_cfg.init.reference_state_init == 0.5
     assert env_cfg.commands.lin_vel_x == (0.0, 1.0) and all(isinstance(x, float) for x in env_cfg.commands.lin_vel_x)
     assert tc.ppo.learning_rate == 3e-4 and env_cfg.kp == 80.0 and isinstance(env_cfg.kp, float)
-    train.apply_overrides(env_cfg, tc, ["env.terrain_proportions={stairs: 2, obstacles: 1}"])
+    apply_overrides(env_cfg, tc, ["env.terrain_proportions={stairs: 2, obstacles: 1}"])
     assert env_cfg.terrain_proportions == {"stairs": 2.0, "obstacles": 1.0}
     with pytest.raises(ValueError, match="terrain_proportions: expected a mapping"):
-        train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.terrain_proportions=3"])
+        apply_overrides(EnvCfg(), TrainCfg(), ["env.terrain_proportions=3"])
     with pytest.raises(ValueError, match="env.init has no field 'rsi'"):
-        train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.init.rsi=0.5"])
+        apply_overrides(EnvCfg(), TrainCfg(), ["env.init.rsi=0.5"])
     with pytest.raises(ValueError, match="env.kp: expected a number"):
-        train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.kp=high"])
+        apply_overrides(EnvCfg(), TrainCfg(), ["env.kp=high"])
     with pytest.raises(ValueError, match="group of fields"):
-        train.apply_overrides(EnvCfg(), train.TrainCfg(), ["env.rewards=1"])
+        apply_overrides(EnvCfg(), TrainCfg(), ["env.rewards=1"])
     with pytest.raises(SystemExit):
         train.parse_args(["--set", "kp=80"])
     assert "env.<field>=VALUE" in capsys.readouterr().err
@@ -293,7 +297,7 @@ def test_init_from_starts_a_new_rough_run_from_flat_weights(tmp_path, capsys):
     flat = train.train(_args(tmp_path / "a", max_iterations=1, save_interval=1, run_name="flat"))
     ck = next((tmp_path / "a" / "a1_biped").iterdir()) / "model_0.pt"
     args = _args(tmp_path / "b", max_iterations=1, init_from=str(ck), terrain="rough")
-    env, runner, tc, log_dir = train.build(args)
+    env, runner, tc, log_dir = build(args)
     assert env.cfg.terrain == "rough" and runner.current_learning_iteration == 0
     for k, v in _actor_weights(runner).items():
         torch.testing.assert_close(v, _actor_weights(flat)[k], rtol=0, atol=0, msg=f"actor {k} not copied")
@@ -321,7 +325,7 @@ def test_init_from_starts_a_new_rough_run_from_flat_weights(tmp_path, capsys):
     student_like["warp_biped"]["stage"] = "student"
     torch.save(student_like, tmp_path / "student_like.pt")
     with pytest.raises(ValueError, match="--init_from .* is a student checkpoint"):
-        train.build(_args(tmp_path / "c", max_iterations=1, init_from=str(tmp_path / "student_like.pt")))
+        build(_args(tmp_path / "c", max_iterations=1, init_from=str(tmp_path / "student_like.pt")))
     with pytest.raises(SystemExit):
         train.parse_args(["--init_from", str(ck), "--resume"])
     assert "--init_from" in capsys.readouterr().err
@@ -343,9 +347,9 @@ def test_init_from_a_policy_only_checkpoint_warms_up_a_fresh_critic(tmp_path, ca
     full = next((tmp_path / "a" / "a1_biped").iterdir()) / "model_0.pt"
     policy = tmp_path / "teacher_policy.pt"
     assert "critic_state_dict" not in slim(full, policy, policy_only=True)
-    env, runner, tc, log_dir = train.build(_args(tmp_path / "b", max_iterations=2, init_from=str(policy)))
-    assert tc.critic_warmup == train.POLICY_ONLY_CRITIC_WARMUP == runner.alg.critic_warmup_updates
-    assert yaml.safe_load((log_dir / "train.yaml").read_text())["critic_warmup"] == train.POLICY_ONLY_CRITIC_WARMUP
+    env, runner, tc, log_dir = build(_args(tmp_path / "b", max_iterations=2, init_from=str(policy)))
+    assert tc.critic_warmup == POLICY_ONLY_CRITIC_WARMUP == runner.alg.critic_warmup_updates
+    assert yaml.safe_load((log_dir / "train.yaml").read_text())["critic_warmup"] == POLICY_ONLY_CRITIC_WARMUP
     assert "policy-only checkpoint" in capsys.readouterr().out
     actor0 = _actor_weights(flat)
     for k, v in _actor_weights(runner).items():
@@ -361,13 +365,13 @@ def test_init_from_a_policy_only_checkpoint_warms_up_a_fresh_critic(tmp_path, ca
     del env, runner
     # an explicit warm-up is kept; a full training checkpoint (with its critic) gets none
     args = _args(tmp_path / "c", max_iterations=1, init_from=str(policy), overrides=["train.critic_warmup=3"])
-    assert train.build(args)[2].critic_warmup == 3
-    assert train.build(_args(tmp_path / "d", max_iterations=1, init_from=str(full)))[2].critic_warmup == 0
+    assert build(args)[2].critic_warmup == 3
+    assert build(_args(tmp_path / "d", max_iterations=1, init_from=str(full)))[2].critic_warmup == 0
     with pytest.raises(ValueError, match="critic_warmup"):
-        train.build(_args(tmp_path / "e", max_iterations=1, overrides=["train.critic_warmup=-1"]))
+        build(_args(tmp_path / "e", max_iterations=1, overrides=["train.critic_warmup=-1"]))
     with pytest.raises(ValueError, match="critic_warmup needs the AMP teacher"):
-        train.TrainCfg(amp_enabled=False, critic_warmup=5).validate()
-    train.TrainCfg(stage="student", amp_enabled=False, critic_warmup=5).validate()  # a student ignores it
+        TrainCfg(amp_enabled=False, critic_warmup=5).validate()
+    TrainCfg(stage="student", amp_enabled=False, critic_warmup=5).validate()  # a student ignores it
 
 
 def test_init_from_weights_without_optimizers_keeps_every_network(tmp_path):
@@ -385,7 +389,7 @@ def test_init_from_weights_without_optimizers_keeps_every_network(tmp_path):
     kept = slim(full, weights, weights_only=True)
     assert not [k for k in kept if "optimizer" in k] and "critic_state_dict" in kept
     assert weights.stat().st_size < 0.6 * full.stat().st_size
-    env, runner, tc, log_dir = train.build(_args(tmp_path / "b", max_iterations=1, init_from=str(weights)))
+    env, runner, tc, log_dir = build(_args(tmp_path / "b", max_iterations=1, init_from=str(weights)))
     assert tc.critic_warmup == 0 and runner.current_learning_iteration == 0
     for name in ("critic", "discriminator"):
         mine, theirs = getattr(runner.alg, name).state_dict(), getattr(flat.alg, name).state_dict()
@@ -402,18 +406,18 @@ def test_cuda_matmul_precision_applies_on_cuda_only_and_is_validated():
 
     before = torch.get_float32_matmul_precision()
     try:
-        tc = train.TrainCfg()
-        assert train.set_matmul_precision(tc, "cuda:0") == "high"  # TF32 for the MLP updates on GPUs
-        assert train.set_matmul_precision(tc, "cpu") == "highest"
+        tc = TrainCfg()
+        assert set_matmul_precision(tc, "cuda:0") == "high"  # TF32 for the MLP updates on GPUs
+        assert set_matmul_precision(tc, "cpu") == "highest"
         tc.cuda_matmul_precision = "highest"
-        assert train.set_matmul_precision(tc, "cuda") == "highest"
+        assert set_matmul_precision(tc, "cuda") == "highest"
         tc.cuda_matmul_precision = "tf32"
         with pytest.raises(ValueError, match="cuda_matmul_precision.*'tf32'"):
             tc.validate()
         # checkpoints written before the field existed still load (the default fills it)
-        old = train._plain(train.TrainCfg())
+        old = _to_plain(TrainCfg())
         del old["cuda_matmul_precision"]
-        assert train._from_plain(train.TrainCfg, old, "TrainCfg").cuda_matmul_precision == "high"
+        assert _from_plain(TrainCfg, old, "TrainCfg").cuda_matmul_precision == "high"
     finally:
         torch.set_float32_matmul_precision(before)
 
@@ -422,7 +426,7 @@ def test_interrupted_checkpoint_save_leaves_the_old_file_and_no_temporary(tmp_pa
     """A SIGINT during torch.save (how a GPU call's time limit stops training) keeps the previous checkpoint and
     leaves no half-written .tmp file beside it (one was left in a GPU run's folder)."""
     path = tmp_path / "model_20.pt"
-    train._atomic_torch_save({"it": 1}, str(path))
+    checkpoints.atomic_save({"it": 1}, str(path))
     real_save = torch.save
 
     def interrupted(obj, f, *a, **k):
@@ -431,7 +435,7 @@ def test_interrupted_checkpoint_save_leaves_the_old_file_and_no_temporary(tmp_pa
 
     monkeypatch.setattr(torch, "save", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        train._atomic_torch_save({"it": 2}, str(path))
+        checkpoints.atomic_save({"it": 2}, str(path))
     monkeypatch.setattr(torch, "save", real_save)
     assert torch.load(path) == {"it": 1}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model_20.pt"]
@@ -460,7 +464,7 @@ def test_resume_rejects_flags_that_would_redefine_the_run(tmp_path):
                                                  "--set", "env.rewards.torques=-1e-3"]))
     assert again.current_learning_iteration == 2 and again.env.cfg.collide_interval == 2
     assert again.env.sim.cfg.collide_interval == 2, "the override reached the simulator"
-    meta = train.read_checkpoint(train.newest_checkpoint(tmp_path / "a1_biped" / run))["warp_biped"]
+    meta = checkpoints.read_checkpoint(checkpoints.newest_checkpoint(tmp_path / "a1_biped" / run))["warp_biped"]
     assert meta["env_cfg"]["collide_interval"] == 2 and meta["env_cfg"]["rewards"]["torques"] == -1e-3
     assert meta["resume_overrides"] == ["env.collide_interval: 1 -> 2", "env.rewards.torques: -0.0002 -> -0.001"]
     assert "collide_interval: 2" in (tmp_path / "a1_biped" / run / "env.yaml").read_text()
@@ -481,7 +485,7 @@ def test_latent_adaptation_through_the_cli_and_into_the_student(tmp_path, capsys
     assert ck["warp_biped"]["train_cfg"]["adaptation"]["enabled"] is True
     module = ck["adaptation_state_dict"]["module"]
     s = _args(tmp_path / "s", max_iterations=1, stage="student", teacher=str(ck_path))
-    env, runner, tc, _ = train.build(s)
+    env, runner, tc, _ = build(s)
     assert tc.stage == "student" and "starts from the teacher's latent-adaptation module" in capsys.readouterr().out
     for k, v in runner.alg.student.memory_encoder.state_dict().items():
         assert torch.equal(v, module[k]), k
@@ -490,7 +494,7 @@ def test_latent_adaptation_through_the_cli_and_into_the_student(tmp_path, capsys
     del ck["warp_biped"]["env_cfg"]["height_walls"]
     old = tmp_path / "old_teacher.pt"
     torch.save(ck, old)
-    env, *_ = train.build(_args(tmp_path / "s2", max_iterations=1, stage="student", teacher=str(old)))
+    env, *_ = build(_args(tmp_path / "s2", max_iterations=1, stage="student", teacher=str(old)))
     assert env.cfg.height_walls is False
     plain = train.train(_args(tmp_path / "p", max_iterations=1))  # off by default: no module, no stored history
     assert plain.alg.adaptation is None and "history" not in plain.alg.storage.observations.keys()

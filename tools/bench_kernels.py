@@ -397,7 +397,8 @@ def is_own_kernel(timed_name: str, own: set[str]) -> bool:
 def _env_cfg(n: int, terrain: str, opts: argparse.Namespace):
     """The env_step / env_profile config: defaults, plus any --env_set overrides (same rules as train --set)."""
     from warp_biped.config import EnvCfg
-    from warp_biped.train import TrainCfg, apply_overrides
+    from warp_biped.learning.config import TrainCfg
+    from warp_biped.learning.overrides import apply_overrides
 
     cfg = EnvCfg(num_envs=n, device=opts.device, terrain=terrain)
     apply_overrides(cfg, TrainCfg(), [f"env.{kv}" for kv in opts.env_set])
@@ -490,6 +491,7 @@ def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: 
     import tempfile
 
     from warp_biped import train
+    from warp_biped.learning.runner import build
 
     logs = tempfile.TemporaryDirectory()  # the run folder and events the runner writes: removed after
     argv = ["--device", opts.device, "--num_envs", str(n), "--max_iterations", "1",
@@ -500,7 +502,7 @@ def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: 
     for kv in train_set:
         argv += ["--set", f"train.{kv}"]
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the networks
-        env, runner, _, _ = train.build(train.parse_args(argv))
+        env, runner, _, _ = build(train.parse_args(argv))
         runner.logger.init_logging_writer()  # without a writer, rsl-rl's logger skips its per-step work
     return env, runner, logs
 

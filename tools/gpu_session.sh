@@ -91,7 +91,7 @@ if ls ckpt/parts/*.part.* > /dev/null 2>&1; then
     cat "$name".part.* > "$name.pt" && echo "checkpoint parts: $name.pt ($(ls "$name".part.* | wc -l) parts)"
   done
 fi
-newest() { python3 -c 'import sys; from warp_biped.train import newest_checkpoint as n; print(n(sys.argv[1]))' "$1"; }
+newest() { python3 -c 'import sys; from warp_biped.checkpoints import newest_checkpoint as n; print(n(sys.argv[1]))' "$1"; }
 profile16k() {  # where the env step's time goes at 16,384 envs (kernels per group, launch/host gap)
   timeout "$1" python3 tools/bench_kernels.py --device cuda --num_worlds 16384 --bench env_profile \
     --env_terrains ${PROFILE_TERRAINS:-plane rough} --seconds 2 --out "$out/profile_gpu.json" 2>&1 | quiet \

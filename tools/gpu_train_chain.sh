@@ -16,7 +16,7 @@ exec >>"$log" 2>&1
 export PYTHONUNBUFFERED=1
 say() { echo "[chain $(date +%T)] $*"; }
 keep='Learning iteration|Steps per second|Collection time|Learning time|Mean reward|Mean episode length|style_reward|amp_acc|tracking_lin|terrain_level|imitation|reconstruction|error|Error|Traceback|File '
-newest() { python3 -c 'import sys; from warp_biped.train import newest_checkpoint as n; print(n(sys.argv[1]))' "$1" 2>/dev/null; }
+newest() { python3 -c 'import sys; from warp_biped.checkpoints import newest_checkpoint as n; print(n(sys.argv[1]))' "$1" 2>/dev/null; }
 run_stage() {  # name seconds args...: one training run under its budget; prints the newest checkpoint
   local name=$1 secs=$2; shift 2
   say "$name: ${secs}s budget: train $*"

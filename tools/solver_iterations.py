@@ -117,8 +117,9 @@ def main(argv=None) -> dict:
     import warp as wp
 
     from warp_biped.checks import check_device
+    from warp_biped.learning.overrides import apply_overrides
+    from warp_biped.learning.runner import set_threads
     from warp_biped.policies import load_policy
-    from warp_biped.train import apply_overrides, set_threads
 
     try:
         check_device(a.device, "--device")

@@ -64,7 +64,7 @@ echo "train_job: training ended after $(( $(date +%s) - t0 )) s (exit $rc)"
 grep -E "Learning iteration|Error|Traceback" "$out/${stage}_train.log" | tail -n 3
 run=$(ls -dt "$logs"/a1_biped/*_campaign_"$stage" 2>/dev/null | head -1)
 [ -n "$run" ] || { echo "train_job: no run folder under $logs" >&2; tail -n 30 "$out/${stage}_train.log"; exit 1; }
-ck=$(python3 -c 'import sys; from warp_biped.train import newest_checkpoint as n; print(n(sys.argv[1]))' "$run") \
+ck=$(python3 -c 'import sys; from warp_biped.checkpoints import newest_checkpoint as n; print(n(sys.argv[1]))' "$run") \
   || { echo "train_job: no checkpoint in $run" >&2; exit 1; }
 echo "train_job: newest checkpoint $ck"
 python3 tools/slim_checkpoint.py "$ck" "$out/$stage.pt" && python3 tools/slim_checkpoint.py --policy "$ck" "$out/${stage}_policy.pt"

@@ -258,7 +258,7 @@ def _foreign(ck, p: Path) -> str | None:
 
 def check_meta(ck: dict, p: Path, what: str = "checkpoint") -> None:
     """The ``warp_biped`` entry: a known format and stage, both configs."""
-    from warp_biped.train import STAGES
+    from warp_biped.learning.config import STAGES
 
     meta = ck["warp_biped"]
     head = f"{what} {str(p)!r}"
@@ -353,7 +353,7 @@ def read_resume_checkpoint(path: str | Path, map_location="cpu") -> dict:
 def saved_configs(ck: dict, path: str | Path, what: str = "checkpoint", log=None):
     """(EnvCfg, TrainCfg) the checkpoint was trained with; a config this version cannot read is a one-line error."""
     from warp_biped.config import EnvCfg, _from_plain
-    from warp_biped.train import TrainCfg
+    from warp_biped.learning.config import TrainCfg
 
     meta = ck["warp_biped"]
     try:

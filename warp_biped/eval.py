@@ -531,7 +531,7 @@ def main(argv=None) -> dict:
     except (OSError, ValueError) as e:
         ap.error(f"--env_cfg: {e}")
     if a.overrides:
-        from warp_biped.train import apply_overrides
+        from warp_biped.learning.overrides import apply_overrides
 
         for o in a.overrides:
             if not o.startswith("env.") or "=" not in o:

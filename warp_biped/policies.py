@@ -67,7 +67,7 @@ def load_policy(path: str | Path, device: str = "cpu", what: str = "checkpoint")
     from rsl_rl.utils import resolve_class
 
     from warp_biped import checkpoints
-    from warp_biped.train import runner_cfg
+    from warp_biped.learning.rsl_cfg import runner_cfg
 
     path = resolve_checkpoint(path, what)
     ck = checkpoints.read_checkpoint(path, map_location=device, what=what)
@@ -99,7 +99,7 @@ def load_policy(path: str | Path, device: str = "cpu", what: str = "checkpoint")
 
 def _teacher_cfg_without_clips(tc) -> dict:
     """The actor part of the teacher config does not need the motion clips; avoid requiring them to load."""
-    from warp_biped.train import STUDENT_GROUPS, TEACHER_GROUPS, student_model_cfg, teacher_actor_cfg
+    from warp_biped.learning.rsl_cfg import STUDENT_GROUPS, TEACHER_GROUPS, student_model_cfg, teacher_actor_cfg
 
     if tc.stage == "finetune":
         return {"obs_groups": {"actor": list(STUDENT_GROUPS)}, "actor": student_model_cfg(tc)}
