@@ -6,9 +6,7 @@ allocates, so the substep loop can be captured as a graph.
 
 import warp as wp
 
-NUM_JOINTS = 12
-ROOT_COORDS = 7  # free joint: position (3) + quaternion xyzw (4)
-ROOT_DOFS = 6  # free joint: linear (3) + angular (3) velocity, world frame
+from warp_biped.robot import NUM_JOINTS, ROOT_COORDS, ROOT_DOFS
 
 
 @wp.kernel

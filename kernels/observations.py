@@ -23,16 +23,12 @@ differentiate them; noise comes from Warp's counter-based RNG seeded per (seed, 
 
 import warp as wp
 
-NUM_JOINTS = 12
+# counts and body indices within a world (model order) are robot.py's
+from warp_biped.robot import BODIES_PER_LEG, FIRST_LEG_BODY, FR_FOOT, NUM_BODIES, NUM_JOINTS, RL_FOOT, RR_FOOT
+
 POLICY_DIM = 48
 PRIVILEGED_DIM = 45
 HISTORY_LEN = 45
-NUM_BODIES = 17
-# body indices within a world (model order: trunk, then per leg hip, thigh, calf, foot)
-FOOT_BODIES = (4, 8, 12, 16)  # FR, FL, RR, RL
-REAR_FOOT_BODIES = (12, 16)
-#: bodies whose contact ends an episode / counts as a collision: trunk, hips, thighs, calves (13)
-COLLISION_BODIES = (0, 1, 2, 3, 5, 6, 7, 9, 10, 11, 13, 14, 15)
 
 #: The privileged state s^p: the paper's list plus the randomized parameters. (name, first index, size)
 PRIVILEGED_LAYOUT = (
@@ -86,7 +82,7 @@ def base_state(
     ang_vel_b[w] = wp.quat_rotate_inv(qb, wp.vec3(root_vel[w, 3], root_vel[w, 4], root_vel[w, 5]))
     gravity_b[w] = wp.quat_rotate_inv(qb, wp.vec3(0.0, 0.0, -1.0))
     for f in range(2):
-        b = w * NUM_BODIES + 12 + 4 * f  # RR foot = 12, RL foot = 16
+        b = w * NUM_BODIES + RR_FOOT + (RL_FOOT - RR_FOOT) * f
         fp = wp.transform_get_translation(body_q[b])
         fv = wp.spatial_top(body_qd[b])  # foot COM = foot origin
         for k in range(3):
@@ -166,7 +162,7 @@ def privileged_obs(
     obs[w, 0] = friction[w]
     obs[w, 1] = restitution[w]
     for f in range(4):
-        fc = contact_forces[w * NUM_BODIES + 4 + 4 * f]
+        fc = contact_forces[w * NUM_BODIES + FR_FOOT + BODIES_PER_LEG * f]  # FR, FL, RR, RL feet
         for k in range(3):
             obs[w, 2 + 3 * f + k] = 0.01 * fc[k] * live
     pt = ext_point[w]
@@ -174,11 +170,10 @@ def privileged_obs(
         obs[w, 14 + k] = 0.01 * ext_wrench[w, k] * live
         obs[w, 17 + k] = pt[k] * live
     # collision states as PRIVILEGED_LAYOUT says: trunk, hips FR FL RR RL, thighs x4, calves x4
-    # (leg l's hip/thigh/calf are bodies 1 + 4 l + part)
     obs[w, 20] = wp.where(wp.length(contact_forces[w * NUM_BODIES]) > contact_threshold, live, 0.0)
     for leg in range(4):
         for part in range(3):
-            fc = contact_forces[w * NUM_BODIES + 1 + 4 * leg + part]
+            fc = contact_forces[w * NUM_BODIES + FIRST_LEG_BODY + BODIES_PER_LEG * leg + part]
             obs[w, 21 + 4 * part + leg] = wp.where(wp.length(fc) > contact_threshold, live, 0.0)
     obs[w, 33] = payload[w]
     po = payload_offset[w]

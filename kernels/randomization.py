@@ -15,8 +15,8 @@ the ground on landing) and damping 2 z sqrt(stiffness). (The standard form
 
 import warp as wp
 
-NUM_JOINTS = 12
-NUM_BODIES = 17
+from warp_biped.robot import NUM_BODIES, NUM_JOINTS
+
 # timeconst 0.01 s (twice the sim dt, the stiffest MuJoCo keeps stable), dmax 0.95
 CONTACT_STIFFNESS = 1.0 / (0.01 * 0.01 * 0.95 * 0.95)
 

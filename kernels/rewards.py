@@ -9,8 +9,7 @@ Task (the paper): r^g = w_v exp(-|v*_xy - v_xy|) + w_w exp(-|w*_z - w_z|), veloc
 
 import warp as wp
 
-NUM_JOINTS = 12
-NUM_BODIES = 17
+from warp_biped.robot import BODIES_PER_LEG, FIRST_LEG_BODY, NUM_BODIES, NUM_JOINTS, RL_FOOT, RR_FOOT
 
 #: Term order of `reward_terms` (and of RewardsCfg scales gathered by the env).
 REWARD_TERMS = (
@@ -46,7 +45,7 @@ def feet_air_time(
     """Rear feet: air time so far; at touchdown first_contact_air = the flight's duration, else 0.
     A foot counts as touching if it touches now or touched last step (contacts flicker on the plane)."""
     w, f = wp.tid()
-    fz = contact_forces[w * NUM_BODIES + 12 + 4 * f][2]
+    fz = contact_forces[w * NUM_BODIES + RR_FOOT + (RL_FOOT - RR_FOOT) * f][2]
     contact = fz > threshold
     filt = contact or last_contact[w, f] == 1
     at = air_time[w, f] + dt
@@ -127,7 +126,7 @@ def reward_terms(
     ncol = 0.0
     for leg in range(4):
         for part in range(3):
-            if wp.length(contact_forces[w * NUM_BODIES + 1 + 4 * leg + part]) > thr:
+            if wp.length(contact_forces[w * NUM_BODIES + FIRST_LEG_BODY + BODIES_PER_LEG * leg + part]) > thr:
                 ncol += 1.0
     r[10] = ncol
     moving = wp.where(commands[w, 0] * commands[w, 0] + commands[w, 1] * commands[w, 1] > 0.01, 1.0, 0.0)
@@ -145,7 +144,7 @@ def reward_terms(
     r[13] = float(terminated[w])
     low = 0.0
     for f in range(2):
-        if contact_forces[w * NUM_BODIES + 12 + 4 * f][2] <= thr:  # in swing
+        if contact_forces[w * NUM_BODIES + RR_FOOT + (RL_FOOT - RR_FOOT) * f][2] <= thr:  # in swing
             gap = wp.max(params[5] - feet_height[w, f], 0.0)
             vx = foot_vel[w, 3 * f]
             vy = foot_vel[w, 3 * f + 1]

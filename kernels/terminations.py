@@ -2,9 +2,9 @@
 
 import warp as wp
 
-NUM_BODIES = 17
-RR_CALF = wp.constant(11)  #: body indices within a world (the MJCF's depth-first order; tests/test_terminations.py)
-RL_CALF = wp.constant(15)
+from warp_biped.robot import BODY_NAMES, NUM_BODIES, RL_CALF, RL_FOOT, RR_CALF, RR_FOOT
+
+RL_HIP = BODY_NAMES.index("RL_hip")  # a plain int: loop bounds must be constants for Warp to unroll them
 
 #: Bits of `termination_cause` (several can fire in one step); eval reports falls by cause.
 CAUSE_CONTACT = wp.constant(1)  #: trunk, hip, thigh, calf or front foot touched something
@@ -38,11 +38,11 @@ def terminations(
     c = 0
     base = w * NUM_BODIES
     calf_limit = rear_calf_threshold[w]
-    for b in range(12):  # trunk, FR hip..foot, FL hip..foot, RR hip..calf (0..11 except the RR foot at 12)
+    for b in range(RR_FOOT):  # trunk, FR hip..foot, FL hip..foot, RR hip..calf
         limit = wp.where(b == RR_CALF, calf_limit, contact_threshold)
         if wp.length(contact_forces[base + b]) > limit:
             c = c | CAUSE_CONTACT
-    for b in range(13, 16):  # RL hip, thigh, calf
+    for b in range(RL_HIP, RL_FOOT):  # RL hip, thigh, calf
         limit = wp.where(b == RL_CALF, calf_limit, contact_threshold)
         if wp.length(contact_forces[base + b]) > limit:
             c = c | CAUSE_CONTACT

@@ -67,6 +67,23 @@ def test_names_and_order(model):
         _id(model, mujoco.mjtObj.mjOBJ_BODY, b)
 
 
+def test_body_indices_and_counts_resolved_from_the_model(model):
+    """robot.py's body order, indices and counts (what kernels and eval index by) against the MJCF: MuJoCo's body
+    ids less its world body (0) are a world's body indices in Newton too (both keep the depth-first order)."""
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, model.nbody)]
+    assert tuple(names) == robot.BODY_NAMES and len(names) == robot.NUM_BODIES == 17
+
+    def body(name):
+        return _id(model, mujoco.mjtObj.mjOBJ_BODY, name) - 1
+
+    assert (robot.RR_CALF, robot.RL_CALF, robot.RR_FOOT, robot.RL_FOOT) == tuple(
+        body(n) for n in ("RR_calf", "RL_calf", "RR_foot", "RL_foot")) == (11, 15, 12, 16)
+    assert robot.FOOT_BODY_IDS == tuple(body(n) for n in robot.FOOT_BODIES)
+    for leg_i, leg in enumerate(robot.LEGS):
+        for part_i, part in enumerate(robot.LEG_PARTS):
+            assert body(f"{leg}_{part}") == robot.FIRST_LEG_BODY + len(robot.LEG_PARTS) * leg_i + part_i
+    assert (model.nq, model.nv, model.nu) == (robot.NUM_JOINT_COORDS, robot.NUM_DOFS, robot.NUM_JOINTS) == (19, 18, 12)
+
 def test_joint_limits_effort_armature(model):
     for k, jname in enumerate(robot.JOINT_NAMES):
         j = _id(model, mujoco.mjtObj.mjOBJ_JOINT, jname)

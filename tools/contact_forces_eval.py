@@ -20,7 +20,7 @@ import subprocess
 import time
 from pathlib import Path
 
-RL_FOOT, RR_FOOT = 16, 12  # body indices within a world (eval.RL_FOOT / RR_FOOT)
+RL_FOOT, RR_FOOT = 16, 12  # robot.RL_FOOT / RR_FOOT, restated: the tool also runs on older source trees
 
 
 def _commit() -> str | None:
@@ -47,7 +47,6 @@ def evaluate(policy, terrain: str, cfg, base=None) -> dict:
 
     from warp_biped import eval as ev
     from warp_biped import metrics
-    from warp_biped.sim import ROBOT_BODIES
 
     n = cfg.robots_per_cell()
     speeds = tuple(float(s) for s in cfg.speeds)
@@ -56,8 +55,8 @@ def evaluate(policy, terrain: str, cfg, base=None) -> dict:
     obs = ev.start(env, cmd)
     names, touching = ev.forbidden_contacts(env)
     rec = metrics.TrackingRecorder(env.num_envs, env.device, names)
-    nb = len(ROBOT_BODIES)
-    readings = {"last_substep": wp.to_torch(env.sim.contact_sensor.total_force).view(env.num_envs, nb, 3)}
+    # (N, bodies, 3); the body count from the array itself, so older source trees run too
+    readings = {"last_substep": wp.to_torch(env.sim.contact_sensor.total_force).view(env.num_envs, -1, 3)}
     if hasattr(env.sim, "contact_force_mean_wp"):
         readings["step_mean"] = env.sim.contact_forces
     sums = {k: torch.zeros(env.num_envs, 2, dtype=torch.float64) for k in readings}

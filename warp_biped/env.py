@@ -33,7 +33,7 @@ from warp_biped.kernels.amp_frames import AMP_DIM, amp_frame_kernel
 from warp_biped.kernels.heights import PLANE_GRID, HeightSampler
 from warp_biped.sim import SimCfg, Simulator
 
-NUM_ACTIONS = 12
+NUM_ACTIONS = robot.NUM_JOINTS
 
 
 class BipedEnv(VecEnv):
@@ -162,7 +162,7 @@ class BipedEnv(VecEnv):
             self.restitution_wp = z(n)
             self.payload_wp = z(n)
             self.payload_offset_wp = z(n, dtype=wp.vec3)
-            self.mass_factors_wp = z(n, observations.NUM_BODIES)
+            self.mass_factors_wp = z(n, robot.NUM_BODIES)
             self.gain_factors_wp = z(n, 2)
             # kicks and pushes
             self.next_kick_wp = z(n, dtype=int)

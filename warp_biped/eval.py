@@ -51,9 +51,8 @@ import torch
 from warp_biped import metrics
 from warp_biped.checks import check_device, check_number
 from warp_biped.config import EnvCfg, check_terrains
+from warp_biped.robot import BODY_NAMES, RL_CALF, RL_FOOT, RR_CALF, RR_FOOT
 from warp_biped.terrains.grid import check_difficulty
-
-RR_FOOT, RL_FOOT = 12, 16  # body indices within a world (robot.py's depth-first order)
 
 
 @dataclass
@@ -222,18 +221,14 @@ def forbidden_contacts(env):
     (what the termination kernel reads) and the termination threshold."""
     import warp as wp
 
-    from warp_biped.sim import ROBOT_BODIES
-
-    keep = [i for i, b in enumerate(ROBOT_BODIES) if b not in ("RR_foot", "RL_foot")]
-    forces = wp.to_torch(env.sim.contact_force_peak_wp).view(env.num_envs, len(ROBOT_BODIES), 3)
+    keep = [i for i, b in enumerate(BODY_NAMES) if b not in ("RR_foot", "RL_foot")]
+    forces = wp.to_torch(env.sim.contact_force_peak_wp).view(env.num_envs, len(BODY_NAMES), 3)
     idx = torch.tensor(keep, device=forces.device)
     # each body's own threshold, as the termination kernel applies them (the rear calves may have their own)
-    from warp_biped.kernels.terminations import RL_CALF, RR_CALF
-
     term = env.cfg.termination
     calf = term.contact_force if term.rear_calf_force is None else term.rear_calf_force
     thr = torch.tensor([calf if i in (RR_CALF, RL_CALF) else term.contact_force for i in keep], device=forces.device)
-    return tuple(ROBOT_BODIES[i] for i in keep), lambda: forces.index_select(1, idx).norm(dim=-1) > thr
+    return tuple(BODY_NAMES[i] for i in keep), lambda: forces.index_select(1, idx).norm(dim=-1) > thr
 
 
 def _push_entries() -> slice:

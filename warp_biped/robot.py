@@ -20,6 +20,25 @@ REAR_LEGS = ("RR", "RL")
 #: Indices into the 12 joints of the rear legs (RR hip/thigh/calf, RL hip/thigh/calf).
 REAR_JOINT_IDS = tuple(range(6, 12))
 NUM_JOINTS = 12
+#: The floating base: position (3) + quaternion xyzw (4) coordinates, linear (3) + angular (3) velocity DoFs.
+ROOT_COORDS = 7
+ROOT_DOFS = 6
+NUM_JOINT_COORDS = ROOT_COORDS + NUM_JOINTS  #: joint_q entries per A1 (19)
+NUM_DOFS = ROOT_DOFS + NUM_JOINTS  #: joint_qd / joint_f entries per A1 (18)
+
+#: The bodies in model order (the MJCF's depth-first order, which Newton and MuJoCo keep): trunk, then per leg hip,
+#: thigh, calf, foot. Kernels index bodies by the constants below; tests/test_model.py checks them against the MJCF.
+LEG_PARTS = ("hip", "thigh", "calf", "foot")
+BODY_NAMES = ("trunk",) + tuple(f"{leg}_{part}" for leg in LEGS for part in LEG_PARTS)
+NUM_BODIES = len(BODY_NAMES)
+BODIES_PER_LEG = len(LEG_PARTS)
+FIRST_LEG_BODY = BODY_NAMES.index("FR_hip")  #: leg l's part p is body FIRST_LEG_BODY + BODIES_PER_LEG * l + p
+FOOT_BODY_IDS = tuple(BODY_NAMES.index(b) for b in FOOT_BODIES)  #: FR, FL, RR, RL
+FR_FOOT = BODY_NAMES.index("FR_foot")
+RR_CALF = BODY_NAMES.index("RR_calf")
+RL_CALF = BODY_NAMES.index("RL_calf")
+RR_FOOT = BODY_NAMES.index("RR_foot")
+RL_FOOT = BODY_NAMES.index("RL_foot")
 
 HIP_LIMIT = 0.802851
 THIGH_LIMITS = (-1.047198, 4.188790)

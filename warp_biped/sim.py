@@ -24,10 +24,6 @@ from warp_biped.kernels import actuation, contacts, ground_overlap
 from warp_biped.kernels.heights import PLANE_GRID
 from warp_biped.paths import A1_XML
 
-ROBOT_BODIES = ("trunk",) + tuple(
-    f"{leg}_{part}" for leg in robot.LEGS for part in ("hip", "thigh", "calf", "foot")
-)  # in model order
-
 
 @dataclass
 class SimCfg:
@@ -190,11 +186,11 @@ def _load_robot_builder(cfg: SimCfg):
     except Exception as e:
         raise ValueError(f"could not parse model file {cfg.model_file!r}: {e}") from e
     names = [lbl.rsplit("/", 1)[-1] for lbl in b.body_label]
-    if tuple(names) != ROBOT_BODIES:
-        raise ValueError(f"model file {cfg.model_file!r} does not have the A1's bodies {ROBOT_BODIES}: {names}")
+    if tuple(names) != robot.BODY_NAMES:
+        raise ValueError(f"model file {cfg.model_file!r} does not have the A1's bodies {robot.BODY_NAMES}: {names}")
     jnames = [lbl.rsplit("/", 1)[-1] for lbl in b.joint_label]
     missing = [j for j in robot.JOINT_NAMES if j not in jnames]
-    if missing or len(b.joint_q) != 19:
+    if missing or len(b.joint_q) != robot.NUM_JOINT_COORDS:
         raise ValueError(f"model file {cfg.model_file!r} lacks joints {missing} or is not a floating 12-joint A1")
     pose = robot.default_root_pose(cfg.pose)
     b.joint_q[:7] = pose.tolist()
@@ -392,9 +388,9 @@ class Simulator:
     def body_index(self, name: str) -> int:
         """Index of a robot body within a world (0 = trunk), by name."""
         try:
-            return ROBOT_BODIES.index(name)
+            return robot.BODY_NAMES.index(name)
         except ValueError:
-            raise ValueError(f"unknown body {name!r}; bodies: {ROBOT_BODIES}") from None
+            raise ValueError(f"unknown body {name!r}; bodies: {robot.BODY_NAMES}") from None
 
     # ------------------------------------------------------------------ stepping
     def _substeps(self) -> None:
