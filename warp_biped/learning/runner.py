@@ -126,6 +126,143 @@ def set_matmul_precision(tc: TrainCfg, device: str) -> str:
     return torch.get_float32_matmul_precision()
 
 
+def _resume_configs(args: argparse.Namespace, log_root: Path, info):
+    """--resume: the checkpoint (read once: config here, state after the env is built), its configs with the flags
+    and --set applied, the 'key: old -> new' lines of those, and the run folder that continues."""
+    from warp_biped import distributed
+
+    resume_path = checkpoints.resolve_resume(log_root, args.experiment, args.load_run, args.checkpoint,
+                                             log=print if info.is_main else None)
+    ck = checkpoints.read_resume_checkpoint(resume_path)
+    distributed.check_world_size(ck, resume_path, info)
+    env_cfg, tc = checkpoints.saved_configs(ck, resume_path, "--resume checkpoint",
+                                            log=lambda m: print(f"[warp_biped] {resume_path}: {m}"))
+    env_cfg.device = args.device
+    check_resume_flags(args, env_cfg, tc, resume_path)
+    if args.max_iterations:
+        tc.max_iterations = args.max_iterations
+    if args.save_interval:
+        tc.save_interval = args.save_interval
+    changes = resume_overrides(env_cfg, tc, getattr(args, "overrides", []), resume_path)
+    for c in changes:
+        print(f"[warp_biped] resume with --set {c}", flush=True)
+    if (resume_path.parent / "train.yaml").is_file():
+        log_dir = resume_path.parent  # the run's own folder: its checkpoints and events continue there
+        if info.is_main:
+            for t in checkpoints.remove_stale_temporaries(log_dir):  # what a killed writer left
+                print(f"[warp_biped] removed {t.name}, a checkpoint write that was cut off", flush=True)
+    else:  # a loose file (shipped, slimmed, carried): the continuation gets a run folder of its own
+        if args.run_name:
+            tc.run_name = args.run_name
+        log_dir = _new_run_dir(log_root, tc)
+    return resume_path, ck, env_cfg, tc, changes, log_dir
+
+
+def _new_configs(args: argparse.Namespace, log_root: Path):
+    """A new run: its configs from the flags, device defaults and --set, its run folder, and the checkpoints it
+    starts from (`start`: init_ck with init_policy_only / init_weights_only, or the teacher's tck and the student's
+    sck), all read before the env is built so that a bad one fails fast."""
+    start = {}
+    d = device_defaults(args.device)
+    env_cfg = EnvCfg(
+        num_envs=args.num_envs or d["num_envs"],
+        device=args.device,
+        seed=args.seed,
+        terrain="plane" if (args.terrain or d["terrain"]) == "flat" else "rough",
+    )
+    if args.kp is not None:
+        env_cfg.kp = args.kp
+    if args.kd is not None:
+        env_cfg.kd = args.kd
+    if getattr(args, "init_from", None):
+        init_ck = start["init_ck"] = read_stage_checkpoint(args.init_from, "--init_from")
+        start["init_policy_only"] = "critic_state_dict" not in init_ck  # e.g. the shipped teacher: actor only
+        # weights without optimizer states (tools/slim_checkpoint.py --weights): every network, fresh optimizers
+        start["init_weights_only"] = not start["init_policy_only"] and "optimizer_state_dict" not in init_ck
+    if args.stage in ("student", "finetune"):
+        ft = args.stage == "finetune"  # finetune continues the teacher's critic and discriminator
+        needs = FINETUNE_TEACHER_NEEDS if ft else ()
+        tck = start["tck"] = read_stage_checkpoint(args.teacher, "--teacher", needs=needs)
+        teacher_env, tc = checkpoints.saved_configs(tck, args.teacher, "--teacher")
+        tc.stage = args.stage
+        env_cfg.terrain = teacher_env.terrain
+        env_cfg.height_walls = teacher_env.height_walls  # the teacher labels from the height scan it learned on
+        if ft:
+            sck = start["sck"] = read_stage_checkpoint(args.student, "--student", "student",
+                                                       needs=("student_state_dict",))
+            tc.memory_encoder_dims = tuple(sck["warp_biped"]["train_cfg"]["memory_encoder_dims"])
+    else:
+        tc = TrainCfg()
+    tc.seed = args.seed
+    tc.run_name = args.run_name
+    tc.experiment = args.experiment
+    tc.logger = args.logger
+    tc.amp_enabled = args.amp and tc.stage in ("teacher", "finetune")
+    tc.max_iterations = args.max_iterations or d["max_iterations"]
+    tc.amp.mini_batch_size = d["amp_mini_batch"]
+    tc.amp.num_mini_batches = d["amp_batches"]
+    if args.save_interval:
+        tc.save_interval = args.save_interval
+    if args.num_steps_per_env:
+        tc.num_steps_per_env = args.num_steps_per_env
+    apply_overrides(env_cfg, tc, getattr(args, "overrides", []))
+    if getattr(args, "init_from", None) and start["init_policy_only"] and tc.critic_warmup == 0:
+        tc.critic_warmup = POLICY_ONLY_CRITIC_WARMUP  # recorded in train.yaml, so a resume keeps the warm-up
+    return env_cfg, tc, _new_run_dir(log_root, tc), start
+
+
+def _resume_state(runner, env, ck: dict, resume_path: Path, info) -> None:
+    """--resume: weights, optimizers and iteration, then the env's state, RNG, replay buffer and logged statistics
+    where the checkpoint still has them."""
+    from warp_biped import distributed
+
+    runner.load(str(resume_path), map_location=env.device)
+    runner.current_learning_iteration = ck["iter"] + 1  # model_<it>.pt holds the state after iteration it
+    if "env_state" not in ck:  # slimmed (tools/slim_checkpoint.py), or an older one whose resume state was pruned
+        why = (f"its {ck['resume_state']} was removed (TrainCfg.keep_resume_states keeps the newest only)"
+               if "resume_state" in ck else "no env state in the checkpoint")
+        print(f"[warp_biped] {resume_path}: {why}; episodes start afresh, the replay buffer empty", flush=True)
+    elif info.enabled:
+        distributed.restore_rank_state(runner, ck, info)  # this rank's env, RNG and replay buffer
+    else:
+        env.load_state_dict(ck["env_state"])
+        checkpoints.set_rng_state(ck["torch_rng"])
+        if "amp_replay_buffer" in ck and getattr(runner.alg, "replay_buffer", None) is not None:
+            runner.alg.replay_buffer.load_state_dict(ck["amp_replay_buffer"])  # (restore_rank_state does its own)
+    if "env_state" in ck and "logger_state" in ck and info.is_main:  # rank 0 logs for all
+        checkpoints.load_logger_state(runner.logger, ck["logger_state"])
+
+
+def _start_from(runner, env, args: argparse.Namespace, tc: TrainCfg, start: dict) -> None:
+    """A new run's starting weights: --init_from's, the teacher's (student), or the student's and the teacher's
+    (finetune); a plain teacher starts fresh."""
+    if getattr(args, "init_from", None):
+        policy_only = start["init_policy_only"]
+        try:  # a policy-only checkpoint: the actor (normalizer and action noise included); the rest starts fresh
+            load_cfg = ({"actor": True} if policy_only
+                        else {"actor": True, "critic": True, "discriminator": True} if start["init_weights_only"]
+                        else None)
+            runner.alg.load(start["init_ck"], load_cfg, strict=True)
+        except (RuntimeError, KeyError) as e:
+            raise ValueError(f"--init_from {args.init_from!r} does not fit this teacher: {e}") from e
+        if policy_only:
+            print(f"[warp_biped] --init_from {args.init_from}: policy-only checkpoint, so the critic, discriminator "
+                  f"and optimizers start fresh; the actor is frozen for the first {tc.critic_warmup} iterations "
+                  "(train.critic_warmup)", flush=True)
+        runner.current_learning_iteration = 0
+        runner.meta["init_from"] = str(args.init_from)
+    elif tc.stage == "student":
+        try:
+            runner.load(args.teacher, map_location=env.device)
+        except RuntimeError as e:
+            raise ValueError(f"--teacher {args.teacher!r} does not fit the student's teacher network: {e}") from e
+        runner.current_learning_iteration = 0
+    elif tc.stage == "finetune":
+        load_finetune(runner.alg, start["tck"], start["sck"], args.teacher, args.student, env.device)
+        runner.current_learning_iteration = 0
+        runner.meta["finetune_from"] = {"teacher": str(args.teacher), "student": str(args.student)}
+
+
 def build(args: argparse.Namespace):
     """Env, runner and run folder from the CLI arguments (also used by tests)."""
     import torch
@@ -144,75 +281,9 @@ def build(args: argparse.Namespace):
     log_root = Path(args.log_root)
     resume_path, changes = None, []
     if args.resume:
-        resume_path = checkpoints.resolve_resume(log_root, args.experiment, args.load_run, args.checkpoint,
-                                                 log=print if info.is_main else None)
-        ck = checkpoints.read_resume_checkpoint(resume_path)  # read once: config here, state after the env is built
-        distributed.check_world_size(ck, resume_path, info)
-        env_cfg, tc = checkpoints.saved_configs(ck, resume_path, "--resume checkpoint",
-                                                log=lambda m: print(f"[warp_biped] {resume_path}: {m}"))
-        env_cfg.device = args.device
-        check_resume_flags(args, env_cfg, tc, resume_path)
-        if args.max_iterations:
-            tc.max_iterations = args.max_iterations
-        if args.save_interval:
-            tc.save_interval = args.save_interval
-        changes = resume_overrides(env_cfg, tc, getattr(args, "overrides", []), resume_path)
-        for c in changes:
-            print(f"[warp_biped] resume with --set {c}", flush=True)
-        if (resume_path.parent / "train.yaml").is_file():
-            log_dir = resume_path.parent  # the run's own folder: its checkpoints and events continue there
-            if info.is_main:
-                for t in checkpoints.remove_stale_temporaries(log_dir):  # what a killed writer left
-                    print(f"[warp_biped] removed {t.name}, a checkpoint write that was cut off", flush=True)
-        else:  # a loose file (shipped, slimmed, carried): the continuation gets a run folder of its own
-            if args.run_name:
-                tc.run_name = args.run_name
-            log_dir = _new_run_dir(log_root, tc)
+        resume_path, ck, env_cfg, tc, changes, log_dir = _resume_configs(args, log_root, info)
     else:
-        d = device_defaults(args.device)
-        env_cfg = EnvCfg(
-            num_envs=args.num_envs or d["num_envs"],
-            device=args.device,
-            seed=args.seed,
-            terrain="plane" if (args.terrain or d["terrain"]) == "flat" else "rough",
-        )
-        if args.kp is not None:
-            env_cfg.kp = args.kp
-        if args.kd is not None:
-            env_cfg.kd = args.kd
-        if getattr(args, "init_from", None):
-            init_ck = read_stage_checkpoint(args.init_from, "--init_from")  # before the env is built: fail fast
-            init_policy_only = "critic_state_dict" not in init_ck  # e.g. the shipped teacher: actor only
-            # weights without optimizer states (tools/slim_checkpoint.py --weights): every network, fresh optimizers
-            init_weights_only = not init_policy_only and "optimizer_state_dict" not in init_ck
-        if args.stage in ("student", "finetune"):
-            ft = args.stage == "finetune"  # finetune continues the teacher's critic and discriminator
-            tck = read_stage_checkpoint(args.teacher, "--teacher", needs=FINETUNE_TEACHER_NEEDS if ft else ())
-            teacher_env, tc = checkpoints.saved_configs(tck, args.teacher, "--teacher")
-            tc.stage = args.stage
-            env_cfg.terrain = teacher_env.terrain
-            env_cfg.height_walls = teacher_env.height_walls  # the teacher labels from the height scan it learned on
-            if ft:  # before the env is built: fail fast
-                sck = read_stage_checkpoint(args.student, "--student", "student", needs=("student_state_dict",))
-                tc.memory_encoder_dims = tuple(sck["warp_biped"]["train_cfg"]["memory_encoder_dims"])
-        else:
-            tc = TrainCfg()
-        tc.seed = args.seed
-        tc.run_name = args.run_name
-        tc.experiment = args.experiment
-        tc.logger = args.logger
-        tc.amp_enabled = args.amp and tc.stage in ("teacher", "finetune")
-        tc.max_iterations = args.max_iterations or d["max_iterations"]
-        tc.amp.mini_batch_size = d["amp_mini_batch"]
-        tc.amp.num_mini_batches = d["amp_batches"]
-        if args.save_interval:
-            tc.save_interval = args.save_interval
-        if args.num_steps_per_env:
-            tc.num_steps_per_env = args.num_steps_per_env
-        apply_overrides(env_cfg, tc, getattr(args, "overrides", []))
-        if getattr(args, "init_from", None) and init_policy_only and tc.critic_warmup == 0:
-            tc.critic_warmup = POLICY_ONLY_CRITIC_WARMUP  # recorded in train.yaml, so a resume keeps the warm-up
-        log_dir = _new_run_dir(log_root, tc)
+        env_cfg, tc, log_dir, start = _new_configs(args, log_root)
     tc.validate()
     env_cfg.validate()
     # K processes: env_cfg is the run's (total num_envs, base seed); each rank simulates its share with seed + rank
@@ -240,44 +311,9 @@ def build(args: argparse.Namespace):
     if info.enabled:
         runner.meta["distributed"] = distributed.meta(info, env_cfg, device)
     if resume_path is not None:
-        runner.load(str(resume_path), map_location=env.device)
-        runner.current_learning_iteration = ck["iter"] + 1  # model_<it>.pt holds the state after iteration it
-        if "env_state" not in ck:  # slimmed (tools/slim_checkpoint.py), or an older one whose resume state was pruned
-            why = (f"its {ck['resume_state']} was removed (TrainCfg.keep_resume_states keeps the newest only)"
-                   if "resume_state" in ck else "no env state in the checkpoint")
-            print(f"[warp_biped] {resume_path}: {why}; episodes start afresh, the replay buffer empty", flush=True)
-        elif info.enabled:
-            distributed.restore_rank_state(runner, ck, info)  # this rank's env, RNG and replay buffer
-        else:
-            env.load_state_dict(ck["env_state"])
-            checkpoints.set_rng_state(ck["torch_rng"])
-            if "amp_replay_buffer" in ck and getattr(runner.alg, "replay_buffer", None) is not None:
-                runner.alg.replay_buffer.load_state_dict(ck["amp_replay_buffer"])  # (restore_rank_state does its own)
-        if "env_state" in ck and "logger_state" in ck and info.is_main:  # rank 0 logs for all
-            checkpoints.load_logger_state(runner.logger, ck["logger_state"])
-    elif getattr(args, "init_from", None):
-        try:  # a policy-only checkpoint: the actor (normalizer and action noise included); the rest starts fresh
-            load_cfg = ({"actor": True} if init_policy_only
-                        else {"actor": True, "critic": True, "discriminator": True} if init_weights_only else None)
-            runner.alg.load(init_ck, load_cfg, strict=True)
-        except (RuntimeError, KeyError) as e:
-            raise ValueError(f"--init_from {args.init_from!r} does not fit this teacher: {e}") from e
-        if init_policy_only:
-            print(f"[warp_biped] --init_from {args.init_from}: policy-only checkpoint, so the critic, discriminator "
-                  f"and optimizers start fresh; the actor is frozen for the first {tc.critic_warmup} iterations "
-                  "(train.critic_warmup)", flush=True)
-        runner.current_learning_iteration = 0
-        runner.meta["init_from"] = str(args.init_from)
-    elif tc.stage == "student":
-        try:
-            runner.load(args.teacher, map_location=env.device)
-        except RuntimeError as e:
-            raise ValueError(f"--teacher {args.teacher!r} does not fit the student's teacher network: {e}") from e
-        runner.current_learning_iteration = 0
-    elif tc.stage == "finetune":
-        load_finetune(runner.alg, tck, sck, args.teacher, args.student, env.device)
-        runner.current_learning_iteration = 0
-        runner.meta["finetune_from"] = {"teacher": str(args.teacher), "student": str(args.student)}
+        _resume_state(runner, env, ck, resume_path, info)
+    else:
+        _start_from(runner, env, args, tc, start)
     if info.is_main:
         # atomic: a resume rewrites them in a folder a kill must not leave half-written
         checkpoints.atomic_write_text(log_dir / "env.yaml", yaml.safe_dump(env_cfg.to_dict(), sort_keys=False))
