@@ -82,6 +82,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     a = p.parse_args(argv)
     if a.stage is None and not a.resume:
         a.stage = "teacher"
+    _check_args(p, a)
+    return a
+
+
+def _check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
+    """What argparse cannot check alone: values, and flags that need or exclude each other."""
     for name in ("num_envs", "max_iterations", "save_interval", "num_steps_per_env"):
         v = getattr(a, name)
         if v is not None and v <= 0:
@@ -109,7 +115,6 @@ def parse_args(argv=None) -> argparse.Namespace:
         key = o.split("=", 1)[0]
         if "=" not in o or not key.startswith(("env.", "train.")):
             p.error(f"--set expects env.<field>=VALUE or train.<field>=VALUE, got {o!r}")
-    return a
 
 
 def train(args: argparse.Namespace):
