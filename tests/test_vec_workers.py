@@ -196,9 +196,11 @@ def test_train_flags_name_the_bad_worker_count(tmp_path, capsys):
     assert train.main(["--log_root", str(tmp_path), "--num_envs", "4", "--num_workers", "5"]) == 2
     assert "--num_workers 5 is more than the 4 envs (--num_envs)" in capsys.readouterr().err
     assert not (tmp_path / "a1_biped").exists()  # refused before a run folder was made
-    smoke = train.device_defaults("cpu", "smoke")
-    assert smoke["num_envs"] == 64 and smoke["max_iterations"] == 100 and train.device_defaults("cpu")[
-        "max_iterations"] == 500
+    from warp_biped.learning.config import device_defaults
+
+    smoke = device_defaults("cpu", "smoke")
+    assert smoke["num_envs"] == 64 and smoke["max_iterations"] == 100
+    assert device_defaults("cpu")["max_iterations"] == 500
 
 
 def test_worker_count_defaults_follow_cores_envs_and_the_saved_state(monkeypatch):

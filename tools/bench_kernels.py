@@ -479,7 +479,8 @@ def is_own_kernel(timed_name: str, own: set[str]) -> bool:
 def _env_cfg(n: int, terrain: str, opts: argparse.Namespace):
     """The env_step / env_profile config: defaults, plus any --env_set overrides (same rules as train --set)."""
     from warp_biped.config import EnvCfg
-    from warp_biped.train import TrainCfg, apply_overrides
+    from warp_biped.learning.config import TrainCfg
+    from warp_biped.learning.overrides import apply_overrides
 
     cfg = EnvCfg(num_envs=n, device=opts.device, terrain=terrain)
     apply_overrides(cfg, TrainCfg(), [f"env.{kv}" for kv in opts.env_set])
@@ -572,6 +573,7 @@ def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: 
     import tempfile
 
     from warp_biped import train
+    from warp_biped.learning.runner import build
 
     logs = tempfile.TemporaryDirectory()  # the run folder and events the runner writes: removed after
     argv = ["--device", opts.device, "--num_envs", str(n), "--max_iterations", "1",
@@ -583,7 +585,7 @@ def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: 
         argv += ["--set", f"train.{kv}"]
     argv += ["--num_workers", str(num_workers or 0)]  # not given: the env in this process, as these benches were
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints the networks
-        env, runner, _, _ = train.build(train.parse_args(argv))
+        env, runner, _, _ = build(train.parse_args(argv))
         runner.logger.init_logging_writer()  # without a writer, rsl-rl's logger skips its per-step work
     return env, runner, logs
 
@@ -696,7 +698,7 @@ UPDATE_IMPLS = {
 def _rollout_workers(n: int, opts: argparse.Namespace) -> dict:
     """rollout with --num_workers: the sync-free training rollout (policy, env step, book-keeping) for each K in
     order (0 / 1: the env in this process; K > 1: K worker processes), with the trainer's torch threads
-    (train.set_threads), and each part alone; the env step's share is what the workers speed up, the rest (the
+    (learning.runner.set_threads), and each part alone; the env step's share is what the workers speed up, the rest (the
     learner's share of a rollout) stays in this process."""
     import torch
 
