@@ -224,8 +224,9 @@ def test_training_with_workers_resumes_exactly(tmp_path, monkeypatch):
     """The trainer on a 2-worker env, resumed after iteration 0 (the checkpoint's worker count is the default),
     ends iteration 1 with the weights of the same runner continued without a break."""
     from warp_biped import train
+    from warp_biped.learning import runner as learning_runner
 
-    monkeypatch.setattr(train, "set_threads", lambda *a: None)  # one torch thread in both: the same sums
+    monkeypatch.setattr(learning_runner, "set_threads", lambda *a: None)  # one torch thread in both: the same sums
     part = train.train(train.parse_args(["--log_root", str(tmp_path), "--num_envs", "4", "--num_steps_per_env", "4",
                                          "--save_interval", "1", "--max_iterations", "1", "--num_workers", "2"]))
     try:

@@ -626,6 +626,25 @@ def _rollout_parts(runner, env, state: dict, n: int) -> dict:
             "host_syncs_per_iteration": {k: v for k, v in syncs.items() if v}}
 
 
+def _time_rollout(runner, env, n: int, opts: argparse.Namespace, sync) -> tuple[dict, list[float]]:
+    """The runner's rollout step (`rollout_checks.rollout_step`) after --warmup steps, timed in --repeat windows:
+    (the rollout state, env-steps/s of each window)."""
+    from warp_biped import rollout_checks
+
+    state = {"obs": env.get_observations()}
+
+    def step():
+        state["obs"] = rollout_checks.rollout_step(runner, env, state["obs"])
+
+    for _ in range(opts.warmup):
+        step()
+    windows = []
+    for _ in range(opts.repeat):
+        calls, el = _timed(step, sync, opts.seconds / opts.repeat, batch=8)
+        windows.append(calls * n / el)
+    return state, windows
+
+
 @register("rollout")
 def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
     """The training rollout (not in the default set): env-steps/s of rsl-rl's rollout loop body (teacher policy and
@@ -637,24 +656,13 @@ def bench_rollout(n: int, opts: argparse.Namespace) -> dict:
     import torch
     import warp as wp
 
-    from warp_biped import rollout_checks
 
     terrains, parts = {}, {}
     for terrain in opts.env_terrains:
         rates = {}
         for sync_free in (False, True):
             env, runner, logs = _training_runner(n, opts, terrain, sync_free)
-            state = {"obs": env.get_observations()}
-
-            def step(runner=runner, env=env, state=state):
-                state["obs"] = rollout_checks.rollout_step(runner, env, state["obs"])
-
-            for _ in range(opts.warmup):
-                step()
-            windows = []
-            for _ in range(opts.repeat):
-                calls, el = _timed(step, wp.synchronize, opts.seconds / opts.repeat, batch=8)
-                windows.append(calls * n / el)
+            state, windows = _time_rollout(runner, env, n, opts, wp.synchronize)
             rates["rollout_sync_free" if sync_free else "rollout_rsl_rl_checks"] = _best_of(windows)
             if sync_free:  # the parts of a step, then the env alone: same env and state, zero actions (as env_step)
                 parts[terrain] = _rollout_parts(runner, env, state, n)
@@ -702,7 +710,6 @@ def _rollout_workers(n: int, opts: argparse.Namespace) -> dict:
     learner's share of a rollout) stays in this process."""
     import torch
 
-    from warp_biped import rollout_checks
 
     terrains = {}
     for terrain in opts.env_terrains:
@@ -710,17 +717,7 @@ def _rollout_workers(n: int, opts: argparse.Namespace) -> dict:
         for k in opts.num_workers:
             env, runner, logs = _training_runner(n, opts, terrain, True, num_workers=k)
             try:
-                state = {"obs": env.get_observations()}
-
-                def step(runner=runner, env=env, state=state):
-                    state["obs"] = rollout_checks.rollout_step(runner, env, state["obs"])
-
-                for _ in range(opts.warmup):
-                    step()
-                windows = []
-                for _ in range(opts.repeat):
-                    calls, el = _timed(step, lambda: None, opts.seconds / opts.repeat, batch=8)
-                    windows.append(calls * n / el)
+                state, windows = _time_rollout(runner, env, n, opts, lambda: None)
                 parts = _rollout_parts(runner, env, state, n)
                 run = {"num_workers": getattr(env, "num_workers", 0), "torch_threads": torch.get_num_threads(),
                        "rollout_env_steps_per_s": _best_of(windows), **parts, "load_avg": os.getloadavg()}
