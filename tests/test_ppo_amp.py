@@ -364,7 +364,8 @@ def test_train_config_selects_the_update():
     from warp_biped.learning.config import TrainCfg
     from warp_biped.learning.rsl_cfg import runner_cfg
 
-    tc = TrainCfg()
+    assert runner_cfg(TrainCfg(), EnvCfg())["algorithm"]["class_name"] == OLD  # the default: rsl-rl's update
+    tc = TrainCfg(fused_update=True)
     alg = runner_cfg(tc, EnvCfg())["algorithm"]
     assert alg["class_name"] == FUSED and alg["update_capture"] == "none"
     tc.update_capture = "cuda_graph"
@@ -372,7 +373,7 @@ def test_train_config_selects_the_update():
     tc = TrainCfg(fused_update=False)
     alg = runner_cfg(tc, EnvCfg())["algorithm"]
     assert alg["class_name"] == OLD and "update_capture" not in alg
-    assert runner_cfg(TrainCfg(amp_enabled=False), EnvCfg())["algorithm"]["class_name"] == \
+    assert runner_cfg(TrainCfg(amp_enabled=False, fused_update=True), EnvCfg())["algorithm"]["class_name"] == \
         "warp_biped.learning.ppo_amp:FusedPPO"
     assert runner_cfg(TrainCfg(amp_enabled=False, fused_update=False), EnvCfg())["algorithm"][
         "class_name"] == "PPO"
@@ -381,7 +382,7 @@ def test_train_config_selects_the_update():
                         ({"fused_update": 1}, "TrainCfg.fused_update must be true or false")):
         with pytest.raises(ValueError, match=message):
             TrainCfg(**kw).validate()
-    tc = TrainCfg(update_capture="cuda_graph")
+    tc = TrainCfg(update_capture="cuda_graph", fused_update=True)
     tc.adaptation.enabled = True
     with pytest.raises(ValueError, match="latent adaptation"):
         tc.validate()

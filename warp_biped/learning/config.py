@@ -101,8 +101,9 @@ class TrainCfg:
     sync_free_rollout: bool = True
     #: PPO's update and the AMP discriminator's steps without host reads until the iteration's one log read
     #: (`warp_biped.learning.ppo_amp`, the same update to float rounding); false runs rsl-rl's PPO.update and
-    #: AMPPPO's discriminator steps (the A/B of `tools/bench_kernels.py --bench update`)
-    fused_update: bool = True
+    #: AMPPPO's discriminator steps. Off by default: eager on an H200 it took 0.88-0.91x rsl-rl's speed (the A/B of
+    #: `tools/bench_kernels.py --bench update`, docs/performance.md); its gain needs `update_capture`
+    fused_update: bool = False
     #: the fused update's mini-batch steps: "none" (eager), "cuda_graph" (replayed CUDA graphs: CUDA, one process, no
     #: latent adaptation), "compile" (torch.compile reduce-overhead; the discriminator's double backward stays eager)
     update_capture: str = "none"
