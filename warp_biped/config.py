@@ -69,7 +69,7 @@ class RewardsCfg:
     termination: float = -5.0  #: on a non-timeout termination
     #: sum over rear feet in swing of max(clearance_target - sole height above the ground under it, 0)^2 x foot
     #: speed in xy: a low foot moving forward is what trips on a step's or block's edge (the rear shins end most
-    #: stairs/obstacle runs, README). 0: off, as the shipped policies were trained (one GPU try and a CPU A/B, README)
+    #: stairs/obstacle runs, docs/design.md). 0: off, as the shipped policies were trained (docs/design.md)
     feet_clearance: float = 0.0
     base_height_target: float = 0.47  #: trunk-origin height above the terrain [m]
     soft_joint_limit: float = 0.9  #: fraction of the joint range inside which joint_limits is zero
@@ -80,12 +80,13 @@ class RewardsCfg:
     #: 0: the ground under the foot only
     clearance_lookahead: float = 0.0
     #: feet_clearance's speed weight: 0 = the foot speed in m/s (linear: a faster gait pays more at the same height,
-    #: and the one teacher trained with the term walked slowly, README); s > 0 = tanh(speed / s), which saturates
-    #: above ~s m/s
+    #: and the one teacher trained with the term walked slowly, docs/design.md); s > 0 = tanh(speed / s), which
+    #: saturates above ~s m/s
     clearance_speed_scale: float = 0.0
     #: per second on every step that does not end in a termination. upright (1.0) pays every upright step, so with
     #: the task terms a robot standing still at a 1 m/s command (no yaw) earns 2.05 of perfect walking's 3.0 a second; a
-    #: CPU continuation on stepping stones with upright = 0 walked (Acc 25-52 %) where the control stood (README).
+    #: CPU continuation on stepping stones with upright = 0 walked (Acc 25-52 %) where the control stood
+    #: (docs/design.md).
     #: alive = -upright keeps upright's tilt shaping without the bonus. 0: as the shipped pair trained
     alive: float = 0.0
     only_positive_rewards: bool = False  #: clip the total at 0 (legged_gym's option)
@@ -219,13 +220,13 @@ class EnvCfg:
     collide_interval: int = 1
     #: contact detection distance [m] (SimCfg.contact_gap says why small)
     contact_gap: float = 0.005
-    #: "feet" or "all": which robot shapes collide with the ground. "feet" (DESIGN.md's lever: only the feet may
+    #: "feet" or "all": which robot shapes collide with the ground. "feet" (the design's lever: only the feet may
     #: touch): the trunk's, hips', thighs' and calves' contacts, each of which ends the episode, are found from the
     #: height grid instead (SimCfg.terrain_contacts, kernels/ground_overlap.py), so those bodies pass through the
     #: ground rather than rest on it. Evaluation and play judge with "all" (EvalCfg.terrain_contacts).
     terrain_contacts: str = "feet"
     #: "feet": a limb's ground contact is the deepest over every substep's pose, not the last substep's only
-    #: (SimCfg.limb_contacts_every_substep; false: as before 2026-12-17 17:00)
+    #: (SimCfg.limb_contacts_every_substep; false: the last substep only, as older saved configs ran)
     limb_contacts_every_substep: bool = True
     #: height scan, base height and feet heights read the terrain mesh's top sheet, vertical walls included
     #: (kernels/heights.py); false: the height grid's own triangles, which ramp over one 0.1 m cell where the

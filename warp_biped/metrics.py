@@ -1,4 +1,5 @@
-"""Evaluation metrics (the paper's Table II made precise, see DESIGN.md "Evaluation") and the paper's reference numbers.
+"""Evaluation metrics (the paper's Table II made precise, see docs/design.md, "Evaluation") and the paper's
+reference numbers.
 
 Definitions, per (terrain, commanded forward speed v*) cell of N robots run for a fixed horizon:
   Succ % = 100 x (robots with no termination within the horizon) / N. A time-out is not a failure.
