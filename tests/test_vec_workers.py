@@ -21,7 +21,8 @@ import torch.multiprocessing as mp
 
 from warp_biped.config import EnvCfg
 from warp_biped.env import BipedEnv, check_world_slice
-from warp_biped.vec_workers import WorkerError, WorkerVecEnv, check_num_workers, split_worlds
+from warp_biped.vec_workers import WorkerError, WorkerVecEnv
+from warp_biped.worker_plan import check_num_workers, split_worlds
 
 torch.set_num_threads(1)
 
@@ -204,12 +205,12 @@ def test_train_flags_name_the_bad_worker_count(tmp_path, capsys):
 
 
 def test_worker_count_defaults_follow_cores_envs_and_the_saved_state(monkeypatch):
-    from warp_biped import vec_workers
+    from warp_biped import worker_plan
 
-    monkeypatch.setattr(vec_workers, "usable_cores", lambda: 8)
+    monkeypatch.setattr(worker_plan, "usable_cores", lambda: 8)
     cpu = lambda n: EnvCfg(num_envs=n, device="cpu")  # noqa: E731
     msgs = []
-    resolve = functools.partial(vec_workers.resolve_num_workers, log=lambda m, **kw: msgs.append(m))
+    resolve = functools.partial(worker_plan.resolve_num_workers, log=lambda m, **kw: msgs.append(m))
     assert resolve(cpu(64)) == 4 and resolve(cpu(512)) == 8 and resolve(cpu(8)) == 1  # >= 16 envs a worker
     assert resolve(cpu(64), 3) == 3 and resolve(cpu(64), 0) == 1
     assert resolve(cpu(64), distributed=True) == 1 and resolve(EnvCfg(num_envs=64, device="cuda:0")) == 1
@@ -250,14 +251,14 @@ def test_training_with_workers_resumes_exactly(tmp_path, monkeypatch):
 def test_the_learner_runs_one_torch_thread_while_workers_step_and_its_own_in_updates():
     from types import SimpleNamespace
 
-    from warp_biped import vec_workers
+    from warp_biped import worker_plan
 
     seen = []
     runner = SimpleNamespace(alg=SimpleNamespace(update=lambda: seen.append(torch.get_num_threads()) or "losses"))
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        vec_workers.learner_threads(runner)
+        worker_plan.learner_threads(runner)
         assert torch.get_num_threads() == 1  # the rollout's
         assert runner.alg.update() == "losses" and seen == [2]
         assert torch.get_num_threads() == 1

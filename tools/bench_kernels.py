@@ -919,7 +919,7 @@ def parse_args(argv=None) -> argparse.Namespace:
             check_number(k, "--collide_intervals entry", 1, integer=True)
         check_terrains(opts.env_terrains, "--env_terrains")
         if opts.num_workers:
-            from warp_biped.vec_workers import check_num_workers
+            from warp_biped.worker_plan import check_num_workers
 
             if opts.device != "cpu":
                 raise ValueError(f"--num_workers is for --device cpu, got --device {opts.device}")

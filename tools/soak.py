@@ -109,6 +109,8 @@ def soak(terrain: str, policy_name: str, contacts: str, num_envs: int, steps: in
     con_world = wp.to_torch(data.contact.worldid)
     con_dist = wp.to_torch(data.contact.dist)
     pool = con_world.shape[0]
+    slots = torch.arange(pool, device=dev)
+    rigid_count = wp.to_torch(newton_contacts.rigid_contact_count) if newton_contacts is not None else None
     t1 = time.perf_counter()
     with torch.inference_mode():
         for k in range(steps):
@@ -122,12 +124,12 @@ def soak(terrain: str, policy_name: str, contacts: str, num_envs: int, steps: in
                 overflow |= ovf
             max_rows = torch.maximum(max_rows, nefc.max())
             n = nacon[0].clamp(max=pool)
-            live = torch.arange(pool, device=dev) < n
+            live = slots < n
             counts = torch.bincount(torch.where(live, con_world, 0), weights=live.float(), minlength=num_envs)
             max_contacts = torch.maximum(max_contacts, counts.max().long())
             deepest = torch.minimum(deepest, torch.where(live, con_dist, torch.zeros_like(con_dist)).min())
-            if newton_contacts is not None:
-                contacts_found = torch.maximum(contacts_found, wp.to_torch(newton_contacts.rigid_contact_count)[0])
+            if rigid_count is not None:
+                contacts_found = torch.maximum(contacts_found, rigid_count[0])
     if dev.type == "cuda":
         torch.cuda.synchronize()
     step_s = time.perf_counter() - t1

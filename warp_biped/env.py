@@ -164,6 +164,7 @@ class BipedEnv(VecEnv):
             self.time_out_wp = z(n, dtype=int)
             self.termination_cause_wp = z(n, dtype=int)
             self.rear_calf_limit_wp = z(n, dtype=float)  # per-world rear-calf termination force [N]
+            self._rear_calf_limit = wp.to_torch(self.rear_calf_limit_wp)  # a view: written in place
             self._reset_mask = z(n, dtype=wp.bool)
             # randomized properties (privileged)
             self.friction_wp = z(n)
@@ -321,12 +322,10 @@ class BipedEnv(VecEnv):
         inf below TerminationCfg.rear_calf_free_levels. Torch on the device, no host sync."""
         t = self.cfg.termination
         limit = t.contact_force if t.rear_calf_force is None else float(t.rear_calf_force)
-        out = wp.to_torch(self.rear_calf_limit_wp)
+        out = self._rear_calf_limit
+        out.fill_(limit)
         if self._rear_calf_free():
-            free = self.terrain.curriculum.levels < t.rear_calf_free_levels
-            out.copy_(torch.where(free, torch.full_like(out, float("inf")), torch.full_like(out, limit)))
-        else:
-            out.fill_(limit)
+            out.masked_fill_(self.terrain.curriculum.levels < t.rear_calf_free_levels, float("inf"))
 
     def reset(self) -> TensorDict:
         """Resets every world (the env also resets done worlds itself inside `step`)."""

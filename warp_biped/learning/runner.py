@@ -112,11 +112,11 @@ def set_threads() -> None:
     """Small CPUs: one torch thread per usable core at most, and never more than 4 (oversubscription of 2 shared
     cores made small runs 30x slower); Warp's CPU kernels are single-threaded anyway. The same for the updates
     with env worker processes (--num_workers), which take one torch thread each; their rollouts run this
-    process on one thread (vec_workers.learner_threads). More threads made a 2-worker rollout 3-6x and the
+    process on one thread (worker_plan.learner_threads). More threads made a 2-worker rollout 3-6x and the
     update 5-7x slower on a 2-core machine that others were using too (docs/performance.md)."""
     import torch
 
-    from warp_biped.vec_workers import usable_cores
+    from warp_biped.worker_plan import usable_cores
 
     n = usable_cores()
     torch.set_num_threads(max(1, min(4, n // 2 if n > 2 else 1)))
@@ -273,7 +273,7 @@ def build(args: argparse.Namespace):
     import warp as wp
     from rsl_rl.runners import DistillationRunner, OnPolicyRunner
 
-    from warp_biped import distributed, rollout_checks, vec_workers
+    from warp_biped import distributed, rollout_checks, vec_workers, worker_plan
 
     info = distributed.launch_info(getattr(args, "distributed", False))
     device = distributed.rank_device(args.device, info)  # cuda:LOCAL_RANK with K > 1 processes
@@ -308,7 +308,7 @@ def build(args: argparse.Namespace):
     if tc.sync_free_rollout:
         rollout_checks.install(runner)
     if getattr(env, "num_workers", 0) > 1:
-        vec_workers.learner_threads(runner)  # one torch thread while the workers step, set_threads' for updates
+        worker_plan.learner_threads(runner)  # one torch thread while the workers step, set_threads' for updates
     runner.meta = {"stage": tc.stage, "env_cfg": env_cfg.to_dict(), "train_cfg": _plain(tc)}
     if resume_path is not None and log_dir != resume_path.parent:
         runner.meta["resumed_from"] = str(resume_path)
