@@ -134,6 +134,35 @@ class TerrainCurriculum:
         self.levels.copy_(lv)
         self.env_origins.copy_(torch.where(mask[:, None], self.tile_origins[lv, self.types], self.env_origins))
 
+    def level_counts(self) -> torch.Tensor:
+        """(num_cols, num_rows) long: how many of these environments stand on each tile. The curriculum's progress
+        without its per-env assignment, so a resume with any number of environments can continue it
+        (`resume_from_counts`)."""
+        flat = self.types * self.num_rows + self.levels
+        counts = torch.zeros(self.num_cols * self.num_rows, dtype=torch.long, device=self.device)
+        counts.index_add_(0, flat, torch.ones_like(flat))
+        return counts.view(self.num_cols, self.num_rows)
+
+    def resume_from_counts(self, counts) -> None:
+        """Each environment draws its level from the saved `level_counts` of its column (a column with none keeps
+        its levels); origins follow. One draw per env of all num_envs, sliced, so worker slices agree."""
+        c = torch.as_tensor(np.asarray(counts), dtype=torch.float32, device=self.device)
+        if c.shape != (self.num_cols, self.num_rows):
+            raise ValueError(f"curriculum level counts have shape {tuple(c.shape)}, this grid needs "
+                             f"({self.num_cols}, {self.num_rows}) (columns, rows)")
+        if not self.enabled:
+            return
+        if not torch.isfinite(c).all() or (c < 0).any():
+            raise ValueError("curriculum level counts must be finite and >= 0")
+        cols = torch.div(torch.arange(self._all, device=self.device) * self.num_cols, self._all, rounding_mode="floor")
+        probs = c[cols]
+        empty = probs.sum(1) == 0
+        probs[empty] = 1.0  # drawn but not used: those keep their levels
+        drawn = torch.multinomial(probs, 1, generator=self.generator).squeeze(1)[self._slice]
+        lv = torch.where(empty[self._slice], self.levels, drawn)
+        self.levels.copy_(lv)
+        self.env_origins.copy_(self.tile_origins[lv, self.types])
+
     def mean_level(self) -> torch.Tensor:
         """Mean level over all environments (0-dim tensor; ``.item()`` it outside the step for logging)."""
         return self.levels.float().mean()

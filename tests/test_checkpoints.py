@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -309,3 +310,31 @@ def test_campaign_state_resumes_from_a_slim_file_outside_any_run(stage, tmp_path
     meta = checkpoints.read_checkpoint(log_dir / "model_2.pt")["warp_biped"]
     assert meta["resumed_from"] == str(dst) and meta["stage"] == stage
     assert sorted(p.name for p in dst.parent.iterdir()) == [dst.name], "nothing written beside the campaign file"
+
+
+def test_a_slim_rough_state_carries_the_curriculum_levels(tmp_path):
+    """A rough run's checkpoint carries its terrain levels per column (not per env); a resume from the slim file
+    (no env state) draws its levels from them and starts every robot on its new tile."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    from slim_checkpoint import slim
+
+    logs = tmp_path / "logs"
+    train.train(train.parse_args(["--log_root", str(logs), *TINY, "--terrain", "rough"]))
+    src = next((logs / "a1_biped").iterdir()) / "model_0.pt"
+    ck = checkpoints.read_checkpoint(src)
+    counts = np.asarray(ck["curriculum_counts"])
+    assert counts.sum() == 8 and counts.shape[1] == 10, "8 envs over the 10 rows of each column"
+    kept = slim(src, tmp_path / "teacher.pt")
+    assert "curriculum_counts" in kept and "env_state" not in kept
+    kept["curriculum_counts"] = np.zeros_like(counts)
+    kept["curriculum_counts"][:, 6] = 1  # every column's robots on level 6
+    torch.save(kept, tmp_path / "teacher.pt")
+    args = train.parse_args(["--log_root", str(logs), "--resume", "--checkpoint", str(tmp_path / "teacher.pt"),
+                             "--max_iterations", "2"])
+    env, runner, tc, log_dir = build(args)
+    cur = env.terrain.curriculum
+    assert cur.levels.tolist() == [6] * 8
+    origins = cur.tile_origins[6, cur.types]
+    torch.testing.assert_close(cur.env_origins, origins)
+    xy = env.sim.root_pose[:, :2].cpu()
+    assert (torch.linalg.norm(xy - origins[:, :2].cpu(), dim=1) < 2.0).all(), "robots reset onto their new tiles"

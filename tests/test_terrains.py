@@ -457,6 +457,35 @@ def test_curriculum_update_where_equals_update_on_the_masked_envs():
     torch.testing.assert_close(b.env_origins, a.env_origins)
 
 
+def test_curriculum_level_counts_resume_with_another_number_of_envs():
+    """level_counts is the curriculum without its per-env assignment; a curriculum of another size drawing from it
+    reproduces each column's level distribution, moves origins along, and every worker slice draws what the whole
+    curriculum draws."""
+    src = make_curriculum(num_envs=8)
+    src.levels[:] = torch.tensor([0, 3, 3, 3, 4, 4, 1, 4])
+    counts = src.level_counts()
+    assert counts.tolist() == [[1, 0, 0, 3, 0], [0, 1, 0, 0, 3]]
+    big = make_curriculum(num_envs=4000)
+    big.resume_from_counts(counts.numpy())
+    for col, want in enumerate(counts.float() / counts.sum(1, keepdim=True)):
+        got = torch.bincount(big.levels[big.types == col], minlength=5).float() / (big.types == col).sum()
+        torch.testing.assert_close(got, want, atol=0.04, rtol=0)
+    np.testing.assert_allclose(big.env_origins[:, 2].numpy(), big.levels.numpy() * 0.1, atol=1e-6)
+    whole = make_curriculum(num_envs=10)
+    whole.resume_from_counts(counts)
+    halves = [make_curriculum(num_envs=10, worlds=w) for w in ((0, 4), (4, 10))]
+    for h in halves:
+        h.resume_from_counts(counts)
+    assert torch.cat([h.levels for h in halves]).tolist() == whole.levels.tolist()
+    # a column with no counts keeps its levels; a grid of another shape is refused
+    part = make_curriculum(num_envs=8)
+    part.levels[:] = 2
+    part.resume_from_counts(torch.tensor([[0, 0, 0, 0, 0], [0, 0, 0, 0, 5]]))
+    assert part.levels.tolist() == [2, 2, 2, 2, 4, 4, 4, 4]
+    with pytest.raises(ValueError, match=r"shape \(3, 5\).*\(2, 5\)"):
+        part.resume_from_counts(np.ones((3, 5)))
+
+
 def _made_of_steps(h: np.ndarray) -> bool:
     """A tile of flat pieces with steps between them: most neighbouring heights equal, every other pair at least
     1 cm apart (a slope's or a rough tile's rises are small and everywhere)."""

@@ -814,6 +814,16 @@ class BipedEnv(VecEnv):
             self.terrain._origins.copy_(self.terrain.curriculum.env_origins)
         self.sim.notify_model_changed("all")  # Newton's model equals what MuJoCo had (see _apply_properties)
 
+    def resume_curriculum(self, counts) -> None:
+        """Levels drawn from a checkpoint's `TerrainCurriculum.level_counts` (a resume without the env state), then
+        every world reset onto its new tile."""
+        if self.terrain is None:
+            raise ValueError("resume_curriculum: this env has no terrain grid (terrain 'plane')")
+        self.terrain.curriculum.resume_from_counts(counts)
+        self.terrain._origins.copy_(self.terrain.curriculum.env_origins)
+        self._update_rear_calf_limits()
+        self.reset()
+
     # ------------------------------------------------------------------ evaluation helpers
     def push(self, env_ids, force=(100.0, 0.0, 0.0), duration: float = 0.1, point=(0.0, 0.0, 0.0)) -> None:
         """Applies `force` [N] (world frame) at `point` (trunk frame, from the trunk origin) to the trunk of the

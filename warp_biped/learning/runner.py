@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import copy
 import datetime
+import os
+import time
 from pathlib import Path
 
 import yaml
@@ -44,6 +46,9 @@ def _make_runner_class(base):
             saved["iter"] = it
             saved["infos"] = infos
             saved["warp_biped"] = {**self.meta, "format": checkpoints.FORMAT}
+            counts = _curriculum_counts(self.env)
+            if counts is not None:  # not per env: a slim campaign state keeps it (a distributed run: rank 0's share)
+                saved["curriculum_counts"] = counts
             # The env state and the AMP replay buffer (25 MB once full) are most of a checkpoint's size, and only an
             # exact resume needs them: they go to a file of their own, kept for the newest checkpoints only
             # (TrainCfg.keep_resume_states); eval, export and an older checkpoint's resume do without
@@ -215,6 +220,14 @@ def _new_configs(args: argparse.Namespace, log_root: Path):
     return env_cfg, tc, _new_run_dir(log_root, tc), start
 
 
+def _curriculum_counts(env):
+    """The terrain curriculum's level counts per column (numpy), or None: no curriculum in this process."""
+    terrain = getattr(env, "terrain", None)
+    if terrain is None or not terrain.curriculum.enabled:
+        return None
+    return terrain.curriculum.level_counts().cpu().numpy()
+
+
 def _resume_state(runner, env, ck: dict, resume_path: Path, info) -> None:
     """--resume: weights, optimizers and iteration, then the env's state, RNG, replay buffer and logged statistics
     where the checkpoint still has them."""
@@ -226,6 +239,14 @@ def _resume_state(runner, env, ck: dict, resume_path: Path, info) -> None:
         why = (f"its {ck['resume_state']} was removed (TrainCfg.keep_resume_states keeps the newest only)"
                if "resume_state" in ck else "no env state in the checkpoint")
         print(f"[warp_biped] {resume_path}: {why}; episodes start afresh, the replay buffer empty", flush=True)
+        if ck.get("curriculum_counts") is not None:
+            if hasattr(env, "resume_curriculum") and _curriculum_counts(env) is not None:
+                env.resume_curriculum(ck["curriculum_counts"])
+                print(f"[warp_biped] terrain levels drawn from the checkpoint's curriculum (mean level "
+                      f"{env.terrain.mean_level().item():.2f})", flush=True)
+            else:
+                print("[warp_biped] the checkpoint's terrain curriculum is not applied: this env has no curriculum "
+                      "grid in this process", flush=True)
     elif info.enabled:
         distributed.restore_rank_state(runner, ck, info)  # this rank's env, RNG and replay buffer
     else:
@@ -280,7 +301,10 @@ def build(args: argparse.Namespace):
     set_threads()
     if info.enabled and device == "cpu":  # the processes share the cores
         torch.set_num_threads(max(1, torch.get_num_threads() // info.world_size))
-    wp.config.log_level = wp.LOG_WARNING  # Warp 1.19: quiet was replaced by log_level
+    # Warp 1.19: quiet was replaced by log_level. WARP_BIPED_LOG_MODULES=1 prints each module load with
+    # "(compiled)" or "(cached)", which tells whether a carried kernel cache was used.
+    wp.config.log_level = wp.LOG_INFO if os.environ.get("WARP_BIPED_LOG_MODULES") == "1" else wp.LOG_WARNING
+    t_start = time.perf_counter()
     log_root = Path(args.log_root)
     resume_path, changes = None, []
     if args.resume:
@@ -296,8 +320,10 @@ def build(args: argparse.Namespace):
         log_dir = Path(distributed.broadcast_object(str(log_dir), info))  # rank 0's time stamp names the run
     torch.manual_seed(tc.seed + info.rank)
     set_matmul_precision(tc, device)
+    t_env = time.perf_counter()
     env = vec_workers.make_env(rank_cfg, getattr(args, "num_workers", None), distributed=info.enabled,
                                saved_state=ck.get("env_state") if resume_path is not None else None)
+    t_runner = time.perf_counter()
     cfg = runner_cfg(tc, env_cfg)
     base = DistillationRunner if tc.stage == "student" else OnPolicyRunner
     runner_cls = _make_runner_class(base)
@@ -320,6 +346,12 @@ def build(args: argparse.Namespace):
         _resume_state(runner, env, ck, resume_path, info)
     else:
         _start_from(runner, env, args, tc, start)
+    done = time.perf_counter()
+    #: where a job's start-up goes (configs and imports, env build with its kernel loads, runner and its state)
+    runner.startup_seconds = {"configs": t_env - t_start, "env": t_runner - t_env, "runner": done - t_runner}
+    if info.is_main:
+        print("[warp_biped] start-up: " + ", ".join(f"{k} {v:.1f} s" for k, v in runner.startup_seconds.items()),
+              flush=True)
     if info.is_main:
         # atomic: a resume rewrites them in a folder a kill must not leave half-written
         checkpoints.atomic_write_text(log_dir / "env.yaml", yaml.safe_dump(env_cfg.to_dict(), sort_keys=False))
