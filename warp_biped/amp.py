@@ -13,8 +13,9 @@ the paper's eq. 3 (least squares, gradient penalty on reference samples) and eq.
 
 from __future__ import annotations
 
+import copy
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -26,7 +27,11 @@ from rsl_rl.utils import reduce_gradients_in_buckets, resolve_obs_groups
 from tensordict import TensorDict
 
 from warp_biped.adaptation import LatentAdaptation
-from warp_biped.learning.logs import read_logs
+from warp_biped.checks import check_number
+from warp_biped.learning.logs import AMP_PREFIX, read_logs, route_metrics, step_log
+
+#: the discriminator's accuracies as `update_discriminator` names them -> their training-log tags
+_ACCURACY_TAGS = {"amp_acc_ref": f"{AMP_PREFIX}accuracy_reference", "amp_acc_policy": f"{AMP_PREFIX}accuracy_policy"}
 
 
 class Discriminator(nn.Module):
@@ -101,13 +106,40 @@ class Discriminator(nn.Module):
         self.normalizer.update(torch.cat([s.reshape(-1, self.obs_dim) for s in states], dim=0))
 
 
+class ReferenceNoise:
+    """Gaussian noise on reference pairs, in the discriminator's normalised units: std x the normalizer's current
+    per-feature std, so one number suits features of any unit (rad, rad/s, m). One draw per pair serves s_t and
+    s_t+1: the noise widens the reference states without jittering the transition (policy pairs at the policy dt
+    are smooth, and independent draws would hand the discriminator that difference as a new cue).
+
+    The normalizer is fed the noisy reference pairs too (both update paths do), so its std settles wider: for a
+    feature the reference barely spreads, std^2 = 0.5 var_policy / (1 - 0.5 std_noise^2) at equal batch sizes,
+    which is why AMPCfg keeps std_noise <= 1 (at 1 the reference's spread there matches the policy's).
+    """
+
+    MAX_STD = 1.0
+
+    def __init__(self, std: float, normalizer: EmpiricalNormalization) -> None:
+        check_number(std, "amp_cfg['reference_noise_std']", 0.0, self.MAX_STD)
+        self.std = float(std)
+        self.normalizer = normalizer
+
+    def __call__(self, s: torch.Tensor, s_next: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        norm = self.normalizer
+        # before its first update the normalizer's std is a placeholder of ones, not a spread: no noise then
+        scale = norm.std * (norm.count > 0)
+        eps = torch.randn_like(s) * (self.std * scale)
+        return s + eps, s_next + eps
+
+
 class MotionLibrary:
     """Reference AMP transitions from motion clips.
 
     Each clip i is a (T_i, obs_dim) array of frames at fps_i. A pair is (s(t), s(t + dt)) with t uniform in
     [0, duration_i - dt] and s(.) the linear interpolation between the clip's frames at float time, so a pair never
     crosses a clip end or mixes clips. Clips are drawn with probability proportional to their duration, i.e. every
-    instant of reference motion is equally likely.
+    instant of reference motion is equally likely. ``noise`` (None, or e.g. a :class:`ReferenceNoise`) is applied to
+    every pair `sample` returns.
     """
 
     def __init__(
@@ -135,6 +167,7 @@ class MotionLibrary:
         self.frame_offsets = torch.cumsum(self.num_frames, 0) - self.num_frames
         self.frames = torch.cat(clips, dim=0).to(device)
         self.clip_weights = self.durations / self.durations.sum()
+        self.noise: Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]] | None = None
 
     @classmethod
     def from_files(cls, paths: Sequence[str], dt: float = 0.02, device: str | torch.device = "cpu") -> MotionLibrary:
@@ -173,7 +206,8 @@ class MotionLibrary:
     def sample(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Sample n reference pairs (s_t, s_t+dt), each (n, obs_dim)."""
         clip_ids, times = self.sample_times(n)
-        return self.frame_at(clip_ids, times), self.frame_at(clip_ids, times + self.dt)
+        s, s_next = self.frame_at(clip_ids, times), self.frame_at(clip_ids, times + self.dt)
+        return (s, s_next) if self.noise is None else self.noise(s, s_next)
 
 
 class ReplayBuffer:
@@ -241,6 +275,12 @@ class AMPPPO(PPO):
         style_reward_weight (1.0), grad_penalty_coef (10.0), hidden_dims ([1024, 512]), activation ("relu").
         learning_rate (1e-4), weight_decay (0.0), num_mini_batches (4), mini_batch_size (1024),
         replay_buffer_size (100000), max_grad_norm (None).
+        reference_noise_std (0.0): Gaussian noise on the reference pairs the discriminator trains on, in its
+        normalised units (:class:`ReferenceNoise`); 0 is off.
+
+    Logs: ``update`` returns the losses (PPO's, the discriminator's ``amp_loss``, ``amp_lsq``, ``amp_grad_penalty``);
+    the accuracies, the style reward per step and its share of the total reward go to the training log as
+    ``AMP/...`` tags (``warp_biped.learning.logs.route_metrics``) and are kept in ``amp_logs``.
 
     ``adaptation_cfg`` (None): keyword arguments of :class:`warp_biped.adaptation.LatentAdaptation` (regularized
     online adaptation of the teacher latent); the rollout storage then keeps the history group too, and the module
@@ -316,15 +356,23 @@ class AMPPPO(PPO):
         self.disc_mini_batch_size = cfg.pop("mini_batch_size", 1024)
         self.disc_max_grad_norm = cfg.pop("max_grad_norm", None)
         self.replay_buffer = ReplayBuffer(obs_dim, cfg.pop("replay_buffer_size", 100000), self.device)
+        noise = ReferenceNoise(cfg.pop("reference_noise_std", 0.0), self.discriminator.normalizer)
+        if noise.std > 0.0:  # on a copy: the caller's library samples clean pairs as before
+            self.motion_library = copy.copy(self.motion_library)
+            self.motion_library.noise = noise
         if cfg:
             raise ValueError(f"Unknown amp_cfg keys: {sorted(cfg)}")
 
         self._amp_obs: torch.Tensor | None = None
         self._stored_groups: list[str] | None = None
-        # Style reward of the last step and its sum over the rollout (for logging and tests)
+        # Style reward of the last step, and the style and task reward sums over the rollout (for logging and tests)
         self.style_rewards: torch.Tensor | None = None
         self._style_sum = 0.0
+        self._task_sum = 0.0
         self._style_count = 0
+        self._step_log: dict | None = None  # the rollout's last step_log: where the AMP metrics go (logs.py)
+        #: the last update's AMP metrics (AMP/... tags: accuracies, style reward and share), as logged
+        self.amp_logs: dict[str, float] = {}
 
     def act(self, obs: TensorDict) -> torch.Tensor:
         # Clone: env groups may be views of simulator buffers overwritten in place by env.step()
@@ -341,7 +389,9 @@ class AMPPPO(PPO):
         self.style_rewards = style
         # Summed as a tensor: no host sync per step
         self._style_sum = self._style_sum + style.sum()
+        self._task_sum = self._task_sum + rewards.sum()
         self._style_count += style.numel()
+        self._step_log = step_log(extras)
         self.replay_buffer.insert(self._amp_obs, amp_next)
         super().process_env_step(obs, rewards + style, dones, extras)
 
@@ -375,9 +425,32 @@ class AMPPPO(PPO):
                 def reduce(params):
                     reduce_gradients_in_buckets(params, self.gpu_world_size, self.grad_reduce_bucket_mb)
             loss_dict.update(self.adaptation.update(self.storage.observations.flatten(0, 1), reduce))
-        loss_dict["style_reward"] = self._style_sum / max(self._style_count, 1)
-        self._style_sum, self._style_count = 0.0, 0
-        return self._read_logs(loss_dict)
+        loss_dict.update(self._rollout_metrics())
+        for old, new in _ACCURACY_TAGS.items():
+            if old in loss_dict:
+                loss_dict[new] = loss_dict.pop(old)
+        # one host read for losses and metrics alike; the metrics then leave the loss dict (logs.route_metrics)
+        losses, self.amp_logs = route_metrics(self._read_logs(loss_dict), self._step_log)
+        return losses
+
+    def _rollout_metrics(self) -> dict[str, torch.Tensor]:
+        """The rollout's style reward per env step (as added to the rewards, w_s included; and over its maximum w_s),
+        the task reward per step, and the style share sum(style) / (sum(task) + sum(style)); resets the sums."""
+        style = torch.as_tensor(self._style_sum, dtype=torch.float32, device=self.device)
+        task = torch.as_tensor(self._task_sum, dtype=torch.float32, device=self.device)
+        n = max(self._style_count, 1)
+        total = style + task
+        out = {
+            f"{AMP_PREFIX}style_reward": style / n,
+            f"{AMP_PREFIX}task_reward": task / n,
+            # NaN when the rollout's rewards sum to 0 (e.g. no step yet); a negative task sum can put it outside [0, 1]
+            f"{AMP_PREFIX}style_share": torch.where(total != 0, style / total, torch.full_like(total, float("nan"))),
+        }
+        w = self.discriminator.style_reward_weight
+        if w > 0:
+            out[f"{AMP_PREFIX}style_reward_of_max"] = style / n / w
+        self._style_sum, self._task_sum, self._style_count = 0.0, 0.0, 0
+        return out
 
     def _ppo_update(self) -> dict:
         """PPO's epochs, normalizer updates and storage rewind (rsl-rl's; `warp_biped.learning.ppo_amp` has its own)."""

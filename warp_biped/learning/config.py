@@ -34,6 +34,9 @@ class AMPCfg:
     mini_batch_size: int = 1024
     replay_buffer_size: int = 100000
     motion_files: tuple[str, ...] = ()  #: default: the shipped clips walk, run, fast_run
+    #: Gaussian noise on the reference pairs the discriminator trains on, in its normalised units (x the
+    #: normalizer's per-feature std; one draw for s_t and s_t+1; warp_biped.amp.ReferenceNoise); 0 is off, at most 1
+    reference_noise_std: float = 0.0
 
 
 @dataclass
@@ -146,6 +149,7 @@ class TrainCfg:
         for name in ("style_reward_weight", "grad_penalty_coef"):
             check_number(getattr(a, name), f"TrainCfg.amp.{name}", 0)
         check_number(a.learning_rate, "TrainCfg.amp.learning_rate", 0, low_open=True)
+        check_number(a.reference_noise_std, "TrainCfg.amp.reference_noise_std", 0, 1)
         for name in ("num_mini_batches", "mini_batch_size", "replay_buffer_size"):
             check_number(getattr(a, name), f"TrainCfg.amp.{name}", 1, integer=True)
         for name in ("max_iterations", "num_steps_per_env", "save_interval"):
