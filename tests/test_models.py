@@ -185,7 +185,7 @@ def teacher_run(tmp_path_factory):
 
     def rec_update():
         out = update()
-        rec["losses"].append(out)
+        rec["losses"].append({**out, **alg.amp_logs})  # losses, and the AMP/ metrics the log gets beside them
         return out
 
     alg.act, alg.process_env_step, alg.update = rec_act, rec_step, rec_update
@@ -206,10 +206,11 @@ def test_ampppo_runner_mixes_style_reward_into_stored_rewards(teacher_run):
         expected = r + s + gamma * v * to.float()  # PPO's time-out bootstrap on top
         assert torch.allclose(stored, expected, atol=1e-5)
     assert torch.cat(rec["style"]).abs().sum() > 0
-    for key in ("style_reward", "amp_loss", "amp_acc_ref", "amp_acc_policy", "amp_grad_penalty", "value", "surrogate"):
+    for key in ("AMP/style_reward", "amp_loss", "AMP/accuracy_reference", "AMP/accuracy_policy", "amp_grad_penalty",
+                "value", "surrogate"):
         assert key in rec["losses"][-1]
     style_mean = torch.cat(rec["style"][-16:]).mean().item()
-    assert abs(rec["losses"][-1]["style_reward"] - style_mean) < 1e-5
+    assert abs(rec["losses"][-1]["AMP/style_reward"] - style_mean) < 1e-5
 
 
 def test_ampppo_pairs_and_stored_observations(teacher_run):

@@ -75,7 +75,7 @@ def _train(class_name, iterations=2, device="cpu", reseed=False, **kw):
         if reseed:
             torch.manual_seed(1000 + it)
         obs = _rollout(runner, env, obs)
-        logs.append(alg.update())
+        logs.append({**alg.update(), **alg.amp_logs})  # losses, and the AMP/ metrics the log gets beside them
     return alg, logs
 
 
@@ -113,7 +113,8 @@ def _assert_same_state(a, b, ppo=True, disc=True, **tol):
 
 def _assert_same_logs(la, lb):
     shared = la.keys() & lb.keys()
-    assert {"value", "surrogate", "entropy", "amp_loss", "amp_grad_penalty", "style_reward"} <= shared
+    assert {"value", "surrogate", "entropy", "amp_loss", "amp_grad_penalty", "AMP/style_reward",
+            "AMP/accuracy_policy", "AMP/style_share"} <= shared
     for k in shared:
         assert lb[k] == pytest.approx(la[k], rel=1e-4, abs=1e-6), k
 

@@ -312,9 +312,9 @@ def test_init_from_starts_a_new_rough_run_from_flat_weights(tmp_path, capsys):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
     from tb_to_csv import scalars, write_csv
 
-    assert write_csv(scalars(ck.parent), tmp_path / "flat.csv", ["Perf/total_fps", "Loss/style_reward"]) == 1
+    assert write_csv(scalars(ck.parent), tmp_path / "flat.csv", ["Perf/total_fps", "AMP/style_reward"]) == 1
     rows = list(csv.reader(open(tmp_path / "flat.csv")))
-    assert rows[0] == ["iteration", "Perf/total_fps", "Loss/style_reward"] and rows[1][0] == "0"
+    assert rows[0] == ["iteration", "Perf/total_fps", "AMP/style_reward"] and rows[1][0] == "0"
     # by default every tag stepped by iteration; rsl-rl's wall-clock "/time" series would add rows at seconds
     synthetic = {"Train/mean_reward": {0: 1.0, 1: 2.0}, "Train/mean_reward/time": {57: 1.0, 113: 2.0}}
     assert write_csv(synthetic, tmp_path / "all.csv") == 2
