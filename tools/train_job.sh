@@ -69,4 +69,8 @@ ck=$(python3 -c 'import sys; from warp_biped.checkpoints import newest_checkpoin
 echo "train_job: newest checkpoint $ck"
 python3 tools/slim_checkpoint.py "$ck" "$out/$stage.pt" && python3 tools/slim_checkpoint.py --policy "$ck" "$out/${stage}_policy.pt"
 tar czf "$out/${stage}_run.tgz" -C "$run" --exclude='*.pt' .
+if [ -f "$cache_dir/.aot_restored" ]; then  # modules this machine compiled (the AOT cache lacked them): for the next
+  mods=$(cd "$cache_dir" && find . -mindepth 2 -maxdepth 2 -type d -newer .aot_restored)  # tools/warp_cache_aot.py --gpu_modules
+  [ -n "$mods" ] && tar czf "$out/warpcache_gpu.tgz" -C "$cache_dir" $mods && echo "train_job: $(echo "$mods" | wc -l) modules compiled here, in $out/warpcache_gpu.tgz"
+fi
 ls -la "$out"

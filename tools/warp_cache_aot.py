@@ -8,6 +8,12 @@ the GPU's architecture with `warp.compile_aot_module`, and packs the cache as xz
 (`tools/train_job.sh` does so from `.warpcache/`). Compiled modules are kept in `--keep`, so a later run compiles
 only the modules whose source changed.
 
+Some modules hash differently on CUDA than on the CPU (tile kernels, whose block size is part of the hash, and a few
+of Newton's mesh-contact kernels), so the CPU cannot build them for the GPU. `tools/train_job.sh` brings back the
+modules a GPU machine compiled itself (`warpcache_gpu.tgz`); `--gpu_modules FILE` keeps them in a folder of their
+own beside `--keep` (replaced module by module, never pruned: the CPU cannot tell whether they are still current) and
+packs them with the rest.
+
 Both outputs Warp may pick are written (it chooses PTX when the driver is at least as new as its NVRTC, else
 CUBIN), for the modules' default block size. Modules that exist only on CUDA, or launches with another block size
 (tile kernels), still compile on the machine.
@@ -62,7 +68,12 @@ def main(argv=None) -> int:
     ap.add_argument("--formats", nargs="+", default=["cubin", "ptx"], choices=["cubin", "ptx"])
     ap.add_argument("--keep", default="~/.cache/warp_biped_aot",
                     help="persistent folder of compiled modules: unchanged modules are not compiled again")
+    ap.add_argument("--gpu_modules", nargs="*", default=[],
+                    help="warpcache_gpu.tgz files of tools/train_job.sh: modules a GPU machine compiled, packed too")
     a = ap.parse_args(argv)
+    for f in a.gpu_modules:
+        if not Path(f).is_file():
+            raise SystemExit(f"warp_cache_aot.py: --gpu_modules {f!r} is not a file")
 
     import torch
     import warp as wp
@@ -101,14 +112,20 @@ def main(argv=None) -> int:
     for f in cache.rglob("*"):  # the CPU's own artifacts are not needed there
         if f.is_file() and f.suffix not in (".cubin", ".ptx", ".meta"):
             f.unlink()
-    root = keep
+    gpu = keep.parent / f"gpu_sm_{a.arch}"  # modules compiled on a GPU machine (their archives' folders: 1.19.0/...)
+    gpu.mkdir(parents=True, exist_ok=True)
+    for f in a.gpu_modules:
+        subprocess.run(["tar", "xzf", str(Path(f).resolve()), "-C", str(gpu)], check=True)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("warpcache.part.*"):
         old.unlink()
-    subprocess.run(f"tar cf - -C {root} . | xz -T0 -6 | split -b 15M -d - {out}/warpcache.part.", shell=True,
-                   check=True)
+    subprocess.run(f"tar cf - -C {keep} . -C {gpu} . | xz -T0 -6 | split -b 15M -d - {out}/warpcache.part.",
+                   shell=True, check=True)
     n = sum(1 for _ in cache.rglob("*.cubin")) + sum(1 for _ in cache.rglob("*.ptx"))
+    n_gpu = sum(1 for _ in gpu.rglob("*.cubin")) + sum(1 for _ in gpu.rglob("*.ptx"))
+    if n_gpu:
+        print(f"{n_gpu} binaries compiled on a GPU machine packed too ({gpu})")
     size = sum(p.stat().st_size for p in out.glob("warpcache.part.*")) / 1e6
     print(f"{n} binaries for sm_{a.arch} in {time.perf_counter() - t1:.0f} s; {size:.1f} MB in {out}/warpcache.part.*")
     for f in failed:
