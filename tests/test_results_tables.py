@@ -34,24 +34,32 @@ def test_a_hand_edited_table_is_caught_and_rewritten(tool, copy):
     path = copy / "docs/results.md"
     text = path.read_text()
     row = next(line for line in text.splitlines() if line.startswith("| shipped student |"))
-    path.write_text(text.replace(row, row.replace("41.2 %", "51.2 %")))
+    succ = row.split("|")[2].strip()  # the mean Succ, e.g. "51.5 %"
+    path.write_text(text.replace(row, row.replace(succ, "0.1 %", 1)))
     assert tool.main(["--check", "--root", str(copy)]) == 1
     assert tool.main(["--root", str(copy)]) == 0
     assert path.read_text() == text and tool.main(["--check", "--root", str(copy)]) == 0
 
 
 def test_changed_data_changes_the_tables(tool, copy):
+    """A cell below the paper's Succ raised to every robot succeeding: it turns bold and the counts of cells above
+    the paper grow by one, in results.md and the README."""
     path = copy / "docs/results/student.json"
     data = json.loads(path.read_text())
-    cell = data["table"]["stairs"]["0.5"]
-    cell["num_success"], cell["succ"] = 128, 100.0  # above the paper's 90.09 now
+    before = tool.table_stats(data)
+    terrain, speed = next((t, v) for t, cells in data["table"].items() if t in tool.TERRAINS
+                          for v, c in cells.items() if c["succ"] < data["paper_table_ii"][t][v]["succ"])
+    cell = data["table"][terrain][speed]
+    cell["num_success"], cell["succ"] = cell["num_robots"], 100.0
     path.write_text(json.dumps(data))
     assert tool.main(["--check", "--root", str(copy)]) == 1
     tool.main(["--root", str(copy)])
     results = (copy / "docs/results.md").read_text()
-    assert "**100.00** (90.09)" in results
-    assert "6 / 7 of 24" in results  # one more Succ cell above the paper
-    assert "(6 Succ / 7 Acc above the paper)" in (copy / "README.md").read_text()
+    assert f"**100.00** ({data['paper_table_ii'][terrain][speed]['succ']:.2f})" in results
+    counts = f"{before['above_succ'] + 1} / {before['above_acc']} of 24"
+    assert counts in results
+    assert f"({before['above_succ'] + 1} Succ / {before['above_acc']} Acc above the paper)" in (
+        copy / "README.md").read_text()
 
 
 def test_a_missing_block_is_named(tool, copy):
