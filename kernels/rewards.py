@@ -9,7 +9,18 @@ Task (the paper): r^g = w_v exp(-|v*_xy - v_xy|) + w_w exp(-|w*_z - w_z|), veloc
 
 import warp as wp
 
-from warp_biped.robot import BODIES_PER_LEG, FIRST_LEG_BODY, NUM_BODIES, NUM_JOINTS, RL_FOOT, RR_FOOT
+from warp_biped.robot import (
+    BODIES_PER_LEG,
+    FIRST_LEG_BODY,
+    FRONT_JOINTS,
+    NUM_BODIES,
+    NUM_JOINTS,
+    NUM_LEGS,
+    RL_FOOT,
+    ROOT_COORDS,
+    ROOT_DOFS,
+    RR_FOOT,
+)
 
 #: Term order of `reward_terms` (and of RewardsCfg scales gathered by the env).
 REWARD_TERMS = (
@@ -60,6 +71,71 @@ def feet_air_time(
     last_contact[w, f] = wp.where(contact, 1, 0)
 
 
+@wp.func
+def _joint_terms(
+    w: int,
+    torques: wp.array2d[float],
+    joint_q: wp.array2d[float],
+    joint_qd: wp.array2d[float],
+    last_joint_vel: wp.array2d[float],
+    actions: wp.array2d[float],
+    last_actions: wp.array2d[float],
+    soft_lower: wp.array[float],
+    soft_upper: wp.array[float],
+    dt: float,
+) -> wp.vec4:
+    """(sum tau^2, sum joint acceleration^2, sum action rate^2, excursion beyond the soft limits) of world w."""
+    tau2 = 0.0
+    acc2 = 0.0
+    rate2 = 0.0
+    lim = 0.0
+    for j in range(NUM_JOINTS):
+        tau2 += torques[w, j] * torques[w, j]
+        dq = joint_qd[w, ROOT_DOFS + j]
+        a = (dq - last_joint_vel[w, j]) / dt
+        acc2 += a * a
+        da = actions[w, j] - last_actions[w, j]
+        rate2 += da * da
+        q = joint_q[w, ROOT_COORDS + j]
+        lim += wp.max(soft_lower[j] - q, 0.0) + wp.max(q - soft_upper[j], 0.0)
+    return wp.vec4(tau2, acc2, rate2, lim)
+
+
+@wp.func
+def _limb_collisions(w: int, contact_forces: wp.array[wp.vec3], thr: float) -> float:
+    """Hips, thighs and calves in contact (trunk contact terminates, and is penalised by `termination`)."""
+    ncol = 0.0
+    for leg in range(NUM_LEGS):
+        for part in range(3):  # hip, thigh, calf
+            if wp.length(contact_forces[w * NUM_BODIES + FIRST_LEG_BODY + BODIES_PER_LEG * leg + part]) > thr:
+                ncol += 1.0
+    return ncol
+
+
+@wp.func
+def _feet_clearance(
+    w: int,
+    contact_forces: wp.array[wp.vec3],
+    thr: float,
+    feet_height: wp.array2d[float],
+    foot_vel: wp.array2d[float],
+    target: float,
+    speed_scale: float,
+) -> float:
+    """Sum over the rear feet in swing of max(target - sole height, 0)^2 x their speed in xy."""
+    low = 0.0
+    for f in range(2):
+        if contact_forces[w * NUM_BODIES + RR_FOOT + (RL_FOOT - RR_FOOT) * f][2] <= thr:  # in swing
+            gap = wp.max(target - feet_height[w, f], 0.0)
+            vx = foot_vel[w, 3 * f]
+            vy = foot_vel[w, 3 * f + 1]
+            speed = wp.sqrt(vx * vx + vy * vy + 1.0e-12)  # (epsilon: a finite gradient at rest)
+            if speed_scale > 0.0:  # saturating: a faster swing pays no more than a brisk one
+                speed = wp.tanh(speed / speed_scale)
+            low += gap * gap * speed
+    return low
+
+
 @wp.kernel
 def reward_terms(
     commands: wp.array2d[float],
@@ -105,30 +181,13 @@ def reward_terms(
     r[3] = dh * dh
     r[4] = v[2] * v[2]
     r[5] = om[0] * om[0] + om[1] * om[1]
-    tau2 = 0.0
-    acc2 = 0.0
-    rate2 = 0.0
-    lim = 0.0
-    for j in range(NUM_JOINTS):
-        tau2 += torques[w, j] * torques[w, j]
-        dq = joint_qd[w, 6 + j]
-        a = (dq - last_joint_vel[w, j]) / dt
-        acc2 += a * a
-        da = actions[w, j] - last_actions[w, j]
-        rate2 += da * da
-        q = joint_q[w, 7 + j]
-        lim += wp.max(soft_lower[j] - q, 0.0) + wp.max(q - soft_upper[j], 0.0)
-    r[6] = tau2
-    r[7] = acc2
-    r[8] = rate2
-    r[9] = lim
-    # collisions: hips, thighs, calves (trunk contact terminates, and is penalised by `termination`)
-    ncol = 0.0
-    for leg in range(4):
-        for part in range(3):
-            if wp.length(contact_forces[w * NUM_BODIES + FIRST_LEG_BODY + BODIES_PER_LEG * leg + part]) > thr:
-                ncol += 1.0
-    r[10] = ncol
+    joint = _joint_terms(w, torques, joint_q, joint_qd, last_joint_vel, actions, last_actions, soft_lower, soft_upper,
+                         dt)
+    r[6] = joint[0]
+    r[7] = joint[1]
+    r[8] = joint[2]
+    r[9] = joint[3]
+    r[10] = _limb_collisions(w, contact_forces, thr)
     moving = wp.where(commands[w, 0] * commands[w, 0] + commands[w, 1] * commands[w, 1] > 0.01, 1.0, 0.0)
     air = 0.0
     for f in range(2):
@@ -137,22 +196,12 @@ def reward_terms(
             air += t - air_target
     r[11] = air * moving
     arm = 0.0
-    for j in range(6):  # front legs FR, FL
-        d = joint_q[w, 7 + j] - default_q[j]
+    for j in range(FRONT_JOINTS):  # front legs FR, FL
+        d = joint_q[w, ROOT_COORDS + j] - default_q[j]
         arm += d * d
     r[12] = arm
     r[13] = float(terminated[w])
-    low = 0.0
-    for f in range(2):
-        if contact_forces[w * NUM_BODIES + RR_FOOT + (RL_FOOT - RR_FOOT) * f][2] <= thr:  # in swing
-            gap = wp.max(params[5] - feet_height[w, f], 0.0)
-            vx = foot_vel[w, 3 * f]
-            vy = foot_vel[w, 3 * f + 1]
-            speed = wp.sqrt(vx * vx + vy * vy + 1.0e-12)  # (epsilon: a finite gradient at rest)
-            if params[6] > 0.0:  # saturating: a faster swing pays no more than a brisk one
-                speed = wp.tanh(speed / params[6])
-            low += gap * gap * speed
-    r[14] = low
+    r[14] = _feet_clearance(w, contact_forces, thr, feet_height, foot_vel, params[5], params[6])
     # 1 on every step that does not end in a termination (a time-out counts as alive): a scale of -upright
     # cancels the upright term's survival bonus, leaving its tilt shaping
     r[15] = 1.0 - float(terminated[w])

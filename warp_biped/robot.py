@@ -17,9 +17,11 @@ JOINTS_PER_LEG = ("hip", "thigh", "calf")
 JOINT_NAMES = tuple(f"{leg}_{j}_joint" for leg in LEGS for j in JOINTS_PER_LEG)
 FOOT_BODIES = tuple(f"{leg}_foot" for leg in LEGS)
 REAR_LEGS = ("RR", "RL")
+NUM_LEGS = len(LEGS)
+NUM_JOINTS = len(JOINT_NAMES)  #: 12
 #: Indices into the 12 joints of the rear legs (RR hip/thigh/calf, RL hip/thigh/calf).
 REAR_JOINT_IDS = tuple(range(6, 12))
-NUM_JOINTS = 12
+FRONT_JOINTS = REAR_JOINT_IDS[0]  #: the front legs' joints come first: indices 0 .. FRONT_JOINTS - 1 (FR, FL)
 #: The floating base: position (3) + quaternion xyzw (4) coordinates, linear (3) + angular (3) velocity DoFs.
 ROOT_COORDS = 7
 ROOT_DOFS = 6
