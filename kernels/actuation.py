@@ -33,6 +33,23 @@ def pd_torques(
 
 
 @wp.kernel
+def pd_gains(
+    mask: wp.array[wp.bool],
+    factors: wp.array2d[float],
+    kp: float,
+    kd: float,
+    joint_kp: wp.array2d[float],
+    joint_kd: wp.array2d[float],
+):
+    """Per-world gains of the masked worlds: the nominal kp, kd times the world's factors (N, 2) [kp, kd]."""
+    w, j = wp.tid()
+    if not mask[w]:
+        return
+    joint_kp[w, j] = kp * factors[w, 0]
+    joint_kd[w, j] = kd * factors[w, 1]
+
+
+@wp.kernel
 def apply_body_wrench(
     wrench: wp.array2d[float],
     bodies_per_world: int,

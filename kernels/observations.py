@@ -22,9 +22,21 @@ differentiate them; noise comes from Warp's counter-based RNG seeded per (seed, 
 """
 
 import warp as wp
+from warp_biped.kernels.randomization import Properties
+from warp_biped.kernels.rng import Streams, world_counter
 
 # counts and body indices within a world (model order) are robot.py's
-from warp_biped.robot import BODIES_PER_LEG, FIRST_LEG_BODY, FR_FOOT, NUM_BODIES, NUM_JOINTS, RL_FOOT, RR_FOOT
+from warp_biped.robot import (
+    BODIES_PER_LEG,
+    FIRST_LEG_BODY,
+    FR_FOOT,
+    NUM_BODIES,
+    NUM_JOINTS,
+    RL_FOOT,
+    ROOT_COORDS,
+    ROOT_DOFS,
+    RR_FOOT,
+)
 
 POLICY_DIM = 48
 PRIVILEGED_DIM = 45
@@ -112,15 +124,13 @@ def policy_obs(
     scales: wp.array[float],  # lin_vel, ang_vel, joint_pos, joint_vel, clip
     noise: wp.array[float],  # lin_vel, ang_vel, gravity, joint_pos, joint_vel
     noise_enabled: wp.array[int],  # [0]: 1 = on (an array, so a captured graph follows runtime changes)
-    seed: int,
-    step: wp.array[int],
-    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
-    world0: int,  # this env's first world in it
+    streams: Streams,  # the env's random streams (kernels/rng.py)
     obs: wp.array2d[float],
 ):
     w = wp.tid()
     noise_on = noise_enabled[0]
-    base = (step[0] * rng_worlds + world0 + w) * POLICY_DIM
+    seed = streams.seed
+    base = world_counter(streams, w) * POLICY_DIM
     s_lin = scales[0]
     c = scales[4]
     s_ang = scales[1]
@@ -132,24 +142,19 @@ def policy_obs(
     obs[w, 10] = wp.clamp(commands[w, 1] * s_lin, -c, c)
     obs[w, 11] = wp.clamp(commands[w, 2] * s_ang, -c, c)
     for j in range(NUM_JOINTS):
-        obs[w, 12 + j] = wp.clamp(
-            noisy(seed, base + 12 + j, joint_q[w, 7 + j] - default_q[j], noise[3], noise_on) * scales[2], -c, c
-        )
-        obs[w, 24 + j] = wp.clamp(noisy(seed, base + 24 + j, joint_qd[w, 6 + j], noise[4], noise_on) * scales[3], -c, c)
+        q = joint_q[w, ROOT_COORDS + j] - default_q[j]
+        dq = joint_qd[w, ROOT_DOFS + j]
+        obs[w, 12 + j] = wp.clamp(noisy(seed, base + 12 + j, q, noise[3], noise_on) * scales[2], -c, c)
+        obs[w, 24 + j] = wp.clamp(noisy(seed, base + 24 + j, dq, noise[4], noise_on) * scales[3], -c, c)
         obs[w, 36 + j] = wp.clamp(last_actions[w, j], -c, c)
 
 
 @wp.kernel
 def privileged_obs(
-    friction: wp.array[float],
-    restitution: wp.array[float],
+    props: Properties,  # the randomized properties (kernels/randomization.py)
     contact_forces: wp.array[wp.vec3],
     ext_wrench: wp.array2d[float],
     ext_point: wp.array[wp.vec3],
-    payload: wp.array[float],
-    payload_offset: wp.array[wp.vec3],
-    mass_factors: wp.array2d[float],  # (N, 17)
-    gain_factors: wp.array2d[float],  # (N, 2): kp, kd
     lin_vel_b: wp.array[wp.vec3],
     base_height: wp.array[float],
     contact_threshold: float,
@@ -161,8 +166,8 @@ def privileged_obs(
     force are those of the previous episode's last state, so they read as zero (no contact, no push)."""
     w = wp.tid()
     live = wp.where(reset[w], 0.0, 1.0)
-    obs[w, 0] = friction[w]
-    obs[w, 1] = restitution[w]
+    obs[w, 0] = props.friction[w]
+    obs[w, 1] = props.restitution[w]
     for f in range(4):
         fc = contact_forces[w * NUM_BODIES + FR_FOOT + BODIES_PER_LEG * f]  # FR, FL, RR, RL feet
         for k in range(3):
@@ -177,17 +182,17 @@ def privileged_obs(
         for part in range(3):
             fc = contact_forces[w * NUM_BODIES + FIRST_LEG_BODY + BODIES_PER_LEG * leg + part]
             obs[w, 21 + 4 * part + leg] = wp.where(wp.length(fc) > contact_threshold, live, 0.0)
-    obs[w, 33] = payload[w]
-    po = payload_offset[w]
+    obs[w, 33] = props.payload[w]
+    po = props.payload_offset[w]
     for k in range(3):
         obs[w, 34 + k] = po[k]
-    obs[w, 37] = mass_factors[w, 0]
+    obs[w, 37] = props.mass_factors[w, 0]
     s = 0.0
     for b in range(1, NUM_BODIES):
-        s += mass_factors[w, b]
+        s += props.mass_factors[w, b]
     obs[w, 38] = s / float(NUM_BODIES - 1)
-    obs[w, 39] = gain_factors[w, 0]
-    obs[w, 40] = gain_factors[w, 1]
+    obs[w, 39] = props.gain_factors[w, 0]
+    obs[w, 40] = props.gain_factors[w, 1]
     v = lin_vel_b[w]
     for k in range(3):
         obs[w, 41 + k] = v[k] * lin_vel_scale
@@ -217,10 +222,7 @@ def push_history(
 
 @wp.kernel
 def scan_noise_and_scale(
-    seed: int,
-    step: wp.array[int],
-    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
-    world0: int,  # this env's first world in it
+    streams: Streams,  # the env's random streams (kernels/rng.py)
     level: float,  # U(-level, level) [m], before scaling
     enabled: wp.array[int],  # [0]: 1 = noise on
     scale: float,  # ObsScalesCfg.height_scan
@@ -230,6 +232,6 @@ def scan_noise_and_scale(
     w, k = wp.tid()
     v = scan[w, k]
     if enabled[0] != 0 and level > 0.0:
-        rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 256 + k + 7)
+        rng = wp.rand_init(streams.seed, world_counter(streams, w) * 256 + k + 7)
         v = v + level * (2.0 * wp.randf(rng) - 1.0)
     scan[w, k] = v * scale

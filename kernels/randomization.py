@@ -14,6 +14,7 @@ the ground on landing) and damping 2 z sqrt(stiffness). (The standard form
 """
 
 import warp as wp
+from warp_biped.kernels.rng import Streams, world_counter
 
 from warp_biped.robot import NUM_BODIES, NUM_JOINTS
 
@@ -35,43 +36,49 @@ def restitution_to_dampratio(e: float) -> float:
     return -le / wp.sqrt(wp.pi * wp.pi + le * le)
 
 
+@wp.struct
+class Properties:
+    """The randomized properties of each world (N,), as sampled: the privileged observation reports them."""
+
+    friction: wp.array[float]
+    restitution: wp.array[float]
+    payload: wp.array[float]  #: point mass on the trunk [kg]
+    payload_offset: wp.array[wp.vec3]  #: its position, trunk frame [m]
+    mass_factors: wp.array2d[float]  #: (N, NUM_BODIES) factor on each link's mass and inertia
+    gain_factors: wp.array2d[float]  #: (N, 2) kp, kd factors (the Simulator's write_gains applies them)
+
+
+@wp.struct
+class Inertials:
+    """Per-body inertial arrays of all worlds (N * NUM_BODIES,), as Newton's model holds them."""
+
+    mass: wp.array[float]
+    inv_mass: wp.array[float]
+    com: wp.array[wp.vec3]
+    inertia: wp.array[wp.mat33]
+    inv_inertia: wp.array[wp.mat33]
+
+
 @wp.kernel
 def sample_properties(
     mask: wp.array[wp.bool],
-    seed: int,
-    step: wp.array[int],
-    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
-    world0: int,  # this env's first world in it
+    streams: Streams,  # the env's random streams (kernels/rng.py)
     enabled: int,
-    ranges: wp.array[
-        float
-    ],  # mass lo,hi, payload lo,hi, payload_offset, friction lo,hi, rest lo,hi, kp lo,hi, kd lo,hi
-    nominal_mass: wp.array[float],  # (17,)
-    nominal_com: wp.array[wp.vec3],  # (17,)
-    nominal_inertia: wp.array[wp.mat33],  # (17,)
-    kp: float,
-    kd: float,
+    # mass lo,hi, payload lo,hi, payload_offset, friction lo,hi, rest lo,hi, kp lo,hi, kd lo,hi
+    ranges: wp.array[float],
+    nominal_mass: wp.array[float],  # (NUM_BODIES,)
+    nominal_com: wp.array[wp.vec3],  # (NUM_BODIES,)
+    nominal_inertia: wp.array[wp.mat33],  # (NUM_BODIES,)
     shapes_per_world: int,
-    friction: wp.array[float],
-    restitution: wp.array[float],
-    payload: wp.array[float],
-    payload_offset: wp.array[wp.vec3],
-    mass_factors: wp.array2d[float],
-    gain_factors: wp.array2d[float],
-    body_mass: wp.array[float],
-    body_inv_mass: wp.array[float],
-    body_com: wp.array[wp.vec3],
-    body_inertia: wp.array[wp.mat33],
-    body_inv_inertia: wp.array[wp.mat33],
+    props: Properties,
+    inertials: Inertials,
     shape_mu: wp.array[float],
     shape_solref: wp.array[wp.vec2],
-    joint_kp: wp.array2d[float],
-    joint_kd: wp.array2d[float],
 ):
     w = wp.tid()
     if not mask[w]:
         return
-    rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + _RNG_PROPS)
+    rng = wp.rand_init(streams.seed, world_counter(streams, w) * 8 + _RNG_PROPS)
     mu = 1.0
     e = 0.0
     pm = 0.0
@@ -86,20 +93,17 @@ def sample_properties(
         po = wp.vec3(wp.randf(rng, -r, r), wp.randf(rng, -r, r), wp.randf(rng, -r, r))
         fkp = wp.randf(rng, ranges[9], ranges[10])
         fkd = wp.randf(rng, ranges[11], ranges[12])
-    friction[w] = mu
-    restitution[w] = e
-    payload[w] = pm
-    payload_offset[w] = po
-    gain_factors[w, 0] = fkp
-    gain_factors[w, 1] = fkd
-    for j in range(NUM_JOINTS):
-        joint_kp[w, j] = kp * fkp
-        joint_kd[w, j] = kd * fkd
+    props.friction[w] = mu
+    props.restitution[w] = e
+    props.payload[w] = pm
+    props.payload_offset[w] = po
+    props.gain_factors[w, 0] = fkp
+    props.gain_factors[w, 1] = fkd
     for b in range(NUM_BODIES):
         f = 1.0
         if enabled != 0:
             f = wp.randf(rng, ranges[0], ranges[1])
-        mass_factors[w, b] = f
+        props.mass_factors[w, b] = f
         i = w * NUM_BODIES + b
         m = nominal_mass[b] * f
         c = nominal_com[b]
@@ -116,11 +120,11 @@ def sample_properties(
             )
             m = mt
             c = cn
-        body_mass[i] = m
-        body_inv_mass[i] = 1.0 / m
-        body_com[i] = c
-        body_inertia[i] = inertia
-        body_inv_inertia[i] = wp.inverse(inertia)
+        inertials.mass[i] = m
+        inertials.inv_mass[i] = 1.0 / m
+        inertials.com[i] = c
+        inertials.inertia[i] = inertia
+        inertials.inv_inertia[i] = wp.inverse(inertia)
     damping = 2.0 * restitution_to_dampratio(e) * wp.sqrt(CONTACT_STIFFNESS)
     for s in range(shapes_per_world):
         shape_mu[w * shapes_per_world + s] = mu
@@ -132,10 +136,7 @@ def sample_commands(
     mask: wp.array[wp.bool],
     episode_length: wp.array[int],
     resample_steps: int,
-    seed: int,
-    step: wp.array[int],
-    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
-    world0: int,  # this env's first world in it
+    streams: Streams,  # the env's random streams (kernels/rng.py)
     ranges: wp.array[float],  # vx lo,hi, vy lo,hi, yaw lo,hi, zero_below
     fixed: int,
     fixed_cmd: wp.vec3,
@@ -150,7 +151,7 @@ def sample_commands(
         commands[w, 1] = fixed_cmd[1]
         commands[w, 2] = fixed_cmd[2]
         return
-    rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + _RNG_CMD)
+    rng = wp.rand_init(streams.seed, world_counter(streams, w) * 8 + _RNG_CMD)
     vx = wp.randf(rng, ranges[0], ranges[1])
     vy = wp.randf(rng, ranges[2], ranges[3])
     yaw = wp.randf(rng, ranges[4], ranges[5])
@@ -165,10 +166,7 @@ def sample_commands(
 @wp.kernel
 def sample_initial_states(
     mask: wp.array[wp.bool],
-    seed: int,
-    step: wp.array[int],
-    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
-    world0: int,  # this env's first world in it
+    streams: Streams,  # the env's random streams (kernels/rng.py)
     origins: wp.array[wp.vec3],
     default_root: wp.array[float],  # (7,) pose on flat ground at z = 0
     default_q: wp.array[float],
@@ -191,7 +189,7 @@ def sample_initial_states(
     w = wp.tid()
     if not mask[w]:
         return
-    rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + _RNG_STATE)
+    rng = wp.rand_init(streams.seed, world_counter(streams, w) * 8 + _RNG_STATE)
     yaw = 0.0
     if random_yaw != 0:
         yaw = wp.randf(rng, -wp.pi, wp.pi)
@@ -258,10 +256,7 @@ def _start_force_push(
 
 @wp.kernel
 def kicks_and_pushes(
-    seed: int,
-    step: wp.array[int],
-    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
-    world0: int,  # this env's first world in it
+    streams: Streams,  # the env's random streams (kernels/rng.py)
     episode_length: wp.array[int],
     disturb: wp.array[float],  # DISTURBANCE_PARAMS, from the config (a device array: captured graphs follow edits)
     next_kick: wp.array[int],
@@ -285,7 +280,7 @@ def kicks_and_pushes(
     w = wp.tid()
     own_timer = disturb[10] > 0.0
     if disturb[0] != 0.0 and episode_length[w] >= next_kick[w]:
-        rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + _RNG_KICK)
+        rng = wp.rand_init(streams.seed, world_counter(streams, w) * 8 + _RNG_KICK)
         kick_vel = disturb[3]
         force = False
         if disturb[5] > 0.0 and not own_timer:  # no extra draw without force pushes: the kick stream stays
@@ -297,7 +292,7 @@ def kicks_and_pushes(
             joint_qd[w, 1] = joint_qd[w, 1] + wp.randf(rng, -kick_vel, kick_vel)
         next_kick[w] = episode_length[w] + int(wp.randf(rng, disturb[1], disturb[2]))
     if disturb[0] != 0.0 and own_timer and disturb[5] > 0.0 and episode_length[w] >= next_force[w]:
-        rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + _RNG_FORCE)
+        rng = wp.rand_init(streams.seed, world_counter(streams, w) * 8 + _RNG_FORCE)
         if push_steps_left[w] == 0:
             rng = _start_force_push(rng, w, disturb, push_force, push_point, push_steps_left)
         next_force[w] = episode_length[w] + int(wp.randf(rng, disturb[10], disturb[11]))

@@ -1,15 +1,15 @@
 """Clearing the env's per-episode buffers of the worlds that reset (mask), leaving the others untouched."""
 
 import warp as wp
+from warp_biped.kernels.rng import Streams, world_counter
+
+from warp_biped.robot import ROOT_DOFS
 
 
 @wp.kernel
 def clear_env_buffers(
     mask: wp.array[wp.bool],
-    seed: int,
-    step: wp.array[int],
-    rng_worlds: int,  # worlds of the whole env: the RNG stream width (BipedEnv worlds=)
-    world0: int,  # this env's first world in it
+    streams: Streams,  # the env's random streams (kernels/rng.py)
     disturb: wp.array[float],  # randomization.DISTURBANCE_PARAMS: [1], [2] the kick interval, [10], [11] the force
     # pushes' own interval (policy steps)
     episode_length: wp.array[int],
@@ -34,7 +34,7 @@ def clear_env_buffers(
     for f in range(air_time.shape[1]):
         air_time[w, f] = 0.0
         last_contact[w, f] = 1
-    rng = wp.rand_init(seed, (step[0] * rng_worlds + world0 + w) * 8 + 5)
+    rng = wp.rand_init(streams.seed, world_counter(streams, w) * 8 + 5)
     next_kick[w] = int(disturb[1] + (disturb[2] - disturb[1]) * wp.randf(rng))
     next_force[w] = int(disturb[10] + (disturb[11] - disturb[10]) * wp.randf(rng))  # after next_kick's draw
     push_steps_left[w] = 0
@@ -67,4 +67,4 @@ def remember_step(
         last_joint_vel[w, j] = 0.0
     else:
         last_actions[w, j] = actions[w, j]
-        last_joint_vel[w, j] = joint_qd[w, 6 + j]
+        last_joint_vel[w, j] = joint_qd[w, ROOT_DOFS + j]

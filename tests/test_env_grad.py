@@ -14,6 +14,7 @@ import torch
 import warp as wp
 from warp_biped.kernels import observations, rewards
 from warp_biped.kernels.amp_frames import AMP_DIM, amp_frame_kernel
+from warp_biped.kernels.rng import make_streams
 
 from warp_biped import robot
 
@@ -132,10 +133,7 @@ def _run(s: dict, grad: bool):
                 obs_scales,
                 noise,
                 wp.zeros(1, dtype=int, device=dev),  # noise off
-                0,
-                step,
-                N,  # RNG stream width and first world (noise is off here anyway)
-                0,
+                make_streams(0, step, N, 0),  # seed, step, stream width, first world (noise is off here anyway)
             ],
             outputs=[obs],
             device=dev,

@@ -300,3 +300,33 @@ def test_mujoco_model_has_no_idle_parts(sim):
     off = mjw.DisableBit.FRICTIONLOSS | mjw.DisableBit.SPRING | mjw.DisableBit.DAMPER
     assert m.opt.disableflags & off == off, m.opt.disableflags
     assert not m.dof_damping.numpy().any() and not m.dof_frictionloss.numpy().any()
+
+
+def test_gains_are_the_nominal_gains_times_the_factors_written(sim):
+    """write_gains, the one writer of kp/kd: SimCfg.kp, kd times each masked world's factors; other worlds keep
+    theirs."""
+    n = sim.num_worlds
+    try:
+        mask = torch.zeros(n, dtype=torch.bool)
+        mask[[1, 3]] = True
+        factors = torch.tensor([[0.8, 1.2]], dtype=torch.float32).repeat(n, 1)
+        before = sim.kp.clone()
+        sim.write_gains(wp.from_torch(mask), wp.from_torch(factors))
+        np.testing.assert_allclose(sim.kp[mask].numpy(), np.float32(sim.cfg.kp) * np.float32(0.8), rtol=0)
+        np.testing.assert_allclose(sim.kd[mask].numpy(), np.float32(sim.cfg.kd) * np.float32(1.2), rtol=0)
+        assert torch.equal(sim.kp[~mask], before[~mask])
+    finally:
+        sim.kp.fill_(sim.cfg.kp)
+        sim.kd.fill_(sim.cfg.kd)
+
+
+def test_state_views_are_the_state_kernels_read(sim):
+    """The public Warp views the env's kernels read are state_0's own memory, shaped per world, and the solver
+    state lists the MuJoCo fields a checkpoint needs."""
+    n = sim.num_worlds
+    assert sim.joint_q_wp.shape == (n, robot.NUM_JOINT_COORDS) and sim.joint_qd_wp.shape == (n, robot.NUM_DOFS)
+    assert sim.joint_q_wp.ptr == sim.state_0.joint_q.ptr and sim.joint_qd_wp.ptr == sim.state_0.joint_qd.ptr
+    assert np.array_equal(sim.joint_q_wp.numpy(), sim.joint_q.numpy())
+    state = sim.solver_state()
+    assert {"qpos", "qvel", "qacc_warmstart"} <= set(state) <= set(sim.SOLVER_STATE_FIELDS)
+    assert all(v is getattr(sim.solver.mjw_data, k) for k, v in state.items())

@@ -6,14 +6,13 @@
     sim.root_pose, sim.joint_pos, ...   # zero-copy torch views of the Warp state
 
 Every array is allocated once in the constructor; `step()` launches a captured graph (CUDA, and Warp 1.19's CPU
-graphs) and never synchronises with the host. Views stay valid for the simulator's lifetime.
+graphs) and never synchronises with the host. Views stay valid for the simulator's lifetime. The settings are
+`SimCfg` (warp_biped/sim_cfg.py); building the model, solver and contacts is warp_biped/sim_build.py.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import warp as wp
@@ -21,198 +20,19 @@ import warp as wp
 from warp_biped import robot
 from warp_biped.checks import check_number
 from warp_biped.kernels import actuation, contacts, ground_overlap
-from warp_biped.kernels.heights import PLANE_GRID
-from warp_biped.paths import A1_XML
+from warp_biped.sim_build import (
+    add_ground,
+    drop_limb_collisions,
+    ground_grid,
+    load_robot_builder,
+    make_contacts,
+    make_solver,
+)
+from warp_biped.sim_cfg import SimCfg, resolve_device
 
+__all__ = ["SimCfg", "Simulator", "resolve_device"]
 
-@dataclass
-class SimCfg:
-    """Physics settings. Gains are defaults; per-world gains are writable arrays on the Simulator."""
-
-    num_worlds: int = 64
-    device: str = "cpu"
-    model_file: str = str(A1_XML)
-    sim_dt: float = 0.005  #: physics step [s]
-    decimation: int = 4  #: physics steps per `step()` (policy at 1 / (sim_dt * decimation) = 50 Hz)
-    kp: float = 20.0  #: default PD stiffness [N m / rad] (paper's Table I)
-    kd: float = 0.5  #: default PD damping [N m s / rad]
-    pose: str = "biped"  #: initial pose: "biped" or "quadruped"
-    #: Contact detection gap [m]. Newton's default 0.1 m makes every nearby geom pair a contact candidate,
-    #: which floods mujoco_warp's contact buffer (robots then fall through the floor).
-    contact_gap: float = 0.005
-    njmax: int = 96  #: constraint rows per world (pyramidal contacts take 4 rows each, limits 1)
-    nconmax: int = 32  #: contacts per world
-    solver_iterations: int = 20
-    #: Friction cone. Pyramidal cones soften the normal direction as friction grows (MuJoCo regularizes each pyramid
-    #: edge by ~mu^2): at the paper's top friction 2.75 the A1's feet sank 30 mm and its calves hit the ground.
-    cone: str = "elliptic"
-    ls_iterations: int = 20
-    use_graph: bool = True  #: capture the substep loop as a graph (CUDA and CPU)
-    ground_friction: float = 1.0  #: default friction of the robot's geoms (they carry priority, see a1.xml)
-    terrain_mesh: tuple | None = field(default=None, repr=False)  #: (vertices (V,3), faces (F,3)) or None: plane
-    #: (heights (nx, ny), origin (2,), horizontal_scale) as in `TerrainGrid` (heights[i, j] at origin + (i, j) * s):
-    #: the terrain as a `newton.Heightfield` through MuJoCo's own hfield contacts instead of a mesh (no vertical
-    #: walls: steps are one-cell ramps; like "mujoco" plane contacts, restitution then reaches friction too).
-    #: Exclusive with terrain_mesh. See tools/bench_kernels.py terrain_options.
-    terrain_heightfield: tuple | None = field(default=None, repr=False)
-    #: Who finds the robot's contacts with a terrain_heightfield: "mujoco" (MuJoCo's hfield collision) or "newton"
-    #: (Newton's CollisionPipeline, which culls the cells under each shape's box and collides their triangles, as
-    #: for a mesh but without its BVH; feet merged as on a mesh, `merge_mesh_contacts`).
-    heightfield_contacts: str = "mujoco"
-    #: Narrow-phase triangle-pair budget per world on a terrain mesh. Newton's automatic estimate budgets ~2,200 per
-    #: A1 world (714 MB at 4,096 worlds); robots falling on the rough grid used at most ~30 per world here.
-    triangle_pairs_per_world: int = 256
-    #: On a terrain mesh (or a heightfield through Newton), merge each foot sphere's near-duplicate contacts (one per
-    #: nearby triangle) into its deepest one, so a foot on a flat tile meets the same ground as on a plane. Contacts
-    #: whose normals differ from the deepest by more than `mesh_contact_cluster_deg` (a stair's tread and riser) stay.
-    #: See kernels/contacts.py.
-    merge_mesh_contacts: bool = True
-    mesh_contact_cluster_deg: float = 45.0
-    #: Who finds the robot's contacts with the plane: "newton" (Newton's CollisionPipeline, as on a terrain mesh) or
-    #: "mujoco" (MuJoCo's own collision). MuJoCo's own contacts damp their friction rows with the contact's solref,
-    #: so the randomized restitution (a normal-direction damping) also undamps friction: at e -> 1 a foot's
-    #: tangential grip became an undamped spring, and policies fell 2-3x more often on the plane than on the mesh.
-    #: Newton's contacts damp friction critically whatever the restitution, on every ground alike.
-    plane_contacts: str = "newton"
-    #: Substeps between Newton collision passes (terrain mesh, or the plane with "newton" contacts). 1: every
-    #: substep. Larger reuses the contact set in between: SolverMuJoCo then recomputes each contact's distance and
-    #: point from the bodies' new poses (its fast path), but contacts that begin between passes wait for the next.
-    #: Measured on the CPU (N = 64, tools/bench_kernels.py terrain_options): the mesh 0.49x the plane at 1, 0.81x at
-    #: 2, 0.85x at 4 (a shorter timing right after the robots landed: 0.43 -> 0.49 -> 0.56x); on one H100 at
-    #: N = 16,384 the mesh's physics steps/s rose 1.50x at 2. But a box's contact set on the mesh is not its
-    #: corners (as on the plane) but the mesh vertices under its face plus 45-degree edge contacts
-    #: (tools/repro_mesh_speculative_normals.py), so a trunk that tilts between passes sinks at its corners: one
-    #: 5 ms substep after a pass the reused set of a falling trunk held one contact at -2.3 mm where a fresh pass
-    #: found four corners at -2.1 to -2.4 mm. A robot dropped on its back at restitution 0 then rebounds at 1.5 m/s
-    #: instead of 0.4 (the plane at 2 also gives 0.4) and lies 4 cm too high; a wider or narrower contact_gap
-    #: (0.5-25 mm) does not help. So the default stays 1.
-    collide_interval: int = 1
-    #: Which robot shapes collide with the ground: "all", or "feet" (the four foot spheres only; the trunk's, hips',
-    #: thighs' and calves' ground contacts are then found geometrically from the height grid, each as a stand-in
-    #: force in `contact_forces`, see kernels/ground_overlap.py: what terminations, the collision reward and the
-    #: privileged collision flags read, while such a body passes through the ground instead of resting on it).
-    #: Any such contact ends a BipedEnv episode anyway; the terrain mesh then collides 4 shapes per robot, not 17.
-    terrain_contacts: str = "all"
-    #: terrain_contacts "feet": a limb's ground contact is measured on the pose every substep starts from and its
-    #: stand-in force enters the step's mean and peak as a solver force would (a limb that only the height grid
-    #: sees passes through an edge within a substep or two); False: the pose the last substep starts from stands
-    #: for the whole step (the rule of configs saved before this field), which misses such grazes
-    limb_contacts_every_substep: bool = True
-    #: The height grid a terrain_mesh was built from, for terrain_contacts "feet": (heights (nx, ny), origin (2,),
-    #: horizontal scale, the mesh's top-sheet vertex xy (nx, ny, 2) (moved under walls, terrains/mesh.py) or None).
-    terrain_grid: tuple | None = field(default=None, repr=False)
-
-    def validate(self) -> None:
-        check_number(self.num_worlds, "SimCfg.num_worlds", 1, integer=True)
-        for name in ("sim_dt", "kp", "contact_gap"):
-            check_number(getattr(self, name), f"SimCfg.{name}", 0, low_open=True)
-        check_number(self.kd, "SimCfg.kd", 0)
-        check_number(self.ground_friction, "SimCfg.ground_friction", 0)
-        for name in ("decimation", "njmax", "nconmax", "solver_iterations", "ls_iterations",
-                     "triangle_pairs_per_world", "collide_interval"):
-            check_number(getattr(self, name), f"SimCfg.{name}", 1, integer=True)
-        check_number(self.mesh_contact_cluster_deg, "SimCfg.mesh_contact_cluster_deg", 0, 90, low_open=True)
-        for name in ("plane_contacts", "heightfield_contacts"):
-            if getattr(self, name) not in ("newton", "mujoco"):
-                raise ValueError(f"SimCfg.{name} must be 'newton' or 'mujoco', got {getattr(self, name)!r}")
-        if self.terrain_contacts not in ("all", "feet"):
-            raise ValueError(f"SimCfg.terrain_contacts must be 'all' or 'feet', got {self.terrain_contacts!r}")
-        if not isinstance(self.limb_contacts_every_substep, (bool, np.bool_)):
-            raise ValueError(f"SimCfg.limb_contacts_every_substep must be True or False, got "
-                             f"{self.limb_contacts_every_substep!r}")
-        if self.terrain_contacts == "feet" and self.terrain_mesh is not None and self.terrain_grid is None:
-            raise ValueError("SimCfg.terrain_contacts='feet' on a terrain_mesh needs terrain_grid (the grid it was "
-                             "built from: heights, origin, horizontal scale, top-sheet xy)")
-        if self.terrain_grid is not None and len(self.terrain_grid) != 4:
-            raise ValueError("SimCfg.terrain_grid must be (heights, origin, horizontal scale, sheet_xy or None)")
-        if self.cone not in ("elliptic", "pyramidal"):
-            raise ValueError(f"SimCfg.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
-        if self.pose not in ("biped", "quadruped"):
-            raise ValueError(f"SimCfg.pose must be 'biped' or 'quadruped', got {self.pose!r}")
-        if self.terrain_mesh is not None and self.terrain_heightfield is not None:
-            raise ValueError("SimCfg: give terrain_mesh or terrain_heightfield, not both")
-        if self.terrain_heightfield is not None:
-            h = np.asarray(self.terrain_heightfield[0])
-            if len(self.terrain_heightfield) != 3 or h.ndim != 2 or min(h.shape) < 2:
-                raise ValueError(
-                    "SimCfg.terrain_heightfield must be (heights (nx, ny) with nx, ny >= 2, origin, scale)"
-                )
-        path = Path(self.model_file)
-        if not path.is_file():
-            raise FileNotFoundError(f"SimCfg.model_file {str(path)!r} does not exist")
-
-
-def resolve_device(device: str) -> wp.context.Device:
-    """Warp device for 'cpu', 'cuda' or 'cuda:i', with an error naming the bad value."""
-    if not isinstance(device, str):
-        raise ValueError(f"device must be a string like 'cpu' or 'cuda:0', got {device!r}")
-    wp.init()
-    if device == "cuda":
-        device = "cuda:0"
-    if device != "cpu" and not device.startswith("cuda:"):
-        raise ValueError(f"unknown device {device!r}: expected 'cpu', 'cuda' or 'cuda:<index>'")
-    try:
-        return wp.get_device(device)
-    except Exception as e:  # warp raises RuntimeError/ValueError depending on the failure
-        avail = ", ".join(str(d) for d in wp.get_devices())
-        raise ValueError(f"device {device!r} is not available (available: {avail})") from e
-
-
-def _mjcf_without_actuators(path: str) -> str:
-    """The MJCF text of `path` without its `<actuator>` blocks. The PD torques reach MuJoCo as generalized forces
-    (`control.joint_f`), so the file's motors (kept for MuJoCo C, which drives them through `ctrl`) would only add
-    their transmission, force and derivative kernels on zero controls (9 launches a physics step)."""
-    import xml.etree.ElementTree as ET
-
-    root = ET.parse(path).getroot()
-    for block in root.findall("actuator"):
-        root.remove(block)
-    return ET.tostring(root, encoding="unicode")
-
-
-def _load_robot_builder(cfg: SimCfg):
-    import newton
-
-    b = newton.ModelBuilder()
-    newton.solvers.SolverMuJoCo.register_custom_attributes(b)
-    b.rigid_gap = cfg.contact_gap
-    try:
-        model_dir = os.path.dirname(os.path.abspath(cfg.model_file))
-        b.add_mjcf(
-            _mjcf_without_actuators(cfg.model_file),
-            enable_self_collisions=False,
-            path_resolver=lambda base, f: os.path.join(base or model_dir, f),
-        )
-    except Exception as e:
-        raise ValueError(f"could not parse model file {cfg.model_file!r}: {e}") from e
-    names = [lbl.rsplit("/", 1)[-1] for lbl in b.body_label]
-    if tuple(names) != robot.BODY_NAMES:
-        raise ValueError(f"model file {cfg.model_file!r} does not have the A1's bodies {robot.BODY_NAMES}: {names}")
-    jnames = [lbl.rsplit("/", 1)[-1] for lbl in b.joint_label]
-    missing = [j for j in robot.JOINT_NAMES if j not in jnames]
-    if missing or len(b.joint_q) != robot.NUM_JOINT_COORDS:
-        raise ValueError(f"model file {cfg.model_file!r} lacks joints {missing} or is not a floating 12-joint A1")
-    pose = robot.default_root_pose(cfg.pose)
-    b.joint_q[:7] = pose.tolist()
-    b.joint_q[7:] = robot.default_joint_pos(cfg.pose).tolist()
-    for i in range(len(b.shape_material_mu)):
-        b.shape_material_mu[i] = cfg.ground_friction
-    return b
-
-
-def _drop_limb_collisions(b) -> list[tuple[int, int, tuple, tuple]]:
-    """terrain_contacts "feet": every colliding robot shape but the foot spheres stops colliding; returns those
-    shapes as (body, geo type, scale, transform) for their geometric ground contacts."""
-    from newton import ShapeFlags
-
-    dropped = []
-    for i, label in enumerate(b.shape_label):
-        if b.shape_body[i] < 0 or not b.shape_flags[i] & int(ShapeFlags.COLLIDE_SHAPES) or label.endswith("_foot"):
-            continue
-        b.shape_flags[i] &= ~int(ShapeFlags.COLLIDE_SHAPES)
-        dropped.append((int(b.shape_body[i]), int(b.shape_type[i]), tuple(b.shape_scale[i]),
-                        tuple(float(v) for v in b.shape_transform[i])))
-    return dropped
+NQ, NV, NJ = robot.NUM_JOINT_COORDS, robot.NUM_DOFS, robot.NUM_JOINTS  # per world: joint_q, joint_qd, joints
 
 
 class Simulator:
@@ -245,81 +65,26 @@ class Simulator:
             setattr(cfg, k, v)
         cfg.validate()
         self.cfg = cfg
-        self.device = resolve_device(cfg.device)
+        self.device = resolve_device(cfg.device, "SimCfg.device")
         self.num_worlds = n = int(cfg.num_worlds)
         self.dt = cfg.sim_dt * cfg.decimation
 
         with wp.ScopedDevice(self.device):
-            robot_builder = _load_robot_builder(cfg)
-            limb_shapes = _drop_limb_collisions(robot_builder) if cfg.terrain_contacts == "feet" else []
+            robot_builder = load_robot_builder(cfg)
+            limb_shapes = drop_limb_collisions(robot_builder) if cfg.terrain_contacts == "feet" else []
             self.bodies_per_world = robot_builder.body_count
             self.shapes_per_world = robot_builder.shape_count
             scene = newton.ModelBuilder()
             newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
             scene.rigid_gap = cfg.contact_gap
             scene.replicate(robot_builder, n)
-            # the robot geoms carry priority, so contacts take their friction; MuJoCo needs mu >= 1e-5 on every geom
-            ground_cfg = newton.ModelBuilder.ShapeConfig(mu=1e-3, gap=cfg.contact_gap)
-            if cfg.terrain_heightfield is not None:
-                heights, origin, scale = cfg.terrain_heightfield
-                h = np.asarray(heights, np.float32)
-                nx, ny = h.shape
-                hx, hy = 0.5 * (nx - 1) * float(scale), 0.5 * (ny - 1) * float(scale)
-                # MuJoCo's hfield rows run along y and columns along x: data[r, c] = heights[c, r]
-                hfield = newton.Heightfield(data=np.ascontiguousarray(h.T), nrow=ny, ncol=nx, hx=hx, hy=hy)
-                centre = wp.transform((float(origin[0]) + hx, float(origin[1]) + hy, 0.0), wp.quat_identity())
-                scene.add_shape_heightfield(xform=centre, heightfield=hfield, cfg=ground_cfg, label="terrain")
-            elif cfg.terrain_mesh is None:
-                scene.add_ground_plane(cfg=ground_cfg)
-            else:
-                verts, faces = cfg.terrain_mesh
-                mesh = newton.Mesh(np.asarray(verts, np.float32), np.asarray(faces, np.int32).reshape(-1))
-                scene.add_shape_mesh(body=-1, mesh=mesh, cfg=ground_cfg, label="terrain")
+            add_ground(scene, cfg)
             self.model = model = scene.finalize(device=self.device)
-            plane = cfg.terrain_mesh is None and cfg.terrain_heightfield is None
-            newton_contacts = (
-                cfg.terrain_mesh is not None
-                or (plane and cfg.plane_contacts == "newton")
-                or (cfg.terrain_heightfield is not None and cfg.heightfield_contacts == "newton")
-            )
-            self.solver = newton.solvers.SolverMuJoCo(
-                model,
-                njmax=cfg.njmax,
-                nconmax=cfg.nconmax,
-                iterations=cfg.solver_iterations,
-                ls_iterations=cfg.ls_iterations,
-                cone=cfg.cone,
-                use_mujoco_contacts=not newton_contacts,
-                # the root never turns kinematic here: without this, every world carries an inactive weld whose
-                # equality kernel still runs each substep
-                kinematic_switchable_roots=False,
-                include_sites=False,  # no MuJoCo sensor reads them; their frames would be computed each substep
-            )
-            # falls and piles of contacts hit the line-search limit, and a low `solver_iterations` cap is hit by
-            # design (tools/solver_iterations.py counts how often): neither is an error worth a line per world and
-            # substep (mujoco_warp prints them from the kernels)
-            import mujoco_warp as mjw
-
-            quiet = mjw.OverflowType.LS_ITERATIONS | mjw.OverflowType.ITERATIONS
-            self.solver.mjw_model.opt.warn_overflow &= ~int(quiet)
+            self.solver = make_solver(model, cfg)
             self.state_0, self.state_1 = model.state(), model.state()
             self.control = model.control()
             newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
-            self._pipeline = self._merge = None
-            if newton_contacts:
-                self._pipeline = newton.CollisionPipeline(
-                    model,
-                    rigid_contact_max=n * cfg.nconmax,
-                    max_triangle_pairs=max(n * cfg.triangle_pairs_per_world, 1 << 16),
-                )
-                self.contacts = self._pipeline.contacts()
-                if cfg.merge_mesh_contacts and not plane:  # triangles: a mesh, or a heightfield through Newton
-                    self._merge = contacts.MeshContactMerge(model, self.contacts, cfg.mesh_contact_cluster_deg)
-            else:
-                self._pipeline = None
-                self.contacts = newton.Contacts(
-                    self.solver.get_max_contact_count(), 0, device=self.device, requested_attributes={"force"}
-                )
+            self._pipeline, self.contacts, self._merge = make_contacts(model, self.solver, cfg, n, self.device)
             self.contact_sensor = newton.sensors.SensorContact(
                 model, sensing_bodies=[i for i in range(model.body_count)], request_contact_attributes=False
             )
@@ -332,22 +97,9 @@ class Simulator:
             self._overlap = None
             if limb_shapes:
                 self._overlap = ground_overlap.GroundOverlap(
-                    self._ground_grid(cfg), limb_shapes, n, self.bodies_per_world, self.device
+                    ground_grid(cfg), limb_shapes, n, self.bodies_per_world, self.device
                 )
-
-            # --- per-world actuation arrays (ours), allocated once
-            self.joint_targets_wp = wp.array(np.tile(robot.default_joint_pos(cfg.pose), (n, 1)), dtype=float)
-            self.kp_wp = wp.full((n, 12), float(cfg.kp), dtype=float)
-            self.kd_wp = wp.full((n, 12), float(cfg.kd), dtype=float)
-            self.effort_limit_wp = wp.array(np.tile(robot.EFFORT_LIMIT, (n, 1)), dtype=float)
-            self.torques_wp = wp.zeros((n, 12), dtype=float)
-            self.ext_wrench_wp = wp.zeros((n, 6), dtype=float)  #: world-frame wrench on the trunk COM
-            self.root_vel_wp = wp.zeros((n, 6), dtype=float)
-            self._reset_mask = wp.zeros(n, dtype=wp.bool)
-            self._reset_root_pose = wp.zeros((n, 7), dtype=float)
-            self._reset_root_vel = wp.zeros((n, 6), dtype=float)
-            self._reset_joint_pos = wp.zeros((n, 12), dtype=float)
-            self._reset_joint_vel = wp.zeros((n, 12), dtype=float)
+            self._alloc_actuation(n)
         self._build_views()
         self._update_derived()
         self._graph = None
@@ -357,21 +109,38 @@ class Simulator:
             # restored from a checkpoint continues exactly as the original did
             self._capture()
 
+    def _alloc_actuation(self, n: int) -> None:
+        """Per-world actuation and reset arrays (ours), allocated once."""
+        cfg = self.cfg
+        self.joint_targets_wp = wp.array(np.tile(robot.default_joint_pos(cfg.pose), (n, 1)), dtype=float)
+        self.kp_wp = wp.zeros((n, NJ), dtype=float)
+        self.kd_wp = wp.zeros((n, NJ), dtype=float)
+        self.write_gains(wp.full(n, True, dtype=wp.bool), wp.ones((n, 2), dtype=float))  # nominal gains
+        self.effort_limit_wp = wp.array(np.tile(robot.EFFORT_LIMIT, (n, 1)), dtype=float)
+        self.torques_wp = wp.zeros((n, NJ), dtype=float)
+        self.ext_wrench_wp = wp.zeros((n, 6), dtype=float)  #: world-frame wrench on the trunk COM
+        self.root_vel_wp = wp.zeros((n, 6), dtype=float)
+        self._reset_mask = wp.zeros(n, dtype=wp.bool)
+        self._reset_root_pose = wp.zeros((n, robot.ROOT_COORDS), dtype=float)
+        self._reset_root_vel = wp.zeros((n, robot.ROOT_DOFS), dtype=float)
+        self._reset_joint_pos = wp.zeros((n, NJ), dtype=float)
+        self._reset_joint_vel = wp.zeros((n, NJ), dtype=float)
+
     # ------------------------------------------------------------------ views
     def _build_views(self) -> None:
         n, nb = self.num_worlds, self.bodies_per_world
         s = self.state_0
-        self._jq2 = s.joint_q.reshape((n, 19))
-        self._jqd2 = s.joint_qd.reshape((n, 18))
-        self._jq2_other = self.state_1.joint_q.reshape((n, 19))
-        self._jqd2_other = self.state_1.joint_qd.reshape((n, 18))
-        self._jf2 = self.control.joint_f.reshape((n, 18))
+        self._jq2 = s.joint_q.reshape((n, NQ))
+        self._jqd2 = s.joint_qd.reshape((n, NV))
+        self._jq2_other = self.state_1.joint_q.reshape((n, NQ))
+        self._jqd2_other = self.state_1.joint_qd.reshape((n, NV))
+        self._jf2 = self.control.joint_f.reshape((n, NV))
         t = wp.to_torch
         self.joint_q = t(self._jq2)  #: (N, 19) root pose + 12 joint positions
         self.joint_qd = t(self._jqd2)  #: (N, 18) root COM velocity (world) + 12 joint velocities
-        self.root_pose = self.joint_q[:, :7]  #: (N, 7) trunk position + quaternion xyzw, world frame
-        self.joint_pos = self.joint_q[:, 7:]  #: (N, 12) joint positions [rad]
-        self.joint_vel = self.joint_qd[:, 6:]  #: (N, 12) joint velocities [rad/s]
+        self.root_pose = self.joint_q[:, : robot.ROOT_COORDS]  #: (N, 7) trunk position + quaternion xyzw, world
+        self.joint_pos = self.joint_q[:, robot.ROOT_COORDS :]  #: (N, 12) joint positions [rad]
+        self.joint_vel = self.joint_qd[:, robot.ROOT_DOFS :]  #: (N, 12) joint velocities [rad/s]
         self.root_vel = t(self.root_vel_wp)  #: (N, 6) trunk-origin linear + angular velocity, world frame
         self.body_q = t(s.body_q).view(n, nb, 7)  #: (N, 17, 7) body poses (position, quaternion xyzw)
         self.body_qd = t(s.body_qd).view(n, nb, 6)  #: (N, 17, 6) body COM velocity + angular velocity
@@ -385,6 +154,24 @@ class Simulator:
         #: (N, 17, 3) world frame [N], per body the substep force of largest magnitude in the step
         self.contact_forces_max = t(self.contact_force_peak_wp).view(n, nb, 3)
 
+    @property
+    def joint_q_wp(self) -> wp.array:
+        """(N, 19) Warp view of state_0's joint coordinates (root pose, then the joints), what kernels read."""
+        return self._jq2
+
+    @property
+    def joint_qd_wp(self) -> wp.array:
+        """(N, 18) Warp view of state_0's joint velocities (root COM velocity, world frame, then the joints)."""
+        return self._jqd2
+
+    #: MuJoCo data that carries over from one step to the next (checkpoints save it)
+    SOLVER_STATE_FIELDS = ("qpos", "qvel", "qacc_warmstart", "ctrl", "act", "qfrc_applied", "xfrc_applied", "time")
+
+    def solver_state(self) -> dict[str, wp.array]:
+        """The solver's own state arrays (mujoco_warp data, SOLVER_STATE_FIELDS it has), by field name."""
+        data = self.solver.mjw_data
+        return {k: getattr(data, k) for k in self.SOLVER_STATE_FIELDS if hasattr(data, k)}
+
     def body_index(self, name: str) -> int:
         """Index of a robot body within a world (0 = trunk), by name."""
         try:
@@ -393,7 +180,9 @@ class Simulator:
             raise ValueError(f"unknown body {name!r}; bodies: {robot.BODY_NAMES}") from None
 
     # ------------------------------------------------------------------ stepping
-    def _substeps(self) -> None:
+    def substeps(self) -> None:
+        """Launches one step's `decimation` substeps eagerly, or records them into a graph the caller is capturing
+        (BipedEnv records them into its step graph; `step()` launches the Simulator's own)."""
         n = self.num_worlds
         s_in, s_out = self.state_0, self.state_1
         for k in range(self.cfg.decimation):
@@ -401,7 +190,7 @@ class Simulator:
             jqd = self._jqd2 if s_in is self.state_0 else self._jqd2_other
             wp.launch(
                 actuation.pd_torques,
-                dim=(n, 12),
+                dim=(n, NJ),
                 inputs=[jq, jqd, self.joint_targets_wp, self.kp_wp, self.kd_wp, self.effort_limit_wp],
                 outputs=[self.torques_wp, self._jf2],
                 device=self.device,
@@ -445,16 +234,6 @@ class Simulator:
             self._overlap.write(self.contact_force_peak_wp)
         self._update_derived()
 
-    @staticmethod
-    def _ground_grid(cfg: SimCfg) -> tuple:
-        """(heights, origin, scale, sheet_xy) of the ground, for the geometric limb contacts."""
-        if cfg.terrain_grid is not None:
-            return cfg.terrain_grid
-        if cfg.terrain_heightfield is not None:
-            heights, origin, scale = cfg.terrain_heightfield
-            return heights, origin, scale, None
-        return (*PLANE_GRID, None)  # the plane
-
     def _update_derived(self) -> None:
         wp.launch(
             actuation.root_origin_velocity,
@@ -467,7 +246,7 @@ class Simulator:
     def step(self) -> None:
         """Advances by decimation x sim_dt under the current targets and external wrench."""
         if not self.cfg.use_graph:
-            self._substeps()
+            self.substeps()
             return
         if self._graph is None:
             self._capture()
@@ -476,17 +255,29 @@ class Simulator:
     def _capture(self) -> None:
         # one eager run first: solvers allocate lazily, and a capture must not allocate
         saved = (wp.clone(self.state_0.joint_q), wp.clone(self.state_0.joint_qd))
-        self._substeps()
+        self.substeps()
         wp.copy(self.state_0.joint_q, saved[0])
         wp.copy(self.state_0.joint_qd, saved[1])
         self._refresh_bodies(None)
         with wp.ScopedCapture(device=self.device) as cap:
-            self._substeps()
+            self.substeps()
         self._graph = cap.graph
 
     def set_targets(self, targets) -> None:
         """PD position targets (N, 12) [rad] (torch tensor or numpy array)."""
-        self.joint_targets.copy_(self._as_tensor(targets, (self.num_worlds, 12), "targets"))
+        self.joint_targets.copy_(self._as_tensor(targets, (self.num_worlds, NJ), "targets"))
+
+    def write_gains(self, mask: wp.array, factors: wp.array) -> None:
+        """kp, kd (N, 12) of the masked worlds = SimCfg.kp, SimCfg.kd times factors (N, 2) [kp, kd factor]: the one
+        writer of the gain arrays (construction: factors 1; BipedEnv: the randomized factors at each reset). The
+        `kp`/`kd` views stay writable for experiments; the next write_gains of a world overwrites them."""
+        wp.launch(
+            actuation.pd_gains,
+            dim=(self.num_worlds, NJ),
+            inputs=[mask, factors, float(self.cfg.kp), float(self.cfg.kd)],
+            outputs=[self.kp_wp, self.kd_wp],
+            device=self.device,
+        )
 
     # ------------------------------------------------------------------ resets
     def reset(self, mask, root_pose=None, root_vel=None, joint_pos=None, joint_vel=None) -> None:
@@ -501,10 +292,10 @@ class Simulator:
         m = self._as_tensor(mask, (n,), "mask", dtype=torch.bool)
         pose = robot.default_root_pose(self.cfg.pose)
         defaults = {
-            "root_pose": (root_pose, (n, 7), pose),
-            "root_vel": (root_vel, (n, 6), np.zeros(6)),
-            "joint_pos": (joint_pos, (n, 12), robot.default_joint_pos(self.cfg.pose)),
-            "joint_vel": (joint_vel, (n, 12), np.zeros(12)),
+            "root_pose": (root_pose, (n, robot.ROOT_COORDS), pose),
+            "root_vel": (root_vel, (n, robot.ROOT_DOFS), np.zeros(robot.ROOT_DOFS)),
+            "joint_pos": (joint_pos, (n, NJ), robot.default_joint_pos(self.cfg.pose)),
+            "joint_vel": (joint_vel, (n, NJ), np.zeros(NJ)),
         }
         bufs = {
             "root_pose": self._reset_root_pose,
