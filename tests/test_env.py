@@ -758,6 +758,18 @@ def test_stone_pit_ramp_reaches_the_terrain():
     assert hf.pit_depth(0.2, 0.45) < 0.1 < hf.pit_depth(0.2, 0.0) == hf.pit_depth(0.5, 0.45) == hf.PIT_DEPTH
 
 
+def test_a_bad_device_is_one_error_naming_the_field_before_any_build():
+    """EnvCfg.device that this machine lacks (the README's cuda:0 on a CPU box): one ValueError naming the field
+    and the value, also on a terrain, which is built before the Simulator."""
+    bad = f"cuda:{torch.cuda.device_count() if torch.cuda.is_available() else 0}"
+    for terrain in ("plane", "rough"):
+        with pytest.raises(ValueError, match=re.escape(f"EnvCfg.device {bad!r}")) as e:
+            BipedEnv(EnvCfg(num_envs=1, device=bad, terrain=terrain, terrain_rows=1, terrain_cols=1))
+        assert "\n" not in str(e.value)
+    with pytest.raises(ValueError, match="EnvCfg.device 'tpu' is not a device"):
+        BipedEnv(EnvCfg(num_envs=1, device="tpu"))
+
+
 def test_bad_config_in_constructor_raises():
     with pytest.raises(ValueError, match="num_envs"):
         BipedEnv(EnvCfg(num_envs=0))

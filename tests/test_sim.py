@@ -302,6 +302,25 @@ def test_mujoco_model_has_no_idle_parts(sim):
     assert not m.dof_damping.numpy().any() and not m.dof_frictionloss.numpy().any()
 
 
+def _missing_cuda_device() -> str:
+    """A CUDA device name this machine does not have (cuda:0 on a CPU-only machine)."""
+    return f"cuda:{torch.cuda.device_count() if torch.cuda.is_available() else 0}"
+
+
+@pytest.mark.parametrize("device, match", [
+    (_missing_cuda_device(), "is not available|torch does not"),
+    ("gpu", "is not a device"),
+    ("cuda:x", "is not a device"),
+    (0, "must be a string"),
+])
+def test_a_bad_device_is_one_error_naming_the_value(device, match):
+    """A device this machine lacks (the README's cuda:0 on a CPU box) or a misspelt one: a ValueError naming the
+    field and the value, raised before the model is built."""
+    with pytest.raises(ValueError, match=f"SimCfg.device.*({match})") as e:
+        Simulator(SimCfg(num_worlds=1, device=device))
+    assert repr(device) in str(e.value) and "\n" not in str(e.value)
+
+
 def test_gains_are_the_nominal_gains_times_the_factors_written(sim):
     """write_gains, the one writer of kp/kd: SimCfg.kp, kd times each masked world's factors; other worlds keep
     theirs."""

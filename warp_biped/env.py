@@ -34,7 +34,7 @@ from warp_biped.env_buffers import NUM_ACTIONS, EnvBuffers, cfg_array_values
 from warp_biped.env_launches import EnvLaunches
 from warp_biped.env_state import EnvCheckpoint
 from warp_biped.kernels import rewards
-from warp_biped.sim import SimCfg, Simulator
+from warp_biped.sim import SimCfg, Simulator, resolve_device
 
 __all__ = ["BipedEnv", "NUM_ACTIONS", "check_world_slice", "make_env"]
 
@@ -52,6 +52,7 @@ class BipedEnv(EnvLaunches, EnvBuffers, EnvCheckpoint, VecEnv):
         if overrides:
             cfg = dataclasses.replace(cfg, **overrides)
         cfg.validate()
+        resolve_device(cfg.device, "EnvCfg.device")  # before the terrain or any array is built on it
         self.cfg = cfg
         start, stop = check_world_slice(worlds, cfg.num_envs)
         self.worlds = (start, stop)
