@@ -758,6 +758,22 @@ def test_stone_pit_ramp_reaches_the_terrain():
     assert hf.pit_depth(0.2, 0.45) < 0.1 < hf.pit_depth(0.2, 0.0) == hf.pit_depth(0.5, 0.45) == hf.PIT_DEPTH
 
 
+def test_the_shared_sim_fields_reach_the_simulator_under_their_names(env):
+    """EnvCfg.SIM_FIELDS are fields of EnvCfg and SimCfg alike, of one type, and the env's Simulator runs with the
+    env's values (the constraint budget and device too)."""
+    import typing
+
+    from warp_biped.config import SIM_FIELDS
+    from warp_biped.sim import SimCfg
+
+    env_types, sim_types = typing.get_type_hints(EnvCfg), typing.get_type_hints(SimCfg)
+    for name in SIM_FIELDS:
+        assert env_types[name] == sim_types[name], name
+        assert getattr(env.sim.cfg, name) == getattr(env.cfg, name), name
+    assert (env.sim.cfg.njmax, env.sim.cfg.nconmax) == env.cfg.constraint_budget()
+    assert env.sim.cfg.device == env.cfg.device and env.sim.cfg.num_worlds == env.num_envs
+
+
 def test_a_bad_device_is_one_error_naming_the_field_before_any_build():
     """EnvCfg.device that this machine lacks (the README's cuda:0 on a CPU box): one ValueError naming the field
     and the value, also on a terrain, which is built before the Simulator."""

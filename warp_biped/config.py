@@ -14,12 +14,16 @@ import types
 import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 
 from warp_biped.checks import check_all_finite, check_number, check_range, is_number
 from warp_biped.terrains.grid import DEFAULT_PROPORTIONS, check_difficulty, check_proportions
 from warp_biped.terrains.heightfields import TERRAIN_TYPES
+
+if TYPE_CHECKING:
+    from warp_biped.sim_cfg import SimCfg
 
 #: what EnvCfg.terrain may name: the plane, the curriculum grid of all types, or one type
 ENV_TERRAINS = ("plane", "rough", *TERRAIN_TYPES)
@@ -249,6 +253,16 @@ class EnvCfg:
     #: (njmax, nconmax) per terrain_contacts mode when the fields are None
     CONSTRAINT_BUDGETS = {"all": (128, 32), "feet": (48, 16)}
 
+    def sim_cfg(self, num_worlds: int, **terrain) -> SimCfg:
+        """The Simulator's settings for `num_worlds` of this env: the SIM_FIELDS under their own names, the
+        constraint budget, the biped pose, and `terrain` (SimCfg's terrain_mesh / terrain_grid)."""
+        from warp_biped.sim_cfg import SimCfg
+
+        njmax, nconmax = self.constraint_budget()
+        shared = {name: getattr(self, name) for name in SIM_FIELDS}
+        return SimCfg(num_worlds=num_worlds, device=self.device, pose="biped", njmax=njmax, nconmax=nconmax,
+                      **shared, **terrain)
+
     def constraint_budget(self) -> tuple[int, int]:
         """(njmax, nconmax) the simulator gets: the fields, or where None the budget of `terrain_contacts`."""
         rows, contacts = self.CONSTRAINT_BUDGETS.get(self.terrain_contacts, self.CONSTRAINT_BUDGETS["all"])
@@ -399,6 +413,12 @@ class EnvCfg:
             raise ValueError(f"{path}: expected a mapping of EnvCfg fields, got {type(data).__name__}")
         return cls.from_dict(data)
 
+
+#: EnvCfg fields that are SimCfg fields of the same name and meaning, handed over by EnvCfg.sim_cfg. Their defaults
+#: may differ: EnvCfg's are the env's (e.g. terrain_contacts "feet"), SimCfg's a bare Simulator's.
+SIM_FIELDS = ("sim_dt", "decimation", "kp", "kd", "solver_iterations", "ls_iterations", "cone", "merge_mesh_contacts",
+              "plane_contacts", "collide_interval", "contact_gap", "terrain_contacts", "limb_contacts_every_substep",
+              "use_graph")
 
 #: (group or None for EnvCfg's own fields, field) -> the value meaning "as before the field existed", for
 #: EnvCfg.from_saved

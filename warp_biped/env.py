@@ -34,7 +34,7 @@ from warp_biped.env_buffers import NUM_ACTIONS, EnvBuffers, cfg_array_values
 from warp_biped.env_launches import EnvLaunches
 from warp_biped.env_state import EnvCheckpoint
 from warp_biped.kernels import rewards
-from warp_biped.sim import SimCfg, Simulator, resolve_device
+from warp_biped.sim import Simulator, resolve_device
 
 __all__ = ["BipedEnv", "NUM_ACTIONS", "check_world_slice", "make_env"]
 
@@ -67,31 +67,9 @@ class BipedEnv(EnvLaunches, EnvBuffers, EnvCheckpoint, VecEnv):
         self._host_steps = 0
 
         self.terrain = self._make_terrain(cfg)
-        njmax, nconmax = cfg.constraint_budget()
-        sim_cfg = SimCfg(
-            num_worlds=n,
-            device=cfg.device,
-            sim_dt=cfg.sim_dt,
-            decimation=cfg.decimation,
-            kp=cfg.kp,
-            kd=cfg.kd,
-            pose="biped",
-            njmax=njmax,
-            nconmax=nconmax,
-            solver_iterations=cfg.solver_iterations,
-            ls_iterations=cfg.ls_iterations,
-            cone=cfg.cone,
-            merge_mesh_contacts=cfg.merge_mesh_contacts,
-            plane_contacts=cfg.plane_contacts,
-            collide_interval=cfg.collide_interval,
-            contact_gap=cfg.contact_gap,
-            terrain_mesh=None if self.terrain is None else self.terrain.mesh_arrays(),
-            terrain_contacts=cfg.terrain_contacts,
-            limb_contacts_every_substep=cfg.limb_contacts_every_substep,
-            terrain_grid=None if self.terrain is None else self.terrain.grid.sim_grid(),
-            use_graph=cfg.use_graph,  # False: the substeps run eagerly too (debugging, per-substep reads)
-        )
-        self.sim = Simulator(sim_cfg)
+        terrain = {} if self.terrain is None else {"terrain_mesh": self.terrain.mesh_arrays(),
+                                                   "terrain_grid": self.terrain.grid.sim_grid()}
+        self.sim = Simulator(cfg.sim_cfg(n, **terrain))
         self.wp_device = self.sim.device
         self.device = str(self.sim.joint_q.device)
         self._alloc(n)
