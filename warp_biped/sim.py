@@ -419,6 +419,7 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     try:
         check_number(a.seconds, "--seconds", 0, low_open=True)
+        resolve_device(a.device, "--device")
     except ValueError as e:
         p.error(str(e))
     torch.set_num_threads(min(4, os.cpu_count() or 1))
