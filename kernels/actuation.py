@@ -101,7 +101,7 @@ def write_states(
     w = wp.tid()
     if not mask[w]:
         return
-    for k in range(7):
+    for k in range(ROOT_COORDS):
         joint_q[w, k] = root_pose[w, k]
     rot = wp.normalize(wp.quat(root_pose[w, 3], root_pose[w, 4], root_pose[w, 5], root_pose[w, 6]))
     joint_q[w, 3] = rot[0]

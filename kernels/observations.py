@@ -30,8 +30,11 @@ from warp_biped.robot import (
     BODIES_PER_LEG,
     FIRST_LEG_BODY,
     FR_FOOT,
+    LIMB_PARTS,
     NUM_BODIES,
     NUM_JOINTS,
+    NUM_LEGS,
+    NUM_REAR_FEET,
     RL_FOOT,
     ROOT_COORDS,
     ROOT_DOFS,
@@ -93,7 +96,7 @@ def base_state(
     lin_vel_b[w] = wp.quat_rotate_inv(qb, wp.vec3(root_vel[w, 0], root_vel[w, 1], root_vel[w, 2]))
     ang_vel_b[w] = wp.quat_rotate_inv(qb, wp.vec3(root_vel[w, 3], root_vel[w, 4], root_vel[w, 5]))
     gravity_b[w] = wp.quat_rotate_inv(qb, wp.vec3(0.0, 0.0, -1.0))
-    for f in range(2):
+    for f in range(NUM_REAR_FEET):
         b = w * NUM_BODIES + RR_FOOT + (RL_FOOT - RR_FOOT) * f
         fp = wp.transform_get_translation(body_q[b])
         fv = wp.spatial_top(body_qd[b])  # foot COM = foot origin
@@ -168,7 +171,7 @@ def privileged_obs(
     live = wp.where(reset[w], 0.0, 1.0)
     obs[w, 0] = props.friction[w]
     obs[w, 1] = props.restitution[w]
-    for f in range(4):
+    for f in range(NUM_LEGS):
         fc = contact_forces[w * NUM_BODIES + FR_FOOT + BODIES_PER_LEG * f]  # FR, FL, RR, RL feet
         for k in range(3):
             obs[w, 2 + 3 * f + k] = 0.01 * fc[k] * live
@@ -178,8 +181,8 @@ def privileged_obs(
         obs[w, 17 + k] = pt[k] * live
     # collision states as PRIVILEGED_LAYOUT says: trunk, hips FR FL RR RL, thighs x4, calves x4
     obs[w, 20] = wp.where(wp.length(contact_forces[w * NUM_BODIES]) > contact_threshold, live, 0.0)
-    for leg in range(4):
-        for part in range(3):
+    for leg in range(NUM_LEGS):
+        for part in range(LIMB_PARTS):
             fc = contact_forces[w * NUM_BODIES + FIRST_LEG_BODY + BODIES_PER_LEG * leg + part]
             obs[w, 21 + 4 * part + leg] = wp.where(wp.length(fc) > contact_threshold, live, 0.0)
     obs[w, 33] = props.payload[w]

@@ -16,7 +16,7 @@ the ground on landing) and damping 2 z sqrt(stiffness). (The standard form
 import warp as wp
 from warp_biped.kernels.rng import Streams, world_counter
 
-from warp_biped.robot import NUM_BODIES, NUM_JOINTS
+from warp_biped.robot import NUM_BODIES, NUM_JOINTS, ROOT_DOFS
 
 # timeconst 0.01 s (twice the sim dt, the stiffest MuJoCo keeps stable), dmax 0.95
 CONTACT_STIFFNESS = 1.0 / (0.01 * 0.01 * 0.95 * 0.95)
@@ -221,7 +221,7 @@ def sample_initial_states(
     root_pose[w, 2] = o[2] + default_root[2] + 0.01  # start 1 cm up so feet never begin inside the ground
     for k in range(4):
         root_pose[w, 3 + k] = q[k]
-    for k in range(6):
+    for k in range(ROOT_DOFS):
         root_vel[w, k] = wp.randf(rng, -vel_noise, vel_noise)
     for j in range(NUM_JOINTS):
         joint_pos[w, j] = wp.clamp(default_q[j] + wp.randf(rng, -joint_noise, joint_noise), lower[j], upper[j])

@@ -13,9 +13,11 @@ from warp_biped.robot import (
     BODIES_PER_LEG,
     FIRST_LEG_BODY,
     FRONT_JOINTS,
+    LIMB_PARTS,
     NUM_BODIES,
     NUM_JOINTS,
     NUM_LEGS,
+    NUM_REAR_FEET,
     RL_FOOT,
     ROOT_COORDS,
     ROOT_DOFS,
@@ -106,7 +108,7 @@ def _limb_collisions(w: int, contact_forces: wp.array[wp.vec3], thr: float) -> f
     """Hips, thighs and calves in contact (trunk contact terminates, and is penalised by `termination`)."""
     ncol = 0.0
     for leg in range(NUM_LEGS):
-        for part in range(3):  # hip, thigh, calf
+        for part in range(LIMB_PARTS):  # hip, thigh, calf
             if wp.length(contact_forces[w * NUM_BODIES + FIRST_LEG_BODY + BODIES_PER_LEG * leg + part]) > thr:
                 ncol += 1.0
     return ncol
@@ -124,7 +126,7 @@ def _feet_clearance(
 ) -> float:
     """Sum over the rear feet in swing of max(target - sole height, 0)^2 x their speed in xy."""
     low = 0.0
-    for f in range(2):
+    for f in range(NUM_REAR_FEET):
         if contact_forces[w * NUM_BODIES + RR_FOOT + (RL_FOOT - RR_FOOT) * f][2] <= thr:  # in swing
             gap = wp.max(target - feet_height[w, f], 0.0)
             vx = foot_vel[w, 3 * f]
@@ -190,7 +192,7 @@ def reward_terms(
     r[10] = _limb_collisions(w, contact_forces, thr)
     moving = wp.where(commands[w, 0] * commands[w, 0] + commands[w, 1] * commands[w, 1] > 0.01, 1.0, 0.0)
     air = 0.0
-    for f in range(2):
+    for f in range(NUM_REAR_FEET):
         t = first_contact_air[w, f]
         if t > 0.0:
             air += t - air_target

@@ -23,7 +23,6 @@ from warp_biped.kernels.heights import PLANE_GRID, HeightSampler
 from warp_biped.kernels.rng import make_streams
 
 NUM_ACTIONS = robot.NUM_JOINTS
-NUM_REAR_FEET = len(robot.REAR_LEGS)  #: feet the AMP state, air time and clearance follow (RR, RL)
 
 
 def cfg_array_values(cfg: EnvCfg, dt: float) -> dict[str, list[float]]:
@@ -101,7 +100,7 @@ class EnvBuffers:
     def _alloc_step_buffers(self, n: int) -> None:
         """Counters, actions, base state, observation groups, rewards and terminations."""
         z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype)  # noqa: E731
-        feet = 3 * NUM_REAR_FEET  # xyz per rear foot
+        feet = 3 * robot.NUM_REAR_FEET  # xyz per rear foot
         self.step_wp = z(1, dtype=int)
         self.noise_flag_wp = wp.array([int(self.cfg.noise.enabled)], dtype=int)
         self.episode_length_wp = z(n, dtype=int)
@@ -130,9 +129,9 @@ class EnvBuffers:
         self.terms_wp = z(n, rewards.NUM_TERMS)
         self.reward_wp = z(n)
         self.episode_sums_wp = z(n, rewards.NUM_TERMS)
-        self.air_time_wp = z(n, NUM_REAR_FEET)
-        self.last_contact_wp = wp.ones((n, NUM_REAR_FEET), dtype=int)
-        self.first_air_wp = z(n, NUM_REAR_FEET)
+        self.air_time_wp = z(n, robot.NUM_REAR_FEET)
+        self.last_contact_wp = wp.ones((n, robot.NUM_REAR_FEET), dtype=int)
+        self.first_air_wp = z(n, robot.NUM_REAR_FEET)
         self.terminated_wp = z(n, dtype=int)
         self.time_out_wp = z(n, dtype=int)
         self.termination_cause_wp = z(n, dtype=int)

@@ -84,7 +84,7 @@ class EnvLaunches:
         self._base_state()
         self._launch(
             rewards.feet_air_time,
-            (n, 2),
+            (n, robot.NUM_REAR_FEET),
             [contacts, cfg.termination.contact_force, self.step_dt],
             [self.air_time_wp, self.last_contact_wp, self.first_air_wp],
         )

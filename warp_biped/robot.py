@@ -17,6 +17,7 @@ JOINTS_PER_LEG = ("hip", "thigh", "calf")
 JOINT_NAMES = tuple(f"{leg}_{j}_joint" for leg in LEGS for j in JOINTS_PER_LEG)
 FOOT_BODIES = tuple(f"{leg}_foot" for leg in LEGS)
 REAR_LEGS = ("RR", "RL")
+NUM_REAR_FEET = len(REAR_LEGS)  #: the standing feet the AMP state, air time and clearance follow (RR, RL)
 NUM_LEGS = len(LEGS)
 NUM_JOINTS = len(JOINT_NAMES)  #: 12
 #: Indices into the 12 joints of the rear legs (RR hip/thigh/calf, RL hip/thigh/calf).
@@ -34,6 +35,7 @@ LEG_PARTS = ("hip", "thigh", "calf", "foot")
 BODY_NAMES = ("trunk",) + tuple(f"{leg}_{part}" for leg in LEGS for part in LEG_PARTS)
 NUM_BODIES = len(BODY_NAMES)
 BODIES_PER_LEG = len(LEG_PARTS)
+LIMB_PARTS = BODIES_PER_LEG - 1  #: a leg's bodies that must not touch the ground: hip, thigh, calf (not the foot)
 FIRST_LEG_BODY = BODY_NAMES.index("FR_hip")  #: leg l's part p is body FIRST_LEG_BODY + BODIES_PER_LEG * l + p
 FOOT_BODY_IDS = tuple(BODY_NAMES.index(b) for b in FOOT_BODIES)  #: FR, FL, RR, RL
 FR_FOOT = BODY_NAMES.index("FR_foot")
