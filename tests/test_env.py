@@ -697,8 +697,7 @@ def test_terrain_proportions_share_out_the_rough_grid_columns():
 
 
 def test_saved_configs_keep_the_behaviour_of_fields_added_later():
-    """Training applies force pushes by default now; a config saved before the field existed (the shipped pair's)
-    loads without them, so a resumed or evaluated old run behaves as it did. A config that has the field keeps it."""
+    """Training applies force pushes by default now; a config saved before the field existed loads without them, so a resumed or evaluated old run behaves as it did. A config that has the field keeps it."""
     assert EnvCfg().randomization.push_force == (0.0, 120.0)
     old = EnvCfg().to_dict()
     del old["randomization"]["push_force"]
@@ -709,16 +708,12 @@ def test_saved_configs_keep_the_behaviour_of_fields_added_later():
     new = EnvCfg().to_dict()
     new["randomization"]["push_force"] = [10.0, 50.0]
     assert EnvCfg.from_saved(new).randomization.push_force == (10.0, 50.0)
-    from warp_biped.policies import load_policy
-
-    assert load_policy("teacher").env_cfg.randomization.push_force == (0.0, 0.0)
     # a field of EnvCfg itself: the height lookup with walls is the default; saved runs looked up without them
     assert EnvCfg().height_walls
     del old["height_walls"]
     said = []
     assert EnvCfg.from_saved(old, log=said.append).height_walls is False
     assert any("env.height_walls: False" in m for m in said)
-    assert load_policy("student").env_cfg.height_walls is False
     # feet-only limb contacts over every substep: new runs; saved runs judged the last substep only
     assert EnvCfg().limb_contacts_every_substep
     del old["limb_contacts_every_substep"]

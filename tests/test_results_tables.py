@@ -93,3 +93,31 @@ def test_the_summary_means_are_the_cells_means(tool):
     st = tool.table_stats({**r, "source": {}})
     assert st["succ"] == pytest.approx(sum(c["succ"] for c in cells) / 24)
     assert st["acc"] == pytest.approx(sum(c["acc"] for c in cells) / 24)
+
+
+def test_a_difficulty_sweep_is_gathered_and_tabled(tool, copy, load_tool):
+    """difficulty_sweep.gather of one eval output per difficulty (here the committed teacher's, with its stairs Succ
+    rewritten per difficulty) becomes the sweep block: one row per terrain, a column per difficulty."""
+    sweep_tool = load_tool("difficulty_sweep")
+    base = json.loads((ROOT / "docs/results/teacher.json").read_text())
+    outputs = {}
+    for d, succ in ((0.25, 90.0), (1.0, 10.0)):
+        r = json.loads(json.dumps(base))
+        r["table"]["stairs"]["1.0"]["succ"] = succ
+        outputs[d] = r
+    sw = sweep_tool.gather(outputs, "teacher", 1.0)
+    assert sw["difficulties"] == [0.25, 1.0] and sw["cells"]["stairs"]["1"]["succ"] == 10.0
+    assert set(sw["cells"]) == set(base["table"])
+    (copy / "docs/results/sweep_teacher.json").write_text(json.dumps(sw))
+    tool.main(["--root", str(copy)])
+    text = (copy / "docs/results.md").read_text()
+    acc = base["table"]["stairs"]["1.0"]["acc"]
+    assert "| teacher, 1 m/s | difficulty 0.25 | difficulty 1 |" in text
+    assert f"| Stairs | 90.0 ({acc:.1f}) | 10.0 ({acc:.1f}) |" in text
+
+
+def test_a_sweep_refuses_a_difficulty_outside_0_1(load_tool, capsys):
+    sweep_tool = load_tool("difficulty_sweep")
+    with pytest.raises(SystemExit):
+        sweep_tool.main(["--checkpoint", "teacher", "--out", "x", "--difficulties", "0.5", "1.5"])
+    assert "must be in [0, 1], got '1.5'" in capsys.readouterr().err

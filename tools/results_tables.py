@@ -277,6 +277,33 @@ def block_perf(root: Path, perf: dict, group: str) -> str:
     return "\n".join(lines)
 
 
+def block_sweep(root: Path) -> str:
+    """Succ (Acc) per terrain over difficulty, from the `tools/difficulty_sweep.py` outputs docs/results/sweep_*.json
+    (one per shipped policy, `sweep_<policy>.json`)."""
+    files = sorted((root / RESULTS).glob("sweep_*.json"))
+    if not files:
+        return ("No difficulty sweep of the shipped policies is committed yet: `python tools/difficulty_sweep.py "
+                "--checkpoint student --device cuda --out DIR`, then DIR/sweep.json as "
+                "`docs/results/sweep_student.json`.")
+    lines = []
+    for f in files:
+        sw = json.loads(f.read_text())
+        ds = [f"{d:g}" for d in sw["difficulties"]]
+        policy = f.stem.removeprefix("sweep_")
+        lines += [f"| {policy}, {sw['speed']:g} m/s | " + " | ".join(f"difficulty {d}" for d in ds) + " |",
+                  "|---|" + "---|" * len(ds)]
+        for terrain in TERRAINS:
+            row = sw["cells"].get(terrain)
+            if row is None:
+                continue
+            lines.append(f"| {LABELS[terrain]} | " + " | ".join(
+                f"{_pct(row[d]['succ'])} ({_pct(row[d]['acc'])})" if d in row else "-" for d in ds) + " |")
+        e = sw["eval_cfg"]
+        lines += ["", f"Succ % (Acc %). {DEVICES.get(e['device'], e['device'])}, {sw['robots_per_cell']} robots a "
+                      f"cell, {e['seconds']:g} s, seed {e['seed']}; `docs/results/{f.name}`.", ""]
+    return "\n".join(lines).rstrip()
+
+
 # ---------------------------------------------------------------------------- files
 def blocks(root: Path = ROOT) -> dict[str, dict[str, str]]:
     """{file: {block name: generated text}}."""
@@ -289,6 +316,7 @@ def blocks(root: Path = ROOT) -> dict[str, dict[str, str]]:
             "table2_teacher": block_table2(results, "teacher"),
             "flat": block_flat(results),
             "push": block_push(results),
+            "sweep": block_sweep(root),
             "falls": block_falls(results),
             "training": block_training(root, shipped=True),
             "training_later": block_training(root, shipped=False),
