@@ -422,10 +422,13 @@ def test_eval_set_changes_the_checkpoint_env_config(monkeypatch, capsys):
     got = {}
     monkeypatch.setattr(ev, "run", lambda policy, cfg, out, parts, base, checkpoint: got.update(policy=policy,
                                                                                                 base=base))
-    ev.main(["--checkpoint", "teacher", "--device", "cpu", "--set", "env.height_walls=true",
+    from warp_biped.policies import load_policy
+
+    walls = not load_policy("teacher").env_cfg.height_walls  # the other value than the shipped teacher's
+    ev.main(["--checkpoint", "teacher", "--device", "cpu", "--set", f"env.height_walls={str(walls).lower()}",
              "--set", "env.rewards.torques=-0.5"])
-    assert got["base"].height_walls is True and got["base"].rewards.torques == -0.5
-    assert got["policy"].env_cfg.height_walls is False  # the shipped teacher trained without walls
+    assert got["base"].height_walls is walls and got["base"].rewards.torques == -0.5
+    assert got["policy"].env_cfg.height_walls is not walls  # the policy's own config is untouched
     assert got["base"].kp == got["policy"].env_cfg.kp
     for bad, name in (("env.height_walls=maybe", "height_walls"), ("env.nothing=1", "nothing"),
                       ("train.seed=1", "env.<field>=VALUE")):
