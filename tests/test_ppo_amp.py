@@ -231,6 +231,45 @@ def test_captured_step_warms_up_captures_once_and_recaptures_when_its_tensors_ch
         capture.CapturedStep(lambda: None, "graphs")
 
 
+def test_host_reads_sees_reads_inside_other_ops():
+    """`capture.host_reads` counts the reads C++ makes inside an op too: torch.normal(mean, std), as
+    `Normal.sample` calls it in rsl-rl's `actor(obs, stochastic_output=True)`, checks std >= 0 with `.item()` twice
+    (on CUDA two host syncs, and inside a CUDA graph capture an error)."""
+    mean, std = torch.zeros(8, 3), torch.ones(3)
+    assert capture.host_reads(lambda: torch.normal(mean, std.expand(8, 3))) == {
+        "aten::normal > aten::_local_scalar_dense": 2}
+    assert capture.host_reads(lambda: torch.zeros(4).normal_()) == {}
+    assert capture.host_reads(lambda: bool(torch.ones(2).sum() > 0)) == {
+        "aten::is_nonzero > aten::_local_scalar_dense": 1}
+    assert capture.host_reads(lambda: torch.arange(4)[torch.arange(4) > 1])  # boolean-mask indexing sizes by data
+
+
+#: the CPU fused Adam reads each step counter and a tensor learning rate with `.item()` (host memory there: no
+#: wait); its CUDA kernel reads them on the device, which the CUDA test checks
+_CPU_ADAM = "aten::_fused_adam_ > aten::_local_scalar_dense"
+
+
+def _device_reads(reads, device="cpu"):
+    return {k: v for k, v in reads.items() if not (device == "cpu" and k == _CPU_ADAM)}
+
+
+@pytest.mark.parametrize("actor", [None, TEACHER], ids=["mlp", "teacher"])
+def test_captured_steps_read_nothing_on_the_host(actor):
+    """The two functions a CUDA graph records (PPO's mini-batch step, the discriminator's step), run as the
+    capture runs them, make no host read of any kind (the profiler sees inside ops); rsl-rl's policy forward, which
+    the PPO step replaces, makes two."""
+    alg, _ = _train(FUSED, iterations=1, actor=actor)
+    assert alg._disc_batch and alg._mb_idx is not None  # the last update's batches: the steps run on them again
+    ppo_reads, disc_reads = capture.host_reads(alg._ppo_step), capture.host_reads(alg._disc_step)
+    assert _device_reads(ppo_reads) == {} and _device_reads(disc_reads) == {}, (ppo_reads, disc_reads)
+    # the exemption covers Adam alone: a read per step counter and one of the learning rate tensor
+    assert ppo_reads[_CPU_ADAM] == len(alg.optimizer.state) + 1 > 1
+    obs = ppo_amp.TensorDict({k: alg._rollout[f"obs.{k}"][alg._mb_idx] for k in alg._obs_keys},
+                             batch_size=[alg._mb_idx.shape[0]])
+    assert capture.host_reads(lambda: alg.actor(obs, stochastic_output=True)) == {
+        "aten::normal > aten::_local_scalar_dense": 2}
+
+
 def test_cuda_graph_path_of_the_fused_update_on_cpu_with_a_stand_in_graph(monkeypatch):
     """update_capture='cuda_graph' with CUDA graphs replaced by eager replays: static discriminator batches,
     capturable optimizers and capture keys give the same update, and each step is captured once over three
@@ -358,6 +397,9 @@ def test_unsupported_options_are_clear_errors():
         _train(FUSED, iterations=0, update_capture="compile", actor=TEACHER, adaptation_cfg={"coef": 0.5})
     with pytest.raises(ValueError, match="Adam or AdamW"):
         _train(FUSED, iterations=0, optimizer="sgd")
+    beta = {"class_name": "MLPModel", "hidden_dims": [32], "distribution_cfg": {"class_name": "BetaDistribution"}}
+    with pytest.raises(NotImplementedError, match="Gaussian policies only, got BetaDistribution"):
+        _train(FUSED, iterations=0, actor=beta)
 
 
 def test_train_config_selects_the_update():

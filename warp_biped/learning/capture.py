@@ -11,6 +11,7 @@ state, gradients, cuBLAS workspaces) outside the capture, as CUDA graphs require
 
 from __future__ import annotations
 
+import collections
 import gc
 from collections.abc import Callable
 
@@ -29,6 +30,40 @@ def check_capture(mode, device, where: str) -> str:
 
 
 Key = tuple[tuple[torch.Tensor, ...], tuple]
+
+
+#: aten ops that make the host wait for the device: `_local_scalar_dense` is what `.item()`, `bool()`, `float()`
+#: and `.tolist()` of a tensor come down to (from Python or from inside another op, as in torch.normal's check that
+#: std >= 0), the others size their output by the data. Each one is a host sync eagerly and an error inside a CUDA
+#: graph capture, which records and does not run.
+HOST_READ_OPS = frozenset({
+    "aten::_local_scalar_dense", "aten::nonzero", "aten::masked_select", "aten::_unique", "aten::_unique2",
+    "aten::unique_dim", "aten::unique_consecutive", "aten::unique_dim_consecutive", "aten::equal",
+})
+
+
+def host_reads(fn: Callable[[], object]) -> collections.Counter:
+    """The host reads one call of `fn` makes (HOST_READ_OPS), counted under the outermost aten op that made each,
+    e.g. "aten::normal > aten::_local_scalar_dense" (a read from Python is "aten::item > ..."). The CPU profiler
+    records every op the dispatcher runs, those nested inside other ops too, so this sees the reads that patching
+    `torch.Tensor.item` cannot (C++ calls it directly), on the CPU as on CUDA. On the CPU a kernel may read a
+    tensor in host memory that its CUDA kernel reads on the device (the fused Adam's step counters): the outer op
+    tells them apart."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        fn()
+    reads: collections.Counter = collections.Counter()
+    for e in prof.events():
+        if e.name not in HOST_READ_OPS:
+            continue
+        outer, parent = e, e.cpu_parent
+        while parent is not None:
+            if parent.name.startswith("aten::"):
+                outer = parent
+            parent = parent.cpu_parent
+        reads[f"{outer.name} > {e.name}"] += 1
+    return reads
 
 
 def _same_key(a: Key | None, b: Key) -> bool:

@@ -17,16 +17,17 @@ Here (`FusedPPO`, and `FusedAMPPPO` for the AMP teacher; `TrainCfg.fused_update`
   * everything logged is read in one copy at the end of `update()`, the learning rate with it.
 
 The random draws are rsl-rl's, in its order: the mini-batch permutation from `torch.randperm` first, an action
-sample per mini-batch (rsl-rl's update samples the policy to refresh its distribution; it is drawn and discarded
-here too so the random stream after PPO's epochs, and with it the discriminator's batches, is the same), then the
-replay-buffer and reference draws of each discriminator step. From the same state the parameters come out as
-rsl-rl's update plus `AMPPPO.update_discriminator` gives them, to float rounding (tests/test_ppo_amp.py). A
-compiled step draws its random numbers its own way, and a replayed CUDA graph's draws need not follow the eager
-stream, so with capture the random numbers after an update (the discriminator's batches, the next rollout's
-actions) may differ from rsl-rl's run.
+sample per mini-batch (rsl-rl's update samples the policy to refresh its distribution; the same numbers are drawn
+and discarded here, without `torch.normal`'s host-side check of the std, so the random stream after PPO's epochs,
+and with it the discriminator's batches, is the same), then the replay-buffer and reference draws of each
+discriminator step. From the same state the parameters come out as rsl-rl's update plus
+`AMPPPO.update_discriminator` gives them, to float rounding (tests/test_ppo_amp.py). A compiled step draws its
+random numbers its own way, and a replayed CUDA graph's draws need not follow the eager stream, so with capture the
+random numbers after an update (the discriminator's batches, the next rollout's actions) may differ from rsl-rl's
+run.
 
-Not covered: recurrent models, RND and symmetry augmentation (NotImplementedError); optimizers other than Adam and
-AdamW (ValueError).
+Not covered: recurrent models, actors with their own forward or a non-Gaussian distribution, RND and symmetry
+augmentation (NotImplementedError); optimizers other than Adam and AdamW (ValueError).
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 from rsl_rl.algorithms import PPO
+from rsl_rl.models import MLPModel
+from rsl_rl.modules import GaussianDistribution
 from rsl_rl.utils import reduce_gradients_in_buckets
 from tensordict import TensorDict
 
@@ -60,6 +63,13 @@ class FusedUpdate:
             raise NotImplementedError("the fused update has no symmetry augmentation: set TrainCfg.fused_update false")
         if self.actor.is_recurrent or self.critic.is_recurrent:
             raise NotImplementedError("the fused update runs feedforward models only: set TrainCfg.fused_update false")
+        # _refresh_policy_distribution runs MLPModel's forward in parts and draws a Gaussian's discarded sample
+        if type(self._raw_actor).forward is not MLPModel.forward:
+            raise NotImplementedError(f"the fused update runs actors with rsl-rl's MLPModel forward, got "
+                                      f"{type(self._raw_actor).__name__}: set TrainCfg.fused_update false")
+        if not isinstance(self._raw_actor.distribution, GaussianDistribution):
+            raise NotImplementedError(f"the fused update samples Gaussian policies only, got "
+                                      f"{type(self._raw_actor.distribution).__name__}: set TrainCfg.fused_update false")
         self.update_capture = check_capture(update_capture, self.device, "update_capture")
         if self.is_multi_gpu and update_capture != "none":
             raise ValueError(f"update_capture={update_capture!r} runs in one process only (its gradient all-reduce "
@@ -123,7 +133,7 @@ class FusedUpdate:
         clip = self.clip_param
         with torch.amp.autocast(device_type=torch.device(self.device).type, enabled=self.use_mixed_precision,
                                 dtype=torch.bfloat16):
-            self.actor(obs, stochastic_output=True)  # refreshes the distribution (and draws rsl-rl's discarded sample)
+            self._refresh_policy_distribution(obs)
             log_prob = self.actor.get_output_log_prob(actions)
             values = self.critic(obs)
             params = self.actor.output_distribution_params
@@ -154,6 +164,17 @@ class FusedUpdate:
         with torch.no_grad():
             clipped = ((ratio - 1.0).abs() > clip).float().mean()
             self._ppo_sums += torch.stack([value_loss, surrogate, entropy, kl, clipped]).float()
+
+    def _refresh_policy_distribution(self, obs: TensorDict) -> None:
+        """What rsl-rl's `actor(obs, stochastic_output=True)` does in its update: the distribution from the batch, and
+        a sample that is discarded. The sample is drawn as `normal_()` on its shape, which takes the same random
+        numbers as the `torch.normal(mean, std)` inside `Normal.sample` (that is `normal_(0, 1)` on the output, then
+        scaled), so the random stream stays rsl-rl's; `torch.normal` itself first checks `std >= 0` with two reads
+        of the device (`std.min().ge(0).item()`, twice): a host sync each, and an error inside a CUDA graph capture."""
+        actor = self.actor
+        actor.distribution.update(actor.mlp(actor.get_latent(obs)))
+        with torch.no_grad():
+            torch.empty_like(actor.distribution.mean).normal_()
 
     def _adapt_learning_rate(self, kl: torch.Tensor) -> None:
         """rsl-rl's adaptive schedule (divide by 1.5 above twice the target KL, floor 1e-5; multiply by 1.5 below
