@@ -231,6 +231,29 @@ def test_captured_step_warms_up_captures_once_and_recaptures_when_its_tensors_ch
         capture.CapturedStep(lambda: None, "graphs")
 
 
+def test_the_last_warm_up_call_runs_under_the_sync_guard(monkeypatch):
+    """The eager call just before a capture runs the op sequence the graph records, with the step's lazy set-up
+    done: a host sync there raises under `no_host_sync` (torch's sync-debug mode on CUDA), naming the step."""
+    guarded, calls = [], []
+
+    @contextlib.contextmanager
+    def guard(where):
+        guarded.append((where, len(calls)))
+        yield
+
+    monkeypatch.setattr(capture, "no_host_sync", guard)
+
+    def my_step():
+        calls.append(1)
+
+    step = _StandInGraphStep(my_step, "cuda_graph", warmup=3)
+    for _ in range(5):
+        step()
+    assert len(guarded) == 1 and guarded[0][0].endswith("my_step") and guarded[0][1] == 2, guarded
+    with pytest.raises(ValueError, match="at least one warm-up"):
+        capture.CapturedStep(my_step, "cuda_graph", warmup=0)
+
+
 def test_host_reads_sees_reads_inside_other_ops():
     """`capture.host_reads` counts the reads C++ makes inside an op too: torch.normal(mean, std), as
     `Normal.sample` calls it in rsl-rl's `actor(obs, stochastic_output=True)`, checks std >= 0 with `.item()` twice

@@ -3,15 +3,19 @@
 A step is a function of no arguments that reads and writes fixed tensors (the rollout, the mini-batch indices, the
 parameters, the optimizer's state, the loss sums), so the same function is what runs eagerly and what a graph
 records. A captured graph replays with the tensors it was recorded on: the caller's `key` returns those tensors and
-the flags that shaped the step (which parameters train, train or eval mode), and a key that changes (an optimizer
+the flags and numbers that shaped the step (which parameters train, train or eval mode, the loss coefficients and
+the optimizer's settings, which the graph holds as constants), and a key that changes (an optimizer
 state loaded from a checkpoint, the actor frozen or released by the critic warm-up) retires the graph. A new one is
 recorded after a few eager steps on a side stream, which create whatever the step allocates lazily (optimizer
-state, gradients, cuBLAS workspaces) outside the capture, as CUDA graphs require.
+state, gradients, cuBLAS workspaces) outside the capture, as CUDA graphs require; the capture records on that same
+stream, and the last eager step runs with torch's sync-debug mode raising, so a host sync (which a capture cannot
+hold) is named where it happens rather than failing the capture later.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import gc
 from collections.abc import Callable
 
@@ -66,6 +70,28 @@ def host_reads(fn: Callable[[], object]) -> collections.Counter:
     return reads
 
 
+@contextlib.contextmanager
+def no_host_sync(where: str):
+    """On CUDA, torch's sync-debug mode at "error" while the block runs: an operation that would make the host wait
+    (`.item()` and the like, a blocking copy, `nonzero`) raises where it runs, named by `where`, instead of
+    invalidating a capture that then fails later with "operation failed due to a previous error during capture".
+    Nothing on a machine without CUDA (see `host_reads`)."""
+    if not torch.cuda.is_available():
+        yield
+        return
+    mode = torch.cuda.get_sync_debug_mode()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        yield
+    except RuntimeError as e:
+        if "synchroniz" not in str(e):
+            raise
+        raise RuntimeError(f"{where} waits for the device, which a CUDA graph cannot capture (traceback above "
+                           f"names the operation): {e}; run update_capture='none' meanwhile") from e
+    finally:
+        torch.cuda.set_sync_debug_mode(mode)
+
+
 def _same_key(a: Key | None, b: Key) -> bool:
     # tensors by identity (the graph holds their addresses), flags by value
     return (a is not None and len(a[0]) == len(b[0]) and all(x is y for x, y in zip(a[0], b[0]))
@@ -80,7 +106,10 @@ class CapturedStep:
                  warmup: int = 3) -> None:
         if mode not in CAPTURE_MODES:
             raise ValueError(f"capture mode must be one of {CAPTURE_MODES}, got {mode!r}")
+        if warmup < 1:
+            raise ValueError(f"a captured step needs at least one warm-up call, got warmup={warmup}")
         self.fn, self.mode, self.warmup = fn, mode, warmup
+        self.name = getattr(fn, "__qualname__", repr(fn))
         self._key_fn = key or (lambda: ((), ()))
         self._graph: torch.cuda.CUDAGraph | None = None
         self._graph_key: Key | None = None
@@ -105,7 +134,12 @@ class CapturedStep:
             self._warm_key, self._warm_calls = key, 0
         if self._warm_calls < self.warmup:
             self._warm_calls += 1
-            self._eager_on_side_stream()
+            if self._warm_calls == self.warmup:
+                # the last eager call before the capture runs what the graph will record, lazy set-up done
+                with no_host_sync(self.name):
+                    self._eager_on_side_stream()
+            else:
+                self._eager_on_side_stream()
             return
         graph = self._capture()
         self._graph, self._graph_key = graph, key
@@ -120,21 +154,28 @@ class CapturedStep:
         collecting = gc.isenabled()
         gc.disable()
         try:
-            with torch.cuda.graph(graph):  # records only: the step runs when the graph replays
+            # recorded on the warm-up stream: what cuBLAS sets up per stream (its workspaces) exists already
+            with torch.cuda.graph(graph, stream=self._side_stream()):  # records only: the step runs at replay
                 self.fn()
+        except RuntimeError as e:
+            raise RuntimeError(f"capturing {self.name} as a CUDA graph failed: {e}; `capture.host_reads` lists "
+                               "its host reads (none may remain); run update_capture='none' meanwhile") from e
         finally:
             if collecting:
                 gc.enable()
         return graph
 
-    def _eager_on_side_stream(self) -> None:
+    def _side_stream(self) -> torch.cuda.Stream:
         if self._stream is None:
             self._stream = torch.cuda.Stream()
-        main = torch.cuda.current_stream()
-        self._stream.wait_stream(main)
-        with torch.cuda.stream(self._stream):
+        return self._stream
+
+    def _eager_on_side_stream(self) -> None:
+        side, main = self._side_stream(), torch.cuda.current_stream()
+        side.wait_stream(main)
+        with torch.cuda.stream(side):
             self.fn()
-        main.wait_stream(self._stream)
+        main.wait_stream(side)
 
 
 class StaticInputs:
