@@ -307,6 +307,13 @@ def test_cuda_graph_path_of_the_fused_update_on_cpu_with_a_stand_in_graph(monkey
     assert new.optimizer.param_groups[0]["capturable"] and new.disc_optimizer.param_groups[0]["capturable"]
     assert new._ppo_step_run.captures == 1 and new._ppo_step_run.replays > 0
     assert new._disc_step_run.captures == 1 and new._disc_step_run.replays > 0
+    # a graph holds the loss coefficients and the optimizers' float settings as constants: a change retires it
+    new.clip_param = 0.1
+    new.disc_optimizer.param_groups[0]["weight_decay"] = 1e-4
+    for _ in range(2):  # the discriminator's 3 steps an update: its warm-up ends in the second
+        new.storage.step = new.storage.num_transitions_per_env  # the rewound storage still holds the rollout
+        new.update()
+    assert new._ppo_step_run.captures == 2 and new._disc_step_run.captures == 2
 
 
 def test_compiled_update_matches(capsys):

@@ -131,8 +131,10 @@ class FusedUpdate:
         if self.normalize_advantage_per_mini_batch:
             advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         clip = self.clip_param
+        # no autocast cache under capture: its casts of the weights would be recorded once and kept (torch's
+        # make_graphed_callables refuses the cache for that reason)
         with torch.amp.autocast(device_type=torch.device(self.device).type, enabled=self.use_mixed_precision,
-                                dtype=torch.bfloat16):
+                                dtype=torch.bfloat16, cache_enabled=not self._capturable):
             self._refresh_policy_distribution(obs)
             log_prob = self.actor.get_output_log_prob(actions)
             values = self.critic(obs)
@@ -190,8 +192,13 @@ class FusedUpdate:
 
     def _ppo_step_key(self):
         params = [*self.actor.parameters(), *self.critic.parameters()]
+        # the numbers a graph records as constants: a change needs a new graph
+        constants = (self.clip_param, self.value_loss_coef, self.entropy_coef, self.max_grad_norm, self.desired_kl,
+                     self.schedule, self.use_clipped_value_loss, self.normalize_advantage_per_mini_batch,
+                     self.use_mixed_precision)
         return _step_key(self._inputs.held() + (self._mb_idx, self._lr, self._ppo_sums),
-                         (self._raw_actor, self._raw_critic), params, self.optimizer, tuple(self._obs_keys))
+                         (self._raw_actor, self._raw_critic), params, self.optimizer,
+                         (tuple(self._obs_keys), *constants))
 
     # ------------------------------------------------------------------ logs and checkpoints
     def _read_logs(self, logs: dict) -> dict[str, float]:
@@ -228,7 +235,11 @@ def _step_key(tensors: tuple, modules: tuple, params: list, optimizer, flags: tu
         if state:
             held += (v for v in state.values() if isinstance(v, torch.Tensor))
     shape = tuple(p.requires_grad for p in params) + tuple(sub.training for m in modules for sub in m.modules())
-    return tuple(held), (*flags, *shape)
+    # the optimizer's settings other than tensors (a float learning rate, betas, eps, weight decay, ...) are
+    # recorded as constants too
+    settings = tuple(tuple((k, v) for k, v in g.items() if k != "params" and not isinstance(v, torch.Tensor))
+                     for g in optimizer.param_groups)
+    return tuple(held), (*flags, *shape, settings)
 
 
 class FusedPPO(FusedUpdate, PPO):
@@ -313,7 +324,7 @@ class FusedAMPPPO(FusedUpdate, AMPPPO):
 
     def _disc_step_key(self):
         return _step_key(self._disc_batch + (self._disc_sums,), (self.discriminator,), self._disc_params,
-                         self.disc_optimizer, ())
+                         self.disc_optimizer, (self.discriminator.grad_penalty_coef, self.disc_max_grad_norm))
 
     def _restore_device_side(self) -> None:
         super()._restore_device_side()
