@@ -351,6 +351,39 @@ def test_cuda_graph_update_matches_eager_and_rsl_rl_on_cuda():
     assert graph_logs[-1]["amp_loss"] > 0
 
 
+def _sync_sites(fn):
+    """Where `fn` makes the host wait for the GPU: torch's sync-debug warnings by the Python line that raised them."""
+    import collections
+    import warnings
+
+    mode = torch.cuda.get_sync_debug_mode()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        torch.cuda.set_sync_debug_mode("warn")
+        try:
+            fn()
+            torch.cuda.synchronize()
+        finally:
+            torch.cuda.set_sync_debug_mode(mode)
+    return collections.Counter(f"{w.filename}:{w.lineno}" for w in caught if "synchroniz" in str(w.message))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_eager_fused_update_waits_for_the_gpu_once_on_cuda():
+    """On a GPU: the steps a graph would record make no host read (no CPU-kernel exemption here: the fused Adam
+    reads its counters and learning rate on the device), and a whole eager update waits for the GPU once, at its
+    log read; a failure lists the waiting lines."""
+    alg, _ = _train(FUSED, iterations=1, device="cuda")
+    assert capture.host_reads(alg._ppo_step) == {} and capture.host_reads(alg._disc_step) == {}
+    alg.storage.step = alg.storage.num_transitions_per_env
+    sites = _sync_sites(alg.update)
+    assert sum(sites.values()) == 1 and "learning/logs.py:" in next(iter(sites)), dict(sites)
+    with pytest.raises(RuntimeError, match="my step waits for the device"):
+        with capture.no_host_sync("my step"):
+            torch.ones(1, device="cuda").item()
+    assert torch.cuda.get_sync_debug_mode() == 0  # restored
+
+
 # ---------------------------------------------------------------------------- pieces
 def test_in_place_normalization_is_rsl_rls_arithmetic_without_new_tensors():
     torch.manual_seed(0)
