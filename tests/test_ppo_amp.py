@@ -385,6 +385,26 @@ def test_eager_fused_update_waits_for_the_gpu_once_on_cuda():
 
 
 # ---------------------------------------------------------------------------- pieces
+def test_static_inputs_hold_one_address_per_name():
+    """A source kept and written in place is held as itself; a replaced one is copied into what is held; inference
+    and non-contiguous sources are held as contiguous copies, whose flattening (as the update flattens the
+    rollout) is a view, never a temporary a graph would read after it is freed."""
+    inputs = capture.StaticInputs()
+    kept = torch.zeros(3, 4, 2)
+    assert inputs.bind("kept", kept) is kept and inputs.bind("kept", kept) is kept
+    held = inputs.bind("replaced", torch.ones(3, 4, 2))
+    assert inputs.bind("replaced", torch.full((3, 4, 2), 2.0)) is held and bool((held == 2.0).all())
+    strided = torch.zeros(4, 3, 2).transpose(0, 1)  # (3, 4, 2), not contiguous
+    held = inputs.bind("strided", strided)
+    assert held is not strided and held.is_contiguous() and held.flatten(0, 1).data_ptr() == held.data_ptr()
+    with torch.inference_mode():
+        frozen = torch.ones(3, 4, 2)
+    held = inputs.bind("inference", frozen)
+    assert not held.is_inference() and held.flatten(0, 1)._base is held
+    assert inputs.bind("kept", torch.zeros(5, 4, 2)) is not kept  # a new shape: held anew
+    assert len(inputs.held()) == 4
+
+
 def test_in_place_normalization_is_rsl_rls_arithmetic_without_new_tensors():
     torch.manual_seed(0)
     ref, ours = EmpiricalNormalization(5), EmpiricalNormalization(5)

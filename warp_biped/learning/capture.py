@@ -183,7 +183,8 @@ class StaticInputs:
     source itself the first time (and whenever its shape, dtype or device changes), so a source its owner keeps and
     writes in place costs nothing; a source the owner has replaced by a new tensor (rsl-rl's `compute_returns`
     rebinds the advantages every iteration) is copied into the held one. An inference tensor (made under
-    `torch.inference_mode`, as those advantages are) cannot be written outside it, so it is held as a copy."""
+    `torch.inference_mode`, as those advantages are) cannot be written outside it, and a non-contiguous one would
+    not reshape as a view, so either is held as a contiguous copy."""
 
     def __init__(self) -> None:
         self._held: dict[str, torch.Tensor] = {}
@@ -191,7 +192,10 @@ class StaticInputs:
     def bind(self, name: str, src: torch.Tensor) -> torch.Tensor:
         held = self._held.get(name)
         if held is None or held.shape != src.shape or held.dtype != src.dtype or held.device != src.device:
-            held = self._held[name] = src.clone() if src.is_inference() else src
+            # held contiguous, so the caller's reshapes of it are views: a reshape that copied would hand a graph a
+            # temporary, freed once the caller lets go of it while the graph still reads its address
+            keep = not src.is_inference() and src.is_contiguous()
+            held = self._held[name] = src if keep else src.clone(memory_format=torch.contiguous_format)
             return held
         if held is not src:
             held.copy_(src)
