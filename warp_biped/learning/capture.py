@@ -150,7 +150,7 @@ class CapturedStep:
     def _capture(self) -> torch.cuda.CUDAGraph:
         graph = torch.cuda.CUDAGraph()
         # no garbage collection while recording: a collected Warp array would free device memory mid-capture, which
-        # invalidates it (torch.cuda.graph collects once before it starts)
+        # invalidates it
         collecting = gc.isenabled()
         gc.disable()
         try:
