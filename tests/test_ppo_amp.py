@@ -231,6 +231,68 @@ def test_captured_step_warms_up_captures_once_and_recaptures_when_its_tensors_ch
         capture.CapturedStep(lambda: None, "graphs")
 
 
+def test_the_last_warm_up_call_runs_under_the_sync_guard(monkeypatch):
+    """The eager call just before a capture runs the op sequence the graph records, with the step's lazy set-up
+    done: a host sync there raises under `no_host_sync` (torch's sync-debug mode on CUDA), naming the step."""
+    guarded, calls = [], []
+
+    @contextlib.contextmanager
+    def guard(where):
+        guarded.append((where, len(calls)))
+        yield
+
+    monkeypatch.setattr(capture, "no_host_sync", guard)
+
+    def my_step():
+        calls.append(1)
+
+    step = _StandInGraphStep(my_step, "cuda_graph", warmup=3)
+    for _ in range(5):
+        step()
+    assert len(guarded) == 1 and guarded[0][0].endswith("my_step") and guarded[0][1] == 2, guarded
+    with pytest.raises(ValueError, match="at least one warm-up"):
+        capture.CapturedStep(my_step, "cuda_graph", warmup=0)
+
+
+def test_host_reads_sees_reads_inside_other_ops():
+    """`capture.host_reads` counts the reads C++ makes inside an op too: torch.normal(mean, std), as
+    `Normal.sample` calls it in rsl-rl's `actor(obs, stochastic_output=True)`, checks std >= 0 with `.item()` twice
+    (on CUDA two host syncs, and inside a CUDA graph capture an error)."""
+    mean, std = torch.zeros(8, 3), torch.ones(3)
+    assert capture.host_reads(lambda: torch.normal(mean, std.expand(8, 3))) == {
+        "aten::normal > aten::_local_scalar_dense": 2}
+    assert capture.host_reads(lambda: torch.zeros(4).normal_()) == {}
+    assert capture.host_reads(lambda: bool(torch.ones(2).sum() > 0)) == {
+        "aten::is_nonzero > aten::_local_scalar_dense": 1}
+    assert capture.host_reads(lambda: torch.arange(4)[torch.arange(4) > 1])  # boolean-mask indexing sizes by data
+
+
+#: the CPU fused Adam reads each step counter and a tensor learning rate with `.item()` (host memory there: no
+#: wait); its CUDA kernel reads them on the device, which the CUDA test checks
+_CPU_ADAM = "aten::_fused_adam_ > aten::_local_scalar_dense"
+
+
+def _device_reads(reads, device="cpu"):
+    return {k: v for k, v in reads.items() if not (device == "cpu" and k == _CPU_ADAM)}
+
+
+@pytest.mark.parametrize("actor", [None, TEACHER], ids=["mlp", "teacher"])
+def test_captured_steps_read_nothing_on_the_host(actor):
+    """The two functions a CUDA graph records (PPO's mini-batch step, the discriminator's step), run as the
+    capture runs them, make no host read of any kind (the profiler sees inside ops); rsl-rl's policy forward, which
+    the PPO step replaces, makes two."""
+    alg, _ = _train(FUSED, iterations=1, actor=actor)
+    assert alg._disc_batch and alg._mb_idx is not None  # the last update's batches: the steps run on them again
+    ppo_reads, disc_reads = capture.host_reads(alg._ppo_step), capture.host_reads(alg._disc_step)
+    assert _device_reads(ppo_reads) == {} and _device_reads(disc_reads) == {}, (ppo_reads, disc_reads)
+    # the exemption covers Adam alone: a read per step counter and one of the learning rate tensor
+    assert ppo_reads[_CPU_ADAM] == len(alg.optimizer.state) + 1 > 1
+    obs = ppo_amp.TensorDict({k: alg._rollout[f"obs.{k}"][alg._mb_idx] for k in alg._obs_keys},
+                             batch_size=[alg._mb_idx.shape[0]])
+    assert capture.host_reads(lambda: alg.actor(obs, stochastic_output=True)) == {
+        "aten::normal > aten::_local_scalar_dense": 2}
+
+
 def test_cuda_graph_path_of_the_fused_update_on_cpu_with_a_stand_in_graph(monkeypatch):
     """update_capture='cuda_graph' with CUDA graphs replaced by eager replays: static discriminator batches,
     capturable optimizers and capture keys give the same update, and each step is captured once over three
@@ -245,6 +307,13 @@ def test_cuda_graph_path_of_the_fused_update_on_cpu_with_a_stand_in_graph(monkey
     assert new.optimizer.param_groups[0]["capturable"] and new.disc_optimizer.param_groups[0]["capturable"]
     assert new._ppo_step_run.captures == 1 and new._ppo_step_run.replays > 0
     assert new._disc_step_run.captures == 1 and new._disc_step_run.replays > 0
+    # a graph holds the loss coefficients and the optimizers' float settings as constants: a change retires it
+    new.clip_param = 0.1
+    new.disc_optimizer.param_groups[0]["weight_decay"] = 1e-4
+    for _ in range(2):  # the discriminator's 3 steps an update: its warm-up ends in the second
+        new.storage.step = new.storage.num_transitions_per_env  # the rewound storage still holds the rollout
+        new.update()
+    assert new._ppo_step_run.captures == 2 and new._disc_step_run.captures == 2
 
 
 def test_compiled_update_matches(capsys):
@@ -282,7 +351,60 @@ def test_cuda_graph_update_matches_eager_and_rsl_rl_on_cuda():
     assert graph_logs[-1]["amp_loss"] > 0
 
 
+def _sync_sites(fn):
+    """Where `fn` makes the host wait for the GPU: torch's sync-debug warnings by the Python line that raised them."""
+    import collections
+    import warnings
+
+    mode = torch.cuda.get_sync_debug_mode()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        torch.cuda.set_sync_debug_mode("warn")
+        try:
+            fn()
+            torch.cuda.synchronize()
+        finally:
+            torch.cuda.set_sync_debug_mode(mode)
+    return collections.Counter(f"{w.filename}:{w.lineno}" for w in caught if "synchroniz" in str(w.message))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_eager_fused_update_waits_for_the_gpu_once_on_cuda():
+    """On a GPU: the steps a graph would record make no host read (no CPU-kernel exemption here: the fused Adam
+    reads its counters and learning rate on the device), and a whole eager update waits for the GPU once, at its
+    log read; a failure lists the waiting lines."""
+    alg, _ = _train(FUSED, iterations=1, device="cuda")
+    assert capture.host_reads(alg._ppo_step) == {} and capture.host_reads(alg._disc_step) == {}
+    alg.storage.step = alg.storage.num_transitions_per_env
+    sites = _sync_sites(alg.update)
+    assert sum(sites.values()) == 1 and "learning/logs.py:" in next(iter(sites)), dict(sites)
+    with pytest.raises(RuntimeError, match="my step waits for the device"):
+        with capture.no_host_sync("my step"):
+            torch.ones(1, device="cuda").item()
+    assert torch.cuda.get_sync_debug_mode() == 0  # restored
+
+
 # ---------------------------------------------------------------------------- pieces
+def test_static_inputs_hold_one_address_per_name():
+    """A source kept and written in place is held as itself; a replaced one is copied into what is held; inference
+    and non-contiguous sources are held as contiguous copies, whose flattening (as the update flattens the
+    rollout) is a view, never a temporary a graph would read after it is freed."""
+    inputs = capture.StaticInputs()
+    kept = torch.zeros(3, 4, 2)
+    assert inputs.bind("kept", kept) is kept and inputs.bind("kept", kept) is kept
+    held = inputs.bind("replaced", torch.ones(3, 4, 2))
+    assert inputs.bind("replaced", torch.full((3, 4, 2), 2.0)) is held and bool((held == 2.0).all())
+    strided = torch.zeros(4, 3, 2).transpose(0, 1)  # (3, 4, 2), not contiguous
+    held = inputs.bind("strided", strided)
+    assert held is not strided and held.is_contiguous() and held.flatten(0, 1).data_ptr() == held.data_ptr()
+    with torch.inference_mode():
+        frozen = torch.ones(3, 4, 2)
+    held = inputs.bind("inference", frozen)
+    assert not held.is_inference() and held.flatten(0, 1)._base is held
+    assert inputs.bind("kept", torch.zeros(5, 4, 2)) is not kept  # a new shape: held anew
+    assert len(inputs.held()) == 4
+
+
 def test_in_place_normalization_is_rsl_rls_arithmetic_without_new_tensors():
     torch.manual_seed(0)
     ref, ours = EmpiricalNormalization(5), EmpiricalNormalization(5)
@@ -358,6 +480,9 @@ def test_unsupported_options_are_clear_errors():
         _train(FUSED, iterations=0, update_capture="compile", actor=TEACHER, adaptation_cfg={"coef": 0.5})
     with pytest.raises(ValueError, match="Adam or AdamW"):
         _train(FUSED, iterations=0, optimizer="sgd")
+    beta = {"class_name": "MLPModel", "hidden_dims": [32], "distribution_cfg": {"class_name": "BetaDistribution"}}
+    with pytest.raises(NotImplementedError, match="Gaussian policies only, got BetaDistribution"):
+        _train(FUSED, iterations=0, actor=beta)
 
 
 def test_train_config_selects_the_update():

@@ -17,16 +17,17 @@ Here (`FusedPPO`, and `FusedAMPPPO` for the AMP teacher; `TrainCfg.fused_update`
   * everything logged is read in one copy at the end of `update()`, the learning rate with it.
 
 The random draws are rsl-rl's, in its order: the mini-batch permutation from `torch.randperm` first, an action
-sample per mini-batch (rsl-rl's update samples the policy to refresh its distribution; it is drawn and discarded
-here too so the random stream after PPO's epochs, and with it the discriminator's batches, is the same), then the
-replay-buffer and reference draws of each discriminator step. From the same state the parameters come out as
-rsl-rl's update plus `AMPPPO.update_discriminator` gives them, to float rounding (tests/test_ppo_amp.py). A
-compiled step draws its random numbers its own way, and a replayed CUDA graph's draws need not follow the eager
-stream, so with capture the random numbers after an update (the discriminator's batches, the next rollout's
-actions) may differ from rsl-rl's run.
+sample per mini-batch (rsl-rl's update samples the policy to refresh its distribution; the same numbers are drawn
+and discarded here, without `torch.normal`'s host-side check of the std, so the random stream after PPO's epochs,
+and with it the discriminator's batches, is the same), then the replay-buffer and reference draws of each
+discriminator step. From the same state the parameters come out as rsl-rl's update plus
+`AMPPPO.update_discriminator` gives them, to float rounding (tests/test_ppo_amp.py). A compiled step draws its
+random numbers its own way, and a replayed CUDA graph's draws need not follow the eager stream, so with capture the
+random numbers after an update (the discriminator's batches, the next rollout's actions) may differ from rsl-rl's
+run.
 
-Not covered: recurrent models, RND and symmetry augmentation (NotImplementedError); optimizers other than Adam and
-AdamW (ValueError).
+Not covered: recurrent models, actors with their own forward or a non-Gaussian distribution, RND and symmetry
+augmentation (NotImplementedError); optimizers other than Adam and AdamW (ValueError).
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 from rsl_rl.algorithms import PPO
+from rsl_rl.models import MLPModel
+from rsl_rl.modules import GaussianDistribution
 from rsl_rl.utils import reduce_gradients_in_buckets
 from tensordict import TensorDict
 
@@ -60,6 +63,13 @@ class FusedUpdate:
             raise NotImplementedError("the fused update has no symmetry augmentation: set TrainCfg.fused_update false")
         if self.actor.is_recurrent or self.critic.is_recurrent:
             raise NotImplementedError("the fused update runs feedforward models only: set TrainCfg.fused_update false")
+        # _refresh_policy_distribution runs MLPModel's forward in parts and draws a Gaussian's discarded sample
+        if type(self._raw_actor).forward is not MLPModel.forward:
+            raise NotImplementedError(f"the fused update runs actors with rsl-rl's MLPModel forward, got "
+                                      f"{type(self._raw_actor).__name__}: set TrainCfg.fused_update false")
+        if not isinstance(self._raw_actor.distribution, GaussianDistribution):
+            raise NotImplementedError(f"the fused update samples Gaussian policies only, got "
+                                      f"{type(self._raw_actor.distribution).__name__}: set TrainCfg.fused_update false")
         self.update_capture = check_capture(update_capture, self.device, "update_capture")
         if self.is_multi_gpu and update_capture != "none":
             raise ValueError(f"update_capture={update_capture!r} runs in one process only (its gradient all-reduce "
@@ -121,9 +131,11 @@ class FusedUpdate:
         if self.normalize_advantage_per_mini_batch:
             advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         clip = self.clip_param
+        # no autocast cache under capture: its casts of the weights would be recorded once and kept (torch's
+        # make_graphed_callables refuses the cache for that reason)
         with torch.amp.autocast(device_type=torch.device(self.device).type, enabled=self.use_mixed_precision,
-                                dtype=torch.bfloat16):
-            self.actor(obs, stochastic_output=True)  # refreshes the distribution (and draws rsl-rl's discarded sample)
+                                dtype=torch.bfloat16, cache_enabled=not self._capturable):
+            self._refresh_policy_distribution(obs)
             log_prob = self.actor.get_output_log_prob(actions)
             values = self.critic(obs)
             params = self.actor.output_distribution_params
@@ -155,6 +167,17 @@ class FusedUpdate:
             clipped = ((ratio - 1.0).abs() > clip).float().mean()
             self._ppo_sums += torch.stack([value_loss, surrogate, entropy, kl, clipped]).float()
 
+    def _refresh_policy_distribution(self, obs: TensorDict) -> None:
+        """What rsl-rl's `actor(obs, stochastic_output=True)` does in its update: the distribution from the batch, and
+        a sample that is discarded. The sample is drawn as `normal_()` on its shape, which takes the same random
+        numbers as the `torch.normal(mean, std)` inside `Normal.sample` (that is `normal_(0, 1)` on the output, then
+        scaled), so the random stream stays rsl-rl's; `torch.normal` itself first checks `std >= 0` with two reads
+        of the device (`std.min().ge(0).item()`, twice): a host sync each, and an error inside a CUDA graph capture."""
+        actor = self.actor
+        actor.distribution.update(actor.mlp(actor.get_latent(obs)))
+        with torch.no_grad():
+            torch.empty_like(actor.distribution.mean).normal_()
+
     def _adapt_learning_rate(self, kl: torch.Tensor) -> None:
         """rsl-rl's adaptive schedule (divide by 1.5 above twice the target KL, floor 1e-5; multiply by 1.5 below
         half of it, ceiling 1e-2) on the device learning rate."""
@@ -169,8 +192,13 @@ class FusedUpdate:
 
     def _ppo_step_key(self):
         params = [*self.actor.parameters(), *self.critic.parameters()]
+        # the numbers a graph records as constants: a change needs a new graph
+        constants = (self.clip_param, self.value_loss_coef, self.entropy_coef, self.max_grad_norm, self.desired_kl,
+                     self.schedule, self.use_clipped_value_loss, self.normalize_advantage_per_mini_batch,
+                     self.use_mixed_precision)
         return _step_key(self._inputs.held() + (self._mb_idx, self._lr, self._ppo_sums),
-                         (self._raw_actor, self._raw_critic), params, self.optimizer, tuple(self._obs_keys))
+                         (self._raw_actor, self._raw_critic), params, self.optimizer,
+                         (tuple(self._obs_keys), *constants))
 
     # ------------------------------------------------------------------ logs and checkpoints
     def _read_logs(self, logs: dict) -> dict[str, float]:
@@ -207,7 +235,11 @@ def _step_key(tensors: tuple, modules: tuple, params: list, optimizer, flags: tu
         if state:
             held += (v for v in state.values() if isinstance(v, torch.Tensor))
     shape = tuple(p.requires_grad for p in params) + tuple(sub.training for m in modules for sub in m.modules())
-    return tuple(held), (*flags, *shape)
+    # the optimizer's settings other than tensors (a float learning rate, betas, eps, weight decay, ...) are
+    # recorded as constants too
+    settings = tuple(tuple((k, v) for k, v in g.items() if k != "params" and not isinstance(v, torch.Tensor))
+                     for g in optimizer.param_groups)
+    return tuple(held), (*flags, *shape, settings)
 
 
 class FusedPPO(FusedUpdate, PPO):
@@ -292,7 +324,7 @@ class FusedAMPPPO(FusedUpdate, AMPPPO):
 
     def _disc_step_key(self):
         return _step_key(self._disc_batch + (self._disc_sums,), (self.discriminator,), self._disc_params,
-                         self.disc_optimizer, ())
+                         self.disc_optimizer, (self.discriminator.grad_penalty_coef, self.disc_max_grad_norm))
 
     def _restore_device_side(self) -> None:
         super()._restore_device_side()
