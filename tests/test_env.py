@@ -697,7 +697,8 @@ def test_terrain_proportions_share_out_the_rough_grid_columns():
 
 
 def test_saved_configs_keep_the_behaviour_of_fields_added_later():
-    """Training applies force pushes by default now; a config saved before the field existed loads without them, so a resumed or evaluated old run behaves as it did. A config that has the field keeps it."""
+    """Training applies force pushes by default now; a config saved before the field existed loads without them, so
+    a resumed or evaluated old run behaves as it did. A config that has the field keeps it."""
     assert EnvCfg().randomization.push_force == (0.0, 120.0)
     old = EnvCfg().to_dict()
     del old["randomization"]["push_force"]

@@ -265,3 +265,25 @@ def test_distillation_losses_fall(teacher_run):
     # The teacher stays frozen
     for k, v in alg.teacher.state_dict().items():
         assert torch.equal(v, teacher_ckpt["actor_state_dict"][k]), k
+
+
+def test_sync_free_gaussian_samples_what_rsl_rl_samples_without_host_reads():
+    """The actors' distribution draws the numbers rsl-rl's Gaussian draws (same seed, bit for bit), without the two
+    host reads of `torch.normal`'s std check (a sync per rollout step on CUDA)."""
+    from rsl_rl.modules import GaussianDistribution
+
+    from warp_biped.learning.capture import host_reads
+    from warp_biped.models import SyncFreeGaussian
+
+    mean = torch.randn(64, 12)
+    ours, theirs = SyncFreeGaussian(12, init_std=0.7), GaussianDistribution(12, init_std=0.7)
+    for d in (ours, theirs):
+        d.std_param.data.uniform_(0.1, 2.0, generator=torch.Generator().manual_seed(3))
+        d.update(mean)
+    torch.manual_seed(5)
+    want = theirs.sample()
+    torch.manual_seed(5)
+    got = ours.sample()
+    assert torch.equal(got, want) and not got.requires_grad
+    assert sum(host_reads(theirs.sample).values()) >= 1, "the check this avoids (if torch drops it, so can we)"
+    assert sum(host_reads(ours.sample).values()) == 0

@@ -25,8 +25,20 @@ from collections.abc import Sequence
 import torch
 import torch.nn as nn
 from rsl_rl.models import MLPModel
-from rsl_rl.modules import MLP, HiddenState
+from rsl_rl.modules import MLP, GaussianDistribution, HiddenState
 from tensordict import TensorDict
+
+
+class SyncFreeGaussian(GaussianDistribution):
+    """rsl-rl's Gaussian action distribution whose `sample` never reads the device from the host. torch's
+    `Normal.sample` calls `torch.normal(mean, std)`, which first checks `std >= 0` with two host reads (a sync per
+    rollout step on CUDA, an error inside a graph capture). This draws the same numbers the same way
+    (`normal_(0, 1)` on the output, times std, plus mean); std is already clamped positive by `update`."""
+
+    def sample(self) -> torch.Tensor:
+        d = self._distribution
+        with torch.no_grad():
+            return torch.empty_like(d.mean).normal_().mul_(d.stddev).add_(d.mean)
 
 
 def _normalizer_affine(model: MLPModel, dim: int) -> tuple[torch.Tensor, torch.Tensor]:

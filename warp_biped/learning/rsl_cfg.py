@@ -18,7 +18,7 @@ def teacher_actor_cfg(tc: TrainCfg) -> dict:
         "class_name": "warp_biped.models:TeacherModel",
         "hidden_dims": list(tc.actor_hidden_dims),
         "obs_normalization": True,
-        "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": tc.init_noise_std},
+        "distribution_cfg": {"class_name": "warp_biped.models:SyncFreeGaussian", "init_std": tc.init_noise_std},
     }
 
 
@@ -26,7 +26,7 @@ def student_model_cfg(tc: TrainCfg) -> dict:
     return {
         "class_name": "warp_biped.models:StudentModel",
         "obs_normalization": True,
-        "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.1},
+        "distribution_cfg": {"class_name": "warp_biped.models:SyncFreeGaussian", "init_std": 0.1},
         "memory_encoder_dims": list(tc.memory_encoder_dims),
         "latent_dim": 24,
     }
