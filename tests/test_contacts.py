@@ -325,7 +325,7 @@ def test_mirrored_gait_has_no_rear_foot_asymmetry():
     force, so neither leg acts on the other through it: the right foot's forces are the left's, delayed. Eval's
     asymmetry (TrackingRecorder over the per-step means) is 0 within 1 %; the last-substep reading of the same run
     never sees a left footfall (-200 %)."""
-    from warp_biped import metrics
+    from warp_biped.evaluation import metrics
 
     jp = robot.default_joint_pos("biped").astype(np.float32)
     root = robot.default_root_pose("biped").astype(np.float32).copy()
@@ -374,7 +374,7 @@ def test_all_shapes_termination_catches_a_limb_touching_in_substeps_one_to_three
     from warp_biped.kernels import terminations as T
 
     from warp_biped.config import EnvCfg
-    from warp_biped.eval import forbidden_contacts
+    from warp_biped.evaluation.protocol import forbidden_contacts
 
     jp = np.array([0.0, 0.0, -2.69] + [0.0, 1.0, -2.69] * 3, np.float32)  # FR thigh down, every calf folded
     root = robot.default_root_pose("quadruped").astype(np.float32).copy()

@@ -8,8 +8,9 @@ import matplotlib.image as mpimg
 import pytest
 import torch
 
-from warp_biped import eval as ev
-from warp_biped import metrics
+from warp_biped import eval as eval_cli
+from warp_biped.evaluation import metrics, report
+from warp_biped.evaluation import protocol as ev
 
 DT = 0.02
 
@@ -284,7 +285,7 @@ def test_eval_run_two_cells_table_json_push_plots(tmp_path):
                      push_terrains=("plane",), push_time=0.2, recover_s=0.3,
                      plot_terrains=("plane", "uniform"), plot_envs=2, plot_seconds=0.4)
     lines = []
-    res = ev.run(RandomPolicy(), cfg, tmp_path, checkpoint="dummy.pt", log=lines.append)
+    res = report.run(RandomPolicy(), cfg, tmp_path, checkpoint="dummy.pt", log=lines.append)
     md = (tmp_path / "table.md").read_text()
     assert "| Speed | Metric | Uniform |" in md and "(82.76)" in md
     # Acc, Succ and the rear-foot force asymmetry per speed
@@ -321,6 +322,10 @@ def test_eval_run_two_cells_table_json_push_plots(tmp_path):
         assert sum(c["falls_by_ground"].values()) == 3 - c["num_success"]
     assert any(ln.startswith("[push] plane") for ln in lines)
     assert any(ln.startswith("[eval] uniform: rear-foot F_z asymmetry") for ln in lines)
+    # the last line says where everything went, and names only files that are there
+    assert lines[-1].startswith(f"[eval] wrote {tmp_path}: ")
+    written = lines[-1].split(": ", 1)[1].split(", ")
+    assert sorted(written) == sorted(p.name for p in tmp_path.iterdir())
 
 
 def test_push_applies_documented_impulse():
@@ -385,7 +390,7 @@ def test_push_falls_name_their_cause_and_body():
     cfg = ev.EvalCfg(num_envs=4, push_terrains=("plane",), push_force=600.0, push_time=1.0, recover_s=1.5)
     lines = []
     policy = load_policy("student")
-    p = ev.run(policy, cfg, parts=("push",), base=policy.env_cfg, log=lines.append)["push"]["plane"]
+    p = report.run(policy, cfg, parts=("push",), base=policy.env_cfg, log=lines.append)["push"]["plane"]
     fell = p["num_pushed"] - p["num_recovered"]
     assert p["num_pushed"] == 4 and fell >= 1, p
     assert sum(p["falls_by"].values()) >= fell  # one fall can have several causes; none has no cause
@@ -412,7 +417,7 @@ def test_push_in_privileged_shows_or_hides_the_test_push(shown):
     push_in_privileged False, zeros there as in a training without force pushes."""
     cfg = ev.EvalCfg(num_envs=2, push_terrains=("plane",), push_time=0.1, recover_s=0.1, push_in_privileged=shown)
     spy = PrivilegedSpy()
-    ev.run(spy, cfg, parts=("push",), log=lambda _: None)
+    report.run(spy, cfg, parts=("push",), log=lambda _: None)
     assert spy.seen == (pytest.approx(1.0, abs=1e-4) if shown else 0.0)
 
 
@@ -420,20 +425,20 @@ def test_eval_set_changes_the_checkpoint_env_config(monkeypatch, capsys):
     """`eval --set env.FIELD=VALUE` edits the env config the eval starts from (the checkpoint's), leaving the
     policy's own untouched; bad fields and values are errors naming them."""
     got = {}
-    monkeypatch.setattr(ev, "run", lambda policy, cfg, out, parts, base, checkpoint: got.update(policy=policy,
+    monkeypatch.setattr(eval_cli, "run", lambda policy, cfg, out, parts, base, checkpoint: got.update(policy=policy,
                                                                                                 base=base))
     from warp_biped.policies import load_policy
 
     walls = not load_policy("teacher").env_cfg.height_walls  # the other value than the shipped teacher's
-    ev.main(["--checkpoint", "teacher", "--device", "cpu", "--set", f"env.height_walls={str(walls).lower()}",
-             "--set", "env.rewards.torques=-0.5"])
+    eval_cli.main(["--checkpoint", "teacher", "--device", "cpu", "--set", f"env.height_walls={str(walls).lower()}",
+                   "--set", "env.rewards.torques=-0.5"])
     assert got["base"].height_walls is walls and got["base"].rewards.torques == -0.5
     assert got["policy"].env_cfg.height_walls is not walls  # the policy's own config is untouched
     assert got["base"].kp == got["policy"].env_cfg.kp
     for bad, name in (("env.height_walls=maybe", "height_walls"), ("env.nothing=1", "nothing"),
                       ("train.seed=1", "env.<field>=VALUE")):
         with pytest.raises(SystemExit):
-            ev.main(["--checkpoint", "teacher", "--device", "cpu", "--set", bad])
+            eval_cli.main(["--checkpoint", "teacher", "--device", "cpu", "--set", bad])
         assert name in capsys.readouterr().err
 
 
@@ -455,10 +460,10 @@ def test_bad_eval_flags_are_refused_before_the_policy_loads(flags, message, monk
 
     monkeypatch.setattr("warp_biped.policies.load_policy", lambda *a, **k: pytest.fail("the policy was loaded"))
     with pytest.raises(SystemExit):
-        ev.main(["--checkpoint", "teacher", "--device", "cpu", *flags])
+        eval_cli.main(["--checkpoint", "teacher", "--device", "cpu", *flags])
     assert re.search(message, capsys.readouterr().err)
     with pytest.raises(ValueError, match="EvalCfg.push_duration"):  # the API checks too
-        ev.run(None, ev.EvalCfg(push_duration=0.0))
+        report.run(None, ev.EvalCfg(push_duration=0.0))
 
 
 def test_bad_env_cfg_file_is_a_clear_error(tmp_path, capsys):
@@ -467,7 +472,34 @@ def test_bad_env_cfg_file_is_a_clear_error(tmp_path, capsys):
     for path, message in ((tmp_path / "none.yaml", "--env_cfg: EnvCfg YAML .*none.yaml' does not exist"),
                           (bad, "--env_cfg: .*bad.yaml: not valid YAML")):
         with pytest.raises(SystemExit):
-            ev.main(["--checkpoint", "student", "--device", "cpu", "--env_cfg", str(path)])
+            eval_cli.main(["--checkpoint", "student", "--device", "cpu", "--env_cfg", str(path)])
         import re
 
         assert re.search(message, capsys.readouterr().err)
+
+
+def test_eval_flags_name_bad_values_and_old_spellings(monkeypatch, capsys):
+    """A bad entry of --speeds is named as given; the dashed --no-noise still works beside --no_noise; --env_set
+    names the one --set spelling; --help shows the device-dependent defaults."""
+    monkeypatch.setattr("warp_biped.policies.load_policy", lambda *a, **k: pytest.fail("the policy was loaded"))
+    with pytest.raises(SystemExit):
+        eval_cli.main(["--checkpoint", "teacher", "--device", "cpu", "--speeds", "0.5,abc"])
+    assert "argument --speeds: expected comma-separated numbers (e.g. 0.5,1.0), got 'abc' in '0.5,abc'" in \
+        capsys.readouterr().err
+    parser = eval_cli._parser()
+    for flags, noise in (([], False), (["--noise"], True), (["--no_noise"], False), (["--noise", "--no-noise"], None)):
+        argv = ["--checkpoint", "teacher", *flags]
+        if noise is None:  # the two are exclusive
+            with pytest.raises(SystemExit):
+                parser.parse_args(argv)
+            assert "not allowed with argument" in capsys.readouterr().err
+        else:
+            assert parser.parse_args(argv).noise is noise
+    assert parser.parse_args(["--checkpoint", "t", "--no_push_in_privileged"]).push_in_privileged is False
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--checkpoint", "teacher", "--env_set", "kp=80"])
+    assert "--env_set is now --set env.FIELD=VALUE" in capsys.readouterr().err
+    text = parser.format_help()
+    assert "--no-" not in text and "default: cuda:0 where torch sees a CUDA device, else cpu" in " ".join(text.split())
+    cpu, cuda = ev.EvalCfg(device="cpu").robots_per_cell(), ev.EvalCfg(device="cuda").robots_per_cell()
+    assert f"(default: {cuda} on CUDA, {cpu} on the CPU)" in " ".join(text.split())

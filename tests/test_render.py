@@ -7,7 +7,8 @@ import torch
 from PIL import Image
 
 from warp_biped import robot
-from warp_biped.render import RobotRenderer, write_video
+from warp_biped.evaluation.render import RobotRenderer
+from warp_biped.evaluation.video import write_video
 
 
 def _standing(n, x=0.0):
@@ -56,12 +57,12 @@ def test_play_refuses_an_unwritable_video_type_before_it_simulates(tmp_path, mon
 
     monkeypatch.setattr("warp_biped.policies.load_policy", lambda *a, **k: pytest.fail("the policy was loaded"))
     with pytest.raises(SystemExit):
-        play.main(["--checkpoint", "student", "--device", "cpu", "--out", str(tmp_path / "x.avi")])
+        play.main(["--checkpoint", "student", "--device", "cpu", "--video", str(tmp_path / "x.avi")])
     assert "unknown video type '.avi'" in capsys.readouterr().err
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "imageio" else real(name, *a))
     with pytest.raises(SystemExit):
-        play.main(["--checkpoint", "student", "--device", "cpu", "--out", str(tmp_path / "x.mp4")])
+        play.main(["--checkpoint", "student", "--device", "cpu", "--video", str(tmp_path / "x.mp4")])
     assert ".mp4 needs imageio + imageio-ffmpeg" in capsys.readouterr().err
     assert not any(tmp_path.iterdir()), "nothing written"
 
@@ -72,9 +73,9 @@ class ZeroPolicy:
 
 
 def test_play_writes_a_gif(tmp_path):
-    from warp_biped.play import play
+    from warp_biped.evaluation.playback import play
 
-    res = play(ZeroPolicy(), terrain="uniform", speed=1.0, out=tmp_path / "walk.gif", seconds=0.4, num_envs=2,
+    res = play(ZeroPolicy(), terrain="uniform", speed=1.0, video=tmp_path / "walk.gif", video_length=20, num_envs=2,
                width=160, height=120)
     assert res["frames"] == 1 + 10  # the start plus one frame every 2 policy steps (25 fps at 50 Hz)
     with Image.open(res["path"]) as im:
@@ -92,8 +93,8 @@ def test_play_starts_robots_on_flat_ground_on_gapped_stepping_stones():
     the ground under its trunk is flat, at the stones' top, and the robots stay apart."""
     import warp as wp
 
-    from warp_biped import eval as ev
-    from warp_biped.play import spread_robots
+    from warp_biped.evaluation import protocol as ev
+    from warp_biped.evaluation.playback import spread_robots
 
     env = ev.make_eval_env("stepping_stones_gaps", 4, 1.0, 1.0, ev.EvalCfg(device="cpu", start_rows=1))
     centre = wp.to_torch(env.origins_wp).cpu().numpy()[0, :2].copy()
@@ -110,3 +111,23 @@ def test_play_starts_robots_on_flat_ground_on_gapped_stepping_stones():
     # the old layout (centre +- 0.5 and 1.5 m along y) straddles a gap: what the test guards against
     h = grid.height_at(centre[0] + dx, centre[1] + 1.5 + dy)
     assert h.max() - h.min() > 0.1
+
+
+def test_play_video_flags_and_their_old_spellings(tmp_path, monkeypatch, capsys):
+    """--video PATH --video_length N (policy steps); the old --out still names the video, the old --seconds is
+    refused naming --video_length; all before the policy loads."""
+    from warp_biped import play
+
+    monkeypatch.setattr("warp_biped.policies.load_policy", lambda *a, **k: pytest.fail("the policy was loaded"))
+    a = play._parser().parse_args(["--checkpoint", "student", "--out", "old.gif"])
+    assert a.video == "old.gif"
+    assert play._parser().parse_args(["--checkpoint", "student"]).video == "play.gif"
+    steps_per_s = round(1.0 / play.EnvCfg().step_dt)
+    for flags, says in ((["--seconds", "6"], f"--seconds is now --video_length N (policy steps, {steps_per_s} a "
+                                             "second)"),
+                        (["--video_length", "0"], "--video_length must be an integer >= 1, got 0"),
+                        (["--out", str(tmp_path / "x.avi")], "unknown video type '.avi'")):
+        with pytest.raises(SystemExit):
+            play.main(["--checkpoint", "student", "--device", "cpu", *flags])
+        assert says in capsys.readouterr().err
+    assert not any(tmp_path.iterdir()), "nothing written"

@@ -11,8 +11,9 @@ import pytest
 from PIL import Image
 from test_render import _standing
 
-from warp_biped import render
-from warp_biped.render import RobotRenderer, write_video
+from warp_biped.evaluation import render, stick_figures
+from warp_biped.evaluation.render import RobotRenderer
+from warp_biped.evaluation.video import write_video
 
 
 def _robot_mask(img, empty):
@@ -61,7 +62,7 @@ def test_matplotlib_terrain():
     from warp_biped.terrains.grid import TerrainCfg, TerrainGrid
 
     grid = TerrainGrid(TerrainCfg.single("stairs", 0.5, num_rows=1, num_cols=1, tile_size=4.0, border_width=1.0))
-    r = render.MatplotlibRenderer(1, width=96, height=64, terrain_grid=grid, azimuth=60.0, elevation=-20.0)
+    r = stick_figures.MatplotlibRenderer(1, width=96, height=64, terrain_grid=grid, azimuth=60.0, elevation=-20.0)
     a = r.frame(_standing(1, x=2.0))
     r.close()
     assert a.shape == (64, 96, 3) and a.std() > 5.0
@@ -114,7 +115,8 @@ def test_missing_libegl_does_not_break_import_mujoco(tmp_path):
         import numpy as np
         import warp_biped  # any entry point (python -m warp_biped.play) imports the package first
         import mujoco  # what Newton's solver does next, before any renderer exists
-        from warp_biped import render, robot
+        from warp_biped import robot
+        from warp_biped.evaluation import render
         assert os.environ["MUJOCO_GL"] == "egl"
         r = render.RobotRenderer(1, width=64, height=48)
         q = np.concatenate([robot.default_root_pose("biped"), robot.default_joint_pos("biped")])[None]

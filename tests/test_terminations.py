@@ -64,7 +64,7 @@ def test_eval_forbidden_contacts_apply_the_kernels_thresholds(rear_calf):
     """eval's falls-by-body list names a body only where the termination kernel would end the run on it."""
     from types import SimpleNamespace
 
-    from warp_biped.eval import forbidden_contacts
+    from warp_biped.evaluation.protocol import forbidden_contacts
 
     names = _body_names()
     forces = np.zeros((T.NUM_BODIES, T.NUM_BODIES, 3), np.float32)

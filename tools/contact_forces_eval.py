@@ -45,8 +45,8 @@ def evaluate(policy, terrain: str, cfg, base=None) -> dict:
     import torch
     import warp as wp
 
-    from warp_biped import eval as ev
-    from warp_biped import metrics
+    from warp_biped.evaluation import metrics
+    from warp_biped.evaluation import protocol as ev
 
     n = cfg.robots_per_cell()
     speeds = tuple(float(s) for s in cfg.speeds)
@@ -106,7 +106,7 @@ def main(argv=None) -> dict:
     wp.config.log_level = wp.LOG_WARNING
     from warp_biped.terrains import grid
 
-    from warp_biped import eval as ev
+    from warp_biped.evaluation import protocol as ev
     from warp_biped.policies import load_policy
 
     if a.stepped_types is not None:

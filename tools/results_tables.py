@@ -1,6 +1,6 @@
 """Rewrite the generated tables of docs/results.md, docs/performance.md and README.md from the committed data.
 
-Data (nothing else is read; the paper's numbers come from the eval outputs, which copy warp_biped.metrics):
+Data (nothing else is read; the paper's numbers come from the eval outputs, which copy warp_biped.evaluation.metrics):
   docs/results/*.json           eval outputs (`python -m warp_biped.eval ... --out DIR`: DIR/results.json),
                                 listed with date and commit in docs/results/sources.json
   docs/data/training/*.csv      training logs (tools/tb_to_csv.py), listed in docs/data/training/stages.json

@@ -79,7 +79,7 @@ def record(policy, terrain: str, a: argparse.Namespace, base) -> dict:
     import torch
     import warp as wp
 
-    from warp_biped.eval import EvalCfg, block_commands, hold_heading, make_eval_env, start
+    from warp_biped.evaluation.protocol import EvalCfg, block_commands, hold_heading, make_eval_env, start
 
     cfg = EvalCfg(device=a.device, num_envs=a.num_envs, speeds=(a.speed,), difficulty=a.difficulty, seed=a.seed)
     horizon = a.steps * base.sim_dt * base.decimation

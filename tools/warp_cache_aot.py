@@ -49,7 +49,7 @@ def build_envs(terrains: list[str]) -> None:
     envs = []
     for terrain in terrains:
         if terrain == "eval":
-            from warp_biped.eval import EvalCfg, make_eval_env
+            from warp_biped.evaluation.protocol import EvalCfg, make_eval_env
 
             envs += [make_eval_env(t, 4, 1.0, 1.0, EvalCfg(device="cpu")) for t in ("stairs", "plane")]
         else:

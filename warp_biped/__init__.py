@@ -21,8 +21,8 @@ __all__ = ["BipedEnv", "EnvCfg", "Simulator", "SimCfg"]
 
 if _os.environ.get("MUJOCO_GL", "").strip():
     # `import mujoco` (Newton's solver does it) dies on a MUJOCO_GL it cannot set up (egl without libEGL raises
-    # AttributeError): import it with GL off first; warp_biped.render sets up the context, with a fallback
-    from warp_biped.render import _import_mujoco_gl_off
+    # AttributeError): import it with GL off first; warp_biped.evaluation.render sets up the context, with a fallback
+    from warp_biped.evaluation.render import _import_mujoco_gl_off
 
     _import_mujoco_gl_off()
 

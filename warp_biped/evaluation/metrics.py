@@ -26,8 +26,8 @@ TERRAIN_LABELS = {
     "slope": "Sloped",
     "stairs": "Stairs",
     "obstacles": "Obstacles",
-    "plane": "Flat",
-    "flat": "Flat",
+    "plane": "Plane",  # MuJoCo's ground plane
+    "flat": "Flat tile",  # a flat tile of the terrain mesh
 }
 TABLE_SPEEDS = (0.5, 1.0, 1.5, 2.0)
 

@@ -1,6 +1,6 @@
 """Evaluation plots (PNG, matplotlib Agg): the paper's Fig. 3 (base v_x and yaw-rate tracking, push marked) and
 Fig. 4 (rear-left / rear-right foot Fz, each policy step's mean over its physics substeps). Input: trace dicts
-from `warp_biped.eval.record_traces`."""
+from `warp_biped.evaluation.rollouts.record_traces`."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from warp_biped import metrics  # noqa: E402
+from warp_biped.evaluation import metrics  # noqa: E402
 
 
 def shown_robot(tr: dict) -> int:
