@@ -498,3 +498,97 @@ def test_latent_adaptation_through_the_cli_and_into_the_student(tmp_path, capsys
     assert env.cfg.height_walls is False
     plain = train.train(_args(tmp_path / "p", max_iterations=1))  # off by default: no module, no stored history
     assert plain.alg.adaptation is None and "history" not in plain.alg.storage.observations.keys()
+
+
+def test_task_flag_and_the_old_spellings(capsys):
+    """--task flat | rough picks the ground; --terrain plane | rough is its old spelling in EnvCfg.terrain's names,
+    and --terrain flat (the mesh tile's name elsewhere) is refused naming --task; --no-amp, --experiment still
+    parse; --env_set names --set; --help gives the CPU and CUDA defaults of learning.config."""
+    from warp_biped.learning.config import device_defaults
+
+    assert train.parse_args(["--task", "rough"]).task == "rough"
+    for old, task in (("plane", "flat"), ("rough", "rough")):
+        a = train.parse_args(["--terrain", old])
+        assert a.task == task and a.terrain == task  # (learning.runner reads args.terrain)
+    assert train.parse_args([]).task is None  # the device's default, chosen in build
+    with pytest.raises(SystemExit):
+        train.parse_args(["--terrain", "flat"])
+    err = capsys.readouterr().err
+    assert "argument --terrain: 'flat': the flag is --task now: --task flat (the ground plane" in err
+    assert train.parse_args(["--no-amp"]).amp is False and train.parse_args(["--no_amp"]).amp is False
+    assert train.parse_args(["--experiment_name", "x"]).experiment == "x"
+    assert train.parse_args(["--experiment", "y"]).experiment == "y"
+    with pytest.raises(SystemExit):
+        train.parse_args(["--env_set", "kp=80"])
+    assert "--env_set is now --set env.FIELD=VALUE" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.parse_args(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    cpu, cuda = device_defaults("cpu"), device_defaults("cuda")
+    for key in ("num_envs", "max_iterations", "terrain"):
+        assert f"default: {cpu[key]} on the CPU, {cuda[key]} on CUDA" in text, key
+    assert "--no-amp" not in text and "--terrain" not in text
+
+
+def test_plain_stdout_when_redirected_drops_ansi_codes_off_a_terminal(monkeypatch):
+    import io
+    import sys
+
+    from warp_biped.cli import plain_stdout_when_redirected
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    for stream, kept in ((io.StringIO(), False), (Terminal(), True)):
+        monkeypatch.setattr("sys.stdout", stream)
+        with plain_stdout_when_redirected():
+            print("\033[1m Learning iteration 1/2 \033[0m done", flush=True)
+        assert stream.getvalue() == ("\033[1m Learning iteration 1/2 \033[0m done\n" if kept
+                                     else " Learning iteration 1/2  done\n")
+        assert sys.stdout is stream, "restored after the block"
+
+
+def test_a_cpu_run_from_scratch_says_what_it_shows_and_how_to_evaluate_it(tmp_path, capsys, monkeypatch):
+    """The CPU default's last lines: its episodes' length, the ways to a walking policy (the shipped teacher the
+    command names exists), and an eval command for the run's newest checkpoint that eval's parser takes; a
+    redirected log has no ANSI codes."""
+    import shlex
+
+    from warp_biped import eval as eval_cli
+    from warp_biped.paths import POLICIES_DIR
+
+    runners, real = [], train.train
+    monkeypatch.setattr(train, "train", lambda a: runners.append(real(a)) or runners[-1])
+    argv = ["--log_root", str(tmp_path), "--num_envs", "8", "--num_steps_per_env", "16", "--max_iterations", "2",
+            "--task", "flat", "--experiment_name", "mine"]
+    assert train.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "\x1b[" not in out, "rsl-rl's bold iteration header reached a redirected log"
+    lines = [ln for ln in out.splitlines() if ln.startswith("[warp_biped] ")]
+    assert lines[-1].startswith("[warp_biped] done: checkpoints in ")
+    run = next((tmp_path / "mine").iterdir())
+    lengths = list(runners[0].logger.lenbuffer)
+    said = [ln for ln in lines if "its last episodes lasted" in ln]
+    if lengths:  # the mean of rsl-rl's episode-length buffer, of the env's episode limit
+        assert len(said) == 1 and f"lasted {sum(lengths) / len(lengths):.0f} policy steps on average, of " \
+            f"{runners[0].env.cfg.max_episode_length}" in said[0]
+    else:
+        assert not said
+    walk = next(ln for ln in lines if "for a walking policy" in ln)
+    cmd = shlex.split(walk.split("continued here: ", 1)[1])
+    shipped = cmd[cmd.index("--init_from") + 1]
+    assert (Path(__file__).resolve().parents[1] / shipped).resolve() == (POLICIES_DIR / "teacher_policy.pt").resolve()
+    assert train.parse_args(cmd[3:]).task == "rough"
+    ev_line = next(ln for ln in lines if "evaluate it: " in ln)
+    cmd = shlex.split(ev_line.split("evaluate it: ", 1)[1])
+    assert cmd[:3] == ["python", "-m", "warp_biped.eval"]
+    a = eval_cli._parser().parse_args(cmd[3:])
+    assert Path(a.checkpoint) == checkpoints.newest_checkpoint(run) and a.device == "cpu"
+
+
+@pytest.mark.xfail(strict=True, reason="AMPPPO.construct_algorithm (warp_biped/amp.py) resolves the observation "
+                                       "groups, then PPO.construct_algorithm resolves them again: a fix for amp.py")
+def test_observation_sets_are_printed_once(tmp_path, capsys):
+    build(_args(tmp_path, max_iterations=1))
+    assert capsys.readouterr().out.count("Resolved observation sets") == 1

@@ -477,13 +477,13 @@ def is_own_kernel(timed_name: str, own: set[str]) -> bool:
 
 
 def _env_cfg(n: int, terrain: str, opts: argparse.Namespace):
-    """The env_step / env_profile config: defaults, plus any --env_set overrides (same rules as train --set)."""
+    """The env_step / env_profile config: defaults, plus any --set env.FIELD=VALUE overrides (train --set's rules)."""
     from warp_biped.config import EnvCfg
     from warp_biped.learning.config import TrainCfg
     from warp_biped.learning.overrides import apply_overrides
 
     cfg = EnvCfg(num_envs=n, device=opts.device, terrain=terrain)
-    apply_overrides(cfg, TrainCfg(), [f"env.{kv}" for kv in opts.env_set])
+    apply_overrides(cfg, TrainCfg(), opts.overrides)
     return cfg
 
 
@@ -566,7 +566,7 @@ def bench_env_profile(n: int, opts: argparse.Namespace) -> dict:
 def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: bool = True,
                      train_set: tuple[str, ...] = (), num_workers: int | None = None):
     """The env and rsl-rl runner that `python -m warp_biped.train` builds for n envs ("plane" = the flat teacher,
-    else a rough teacher), with --env_set and `train_set` ("field=value" of TrainCfg) applied (and --num_workers
+    else a rough teacher), with --set and `train_set` ("field=value" of TrainCfg) applied (and --num_workers
     when given); returns (env, runner, the temporary log folder to clean up)."""
     import contextlib
     import io
@@ -577,10 +577,10 @@ def _training_runner(n: int, opts: argparse.Namespace, terrain: str, sync_free: 
 
     logs = tempfile.TemporaryDirectory()  # the run folder and events the runner writes: removed after
     argv = ["--device", opts.device, "--num_envs", str(n), "--max_iterations", "1",
-            "--terrain", "flat" if terrain == "plane" else terrain, "--log_root", logs.name,
+            "--task", "flat" if terrain == "plane" else terrain, "--log_root", logs.name,
             "--set", f"train.sync_free_rollout={sync_free}"]
-    for kv in opts.env_set:
-        argv += ["--set", f"env.{kv}"]
+    for o in opts.overrides:
+        argv += ["--set", o]
     for kv in train_set:
         argv += ["--set", f"train.{kv}"]
     argv += ["--num_workers", str(num_workers or 0)]  # not given: the env in this process, as these benches were
@@ -864,6 +864,8 @@ def table(results: dict, baseline: str = "mujoco_c") -> str:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
+    from warp_biped.cli import set_flag
+
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu", help="Warp device for the Simulator: cpu, cuda, cuda:<i>")
     p.add_argument("--num_worlds", type=int, nargs="+", default=None, help="world counts (default 64 256 1024)")
@@ -892,8 +894,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--update_impls", nargs="+", default=["rsl_rl", "fused"], choices=list(UPDATE_IMPLS),
                    help="update: the updates to time in one run (rsl_rl: rsl-rl's PPO.update + AMPPPO's "
                         "discriminator; fused: warp_biped.learning.ppo_amp; cuda_graph / compile: it captured)")
-    p.add_argument("--env_set", nargs="+", default=[], metavar="FIELD=VALUE",
-                   help="env_step/env_profile: EnvCfg overrides, e.g. solver_iterations=10")
+    set_flag(p, "env_step/env_profile: an EnvCfg override as train --set takes it, e.g. env.solver_iterations=10 "
+                "(repeatable)")
     p.add_argument("--num_workers", type=int, nargs="+", default=None, metavar="K",
                    help="CPU, for each K in order (e.g. 1 2 1 2): env_step with K worker processes (0: the env in "
                         "this process); rollout: the trainer's rollout with train --num_workers K (0, 1: in process)")
@@ -918,6 +920,9 @@ def parse_args(argv=None) -> argparse.Namespace:
         for k in opts.collide_intervals:
             check_number(k, "--collide_intervals entry", 1, integer=True)
         check_terrains(opts.env_terrains, "--env_terrains")
+        for o in opts.overrides:
+            if not o.startswith("env.") or "=" not in o:
+                raise ValueError(f"--set expects env.<field>=VALUE, got {o!r}")
         if opts.num_workers:
             from warp_biped.worker_plan import check_num_workers
 

@@ -31,7 +31,7 @@ fi
 
 logs=${JOB_LOG_ROOT:-/tmp/train_job_logs}
 prev=$(ls -dt "$logs"/a1_biped/*_campaign_"$stage" 2>/dev/null | head -1)
-shape=(--terrain rough --num_envs "$envs")  # a resumed run keeps its own
+shape=(--task rough --num_envs "$envs")  # a resumed run keeps its own
 if [ -n "$prev" ]; then  # this machine ran the stage before: its full state (episodes, curriculum levels) goes on
   src=(--resume --load_run "$(basename "$prev")"); shape=()
 elif [ -f "$campaign/$stage.pt" ]; then

@@ -7,9 +7,14 @@ import argparse
 import contextlib
 import io
 import re
+import shlex
 import sys
 
 SET_METAVAR = "KEY=VALUE"
+
+#: train --task: the training task, and the EnvCfg.terrain it trains on ("plane" is always MuJoCo's ground plane;
+#: "flat" as a terrain is a flat tile of the terrain mesh, as eval and play name it)
+TASK_TERRAIN = {"flat": "plane", "rough": "rough"}
 
 
 class _Renamed(argparse.Action):
@@ -84,3 +89,41 @@ def plain_stdout_when_redirected():
     finally:
         sys.stdout = saved
 
+
+# ---------------------------------------------------------------------------------------------------- train
+def terrain_alias(value: str) -> str:
+    """The old --terrain flag: plane and rough (EnvCfg.terrain's names) pick the task; 'flat' is refused, since as a
+    terrain it names the flat mesh tile (eval's), not the ground plane the flat task trains on."""
+    if value in TASK_TERRAIN.values():
+        return next(task for task, terrain in TASK_TERRAIN.items() if terrain == value)
+    raise argparse.ArgumentTypeError(f"{value!r}: the flag is --task now: --task flat (the ground plane, "
+                                     "EnvCfg.terrain 'plane') or --task rough (the terrain curriculum)")
+
+
+#: what --init_from takes to start from a walking policy on any machine
+SHIPPED_TEACHER = "assets/a1/policies/teacher_policy.pt"
+
+
+def closing_lines(args: argparse.Namespace, runner, env, tc, log_dir) -> list[str]:
+    """A finished run's last words before 'done': for a teacher trained from scratch on the CPU, what its policy
+    can do (its episodes' length) and the ways to a walking one; for every run, the command that evaluates it."""
+    lines = []
+    if str(env.device) == "cpu" and tc.stage == "teacher" and not args.init_from and not args.resume:
+        lengths = list(runner.logger.lenbuffer)
+        if lengths:
+            mean = sum(lengths) / len(lengths)
+            lines.append(f"its last episodes lasted {mean:.0f} policy steps on average, of "
+                         f"{env.cfg.max_episode_length}: a CPU run from scratch shows the pipeline learning; a "
+                         "walking policy (the whole episode at its command) needs far more env steps")
+        lines.append("for a walking policy: the GPU pipeline (README, 'Training pipeline'; --device cuda), or the "
+                     f"shipped teacher continued here: python -m warp_biped.train --device {args.device} --task rough "
+                     f"--init_from {SHIPPED_TEACHER}")
+    from warp_biped import checkpoints
+
+    try:
+        newest = checkpoints.newest_checkpoint(log_dir)
+    except (FileNotFoundError, ValueError):
+        return lines
+    ck = shlex.quote(str(newest))
+    lines.append(f"evaluate it: python -m warp_biped.eval --checkpoint {ck} --device {args.device}")
+    return lines

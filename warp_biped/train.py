@@ -1,4 +1,5 @@
-"""Train the biped: `python -m warp_biped.train [--device cpu|cuda[:i]] [--stage teacher|student|finetune] ...`
+"""Train the biped: `python -m warp_biped.train [--device cpu|cuda[:i]] [--task flat|rough]
+[--stage teacher|student|finetune] ...`
 
 Teacher: PPO (rsl-rl-lib's OnPolicyRunner) with the AMP style reward (`warp_biped.amp:AMPPPO`) and the
 teacher model (terrain + privileged encoders). Student: rsl-rl's DistillationRunner with
@@ -7,12 +8,12 @@ distilled student as the actor of the teacher's PPO + AMP (its critic, discrimin
 blind student learns to act on what its history cannot tell it (the terrain ahead) instead of copying a teacher
 that sees it.
 
-Runs go to logs/<experiment>/<timestamp>_<run_name>/ with env.yaml and train.yaml (the full configuration),
-tensorboard events, and checkpoints model_<it>.pt with their resume_state_<it>.pt every `save_interval` iterations,
-written so that a kill at any moment, SIGKILL included, leaves the newest complete pair readable
-(`warp_biped.checkpoints`, which owns the format). `--resume` continues from a run's newest complete checkpoint:
-iteration count, weights, optimizers, discriminator, the env's own state and the logged statistics (so a resumed
-run continues the same episodes and logs what the uninterrupted run would have).
+Runs go to logs/<experiment_name>/<timestamp>_<stage>[_<run_name>]/ with env.yaml and train.yaml (the full
+configuration), tensorboard events, and checkpoints model_<it>.pt with their resume_state_<it>.pt every
+`save_interval` iterations, written so that a kill at any moment, SIGKILL included, leaves the newest complete pair
+readable (`warp_biped.checkpoints`, which owns the format). `--resume` continues from a run's newest complete
+checkpoint: iteration count, weights, optimizers, discriminator, the env's own state and the logged statistics (so
+a resumed run continues the same episodes and logs what the uninterrupted run would have).
 """
 
 from __future__ import annotations
@@ -23,32 +24,47 @@ import sys
 
 from warp_biped import checkpoints
 from warp_biped.checks import check_device
-from warp_biped.learning.config import POLICY_ONLY_CRITIC_WARMUP, PRESETS, STAGES
+from warp_biped.cli import TASK_TERRAIN, closing_lines, plain_stdout_when_redirected, set_flag, terrain_alias
+from warp_biped.learning.config import POLICY_ONLY_CRITIC_WARMUP, PRESETS, STAGES, TrainCfg, device_defaults
 from warp_biped.learning.runner import build
+
+
+def _defaults_help(key: str) -> str:
+    """ "64 on the CPU, 4096 on CUDA": a device default of learning.config, as --help shows it."""
+    cpu, cuda = device_defaults("cpu")[key], device_defaults("cuda")[key]
+    return f"default: {cpu} on the CPU, {cuda} on CUDA"
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m warp_biped.train", description=__doc__.split("\n\n")[0])
-    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:<i>")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:<i> (default cpu)")
+    p.add_argument("--task", default=None, choices=list(TASK_TERRAIN),
+                   help="flat: walk on the ground plane (EnvCfg.terrain 'plane'); rough: the terrain curriculum "
+                        f"('rough'); {_defaults_help('terrain')}; "
+                        "with --resume, the checkpoint's")
+    p.add_argument("--terrain", dest="task", type=terrain_alias, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     p.add_argument("--stage", default=None, choices=list(STAGES),
                    help="default teacher; with --resume, the checkpoint's. finetune: PPO + AMP on a distilled student "
                         "(--student) with the teacher's critic (--teacher)")
-    p.add_argument("--terrain", default=None, choices=["flat", "rough"], help="default: flat on CPU, rough on CUDA")
-    p.add_argument("--num_envs", type=int, default=None)
+    p.add_argument("--num_envs", type=int, default=None, help=f"{_defaults_help('num_envs')}; with --distributed, "
+                                                                "the total")
     p.add_argument("--num_workers", type=int, default=None, metavar="K",
                    help="CPU: step the envs in K worker processes, one core each (0 or 1: in this process). Default: "
                         "the usable cores, at most one per 16 envs; on --resume, the checkpoint's number")
     p.add_argument("--preset", default=None, choices=sorted(PRESETS),
                    help="smoke: the CPU default's setup for 100 iterations, a check that training runs (--num_envs "
                         "and --max_iterations still override it)")
-    p.add_argument("--max_iterations", type=int, default=None)
+    p.add_argument("--max_iterations", type=int, default=None,
+                   help=f"{_defaults_help('max_iterations')}; with --resume, the total to reach")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--run_name", default="")
-    p.add_argument("--experiment", default="a1_biped")
-    p.add_argument("--log_root", default="logs")
+    p.add_argument("--run_name", default="", help="appended to the run folder's name")
+    p.add_argument("--experiment_name", dest="experiment", default="a1_biped", metavar="NAME",
+                   help="runs go to <log_root>/<experiment_name>/ (default a1_biped)")
+    p.add_argument("--log_root", default="logs", help="(default logs)")
     p.add_argument("--resume", action="store_true", help="continue a run (--load_run, --checkpoint)")
     p.add_argument("--load_run", default=None,
-                   help="run folder: its name under <log_root>/<experiment>/, or its path (default: the newest run)")
+                   help="run folder: its name under <log_root>/<experiment_name>/, or its path (default: the newest "
+                        "run)")
     p.add_argument("--checkpoint", default=None,
                    help="model_<it>.pt in that run (default: its newest complete one), or a checkpoint file's path "
                         "(one outside a run folder, e.g. a slimmed campaign state, continues in a new run folder)")
@@ -59,27 +75,24 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=None,
         metavar="PATH",
         help="new teacher run that starts from this teacher checkpoint's weights, normalizers, discriminator and"
-        " optimizers, at iteration 0 (e.g. a flat-ground teacher continued on --terrain rough). A policy-only"
+        " optimizers, at iteration 0 (e.g. a flat-ground teacher continued with --task rough). A policy-only"
         " checkpoint (the shipped assets/a1/policies/teacher_policy.pt, slim --policy) gives the actor alone: the"
         " critic and discriminator start fresh, with the actor frozen for train.critic_warmup iterations"
         f" (default {POLICY_ONLY_CRITIC_WARMUP} then)",
     )
     p.add_argument("--logger", default="tensorboard", choices=["tensorboard", "wandb"])
-    p.add_argument("--save_interval", type=int, default=None)
-    p.add_argument("--num_steps_per_env", type=int, default=None)
-    p.add_argument("--no-amp", dest="amp", action="store_false", help="plain PPO without the style reward")
+    p.add_argument("--save_interval", type=int, default=None, help=f"iterations between checkpoints (default "
+                                                                     f"{TrainCfg.save_interval})")
+    p.add_argument("--num_steps_per_env", type=int, default=None,
+                   help=f"rollout steps per iteration (default {TrainCfg.num_steps_per_env})")
+    p.add_argument("--no_amp", dest="amp", action="store_false", help="plain PPO without the style reward")
+    p.add_argument("--no-amp", dest="amp", action="store_false", help=argparse.SUPPRESS)  # the old spelling
     p.add_argument("--kp", type=float, default=None, help="PD stiffness (paper 20; the authors' code 80)")
     p.add_argument("--kd", type=float, default=None)
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config field, e.g. env.init.reference_state_init=0.5, env.rewards.torques=-1e-4,"
-        " train.ppo.learning_rate=3e-4 (YAML values; repeatable). With --resume it changes the continued run"
-        " (recorded in its env.yaml/train.yaml and checkpoints); fields that define the run's shape are refused",
-    )
+    set_flag(p, "override a config field, e.g. env.init.reference_state_init=0.5, env.rewards.torques=-1e-4,"
+                " train.ppo.learning_rate=3e-4 (YAML values; repeatable). With --resume it changes the continued run"
+                " (recorded in its env.yaml/train.yaml and checkpoints); fields that define the run's shape are "
+                "refused")
     p.add_argument(
         "--distributed",
         action="store_true",
@@ -88,6 +101,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     a = p.parse_args(argv)
     if a.stage is None and not a.resume:
         a.stage = "teacher"
+    a.terrain = a.task  # learning.runner reads the task as args.terrain (flat | rough)
     _check_args(p, a)
     return a
 
@@ -156,6 +170,8 @@ def train(args: argparse.Namespace):
             print(f"\n[warp_biped] interrupted at iteration {runner.current_learning_iteration}: {where}", flush=True)
         raise
     if runner.gpu_global_rank == 0:
+        for line in closing_lines(args, runner, env, tc, log_dir):
+            print(f"[warp_biped] {line}", flush=True)
         more = checkpoints.resume_command(log_dir, args.device, k, max_iterations=tc.max_iterations + remaining)
         print(f"[warp_biped] done: checkpoints in {log_dir}; train further with: {more}", flush=True)
     return runner
@@ -164,7 +180,8 @@ def train(args: argparse.Namespace):
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        train(args)
+        with plain_stdout_when_redirected():
+            train(args)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
