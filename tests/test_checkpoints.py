@@ -174,7 +174,7 @@ def test_eval_play_export_and_train_name_a_bad_checkpoint_in_one_line(tmp_path, 
             line = _one_line(capsys.readouterr().err)
             assert str(path) in line and says_here in line, f"{cli} {name}: {line}"
     assert not (tmp_path / "logs").exists(), "no run folder was made"
-    assert not (tmp_path / "exported").exists()
+    assert not (tmp_path / "logs" / "exported").exists()
 
 
 def test_train_refuses_a_checkpoint_of_another_stage_or_without_what_it_needs(tmp_path, teacher_run, capsys):

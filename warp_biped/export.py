@@ -1,5 +1,8 @@
 """Export a trained policy: `python -m warp_biped.export --checkpoint PATH [--out DIR] [--onnx]`.
 
+DIR defaults to logs/exported, beside the training runs (logs/ is git-ignored, so an export in a checkout adds no
+untracked files).
+
 Writes TorchScript (`<stage>_policy.pt`) with the observation normalizer and encoders inside, and ONNX
 (`<stage>_policy.onnx`) when `onnx` is installed (`pip install warp-biped[onnx]`). Both are checked against the
 torch policy on random inputs before the command returns; a mismatch is an error.
@@ -17,6 +20,8 @@ from pathlib import Path
 import torch
 
 from warp_biped.policies import dummy_obs, load_policy
+
+DEFAULT_OUT = "logs/exported"
 
 
 def _inputs(stage: str, obs):
@@ -80,7 +85,7 @@ def export(checkpoint: str, out_dir: str, onnx: bool = False, atol: float = 1e-5
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m warp_biped.export", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="a checkpoint, or teacher / student: the shipped policies")
-    p.add_argument("--out", default="exported")
+    p.add_argument("--out", default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     p.add_argument("--onnx", action="store_true")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
