@@ -487,14 +487,9 @@ def test_eval_flags_name_bad_values_and_old_spellings(monkeypatch, capsys):
     assert "argument --speeds: expected comma-separated numbers (e.g. 0.5,1.0), got 'abc' in '0.5,abc'" in \
         capsys.readouterr().err
     parser = eval_cli._parser()
-    for flags, noise in (([], False), (["--noise"], True), (["--no_noise"], False), (["--noise", "--no-noise"], None)):
-        argv = ["--checkpoint", "teacher", *flags]
-        if noise is None:  # the two are exclusive
-            with pytest.raises(SystemExit):
-                parser.parse_args(argv)
-            assert "not allowed with argument" in capsys.readouterr().err
-        else:
-            assert parser.parse_args(argv).noise is noise
+    for flags, noise in (([], False), (["--noise"], True), (["--no_noise"], False), (["--noise", "--no-noise"], False),
+                         (["--no_noise", "--noise"], True)):  # the last one given wins
+        assert parser.parse_args(["--checkpoint", "teacher", *flags]).noise is noise, flags
     assert parser.parse_args(["--checkpoint", "t", "--no_push_in_privileged"]).push_in_privileged is False
     with pytest.raises(SystemExit):
         parser.parse_args(["--checkpoint", "teacher", "--env_set", "kp=80"])

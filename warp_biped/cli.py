@@ -21,7 +21,6 @@ class _Renamed(argparse.Action):
     """An old flag spelling: the parse stops with one line naming the new flag (`hint` says what changed)."""
 
     def __init__(self, option_strings, dest, new: str = "", hint: str = "", **kw):
-        kw.setdefault("nargs", "?")  # swallows the old flag's value, if it had one
         super().__init__(option_strings, dest=argparse.SUPPRESS, help=argparse.SUPPRESS, **kw)
         self.new, self.hint = new, hint
 
@@ -30,18 +29,16 @@ class _Renamed(argparse.Action):
 
 
 def renamed(parser: argparse.ArgumentParser, old: str, new: str, hint: str = "", nargs="?") -> None:
-    """`old` (hidden from --help) is refused with a line naming `new`."""
+    """`old` (hidden from --help) is refused with a line naming `new`; nargs "?" swallows the old flag's value."""
     parser.add_argument(old, action=_Renamed, new=new, hint=hint, nargs=nargs)
 
 
 def bool_flag(parser: argparse.ArgumentParser, name: str, default: bool, help: str) -> None:
     """--NAME / --no_NAME (underscores, as every other flag is spelled); the dashed --no-NAME is a hidden alias."""
-    dest = name.replace("-", "_")
-    group = parser.add_mutually_exclusive_group()
-    group.add_argument(f"--{name}", dest=dest, action="store_true", default=default,
-                       help=f"{help} (default: {'on' if default else 'off'}; --no_{name} turns it off)")
-    group.add_argument(f"--no_{name}", dest=dest, action="store_false", help=argparse.SUPPRESS)
-    group.add_argument(f"--no-{name}", dest=dest, action="store_false", help=argparse.SUPPRESS)
+    dest = name.replace("-", "_")  # (the last of them given wins, as with argparse.BooleanOptionalAction)
+    parser.add_argument(f"--{name}", dest=dest, action="store_true", default=default,
+                        help=f"{help} (default: {'on' if default else 'off'}; --no_{name} turns it off)")
+    parser.add_argument(f"--no_{name}", f"--no-{name}", dest=dest, action="store_false", help=argparse.SUPPRESS)
 
 
 def set_flag(parser: argparse.ArgumentParser, help: str) -> None:
