@@ -50,7 +50,8 @@ def test_write_video_types(tmp_path):
 
 
 def test_play_refuses_an_unwritable_video_type_before_it_simulates(tmp_path, monkeypatch, capsys):
-    """`play --out x.avi` used to simulate and render the whole clip, then fail in write_video."""
+    """`play --video x.avi` is refused before anything is simulated or rendered (write_video would fail only after
+    the whole clip)."""
     import importlib.util
 
     from warp_biped import play
