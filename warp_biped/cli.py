@@ -77,7 +77,7 @@ class _PlainText(io.TextIOBase):
 @contextlib.contextmanager
 def plain_stdout_when_redirected():
     """rsl-rl's iteration log is bold (ANSI codes), which a log file or a pipe shows as junk: off the terminal,
-    sys.stdout drops them while the block runs. A terminal keeps them."""
+    sys.stdout drops them while the block (or the decorated function) runs. A terminal keeps them."""
     saved = sys.stdout
     if not saved.isatty():
         sys.stdout = _PlainText(saved)

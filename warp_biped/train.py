@@ -141,6 +141,7 @@ def _check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
             p.error(f"--set expects env.<field>=VALUE or train.<field>=VALUE, got {o!r}")
 
 
+@plain_stdout_when_redirected()  # (per call: a log file or pipe gets rsl-rl's log without its ANSI codes)
 def train(args: argparse.Namespace):
     env, runner, tc, log_dir = build(args)
     start = runner.current_learning_iteration
@@ -180,8 +181,7 @@ def train(args: argparse.Namespace):
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        with plain_stdout_when_redirected():
-            train(args)
+        train(args)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
