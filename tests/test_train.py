@@ -578,7 +578,7 @@ def test_a_cpu_run_from_scratch_says_what_it_shows_and_how_to_evaluate_it(tmp_pa
     walk = next(ln for ln in lines if "for a walking policy" in ln)
     cmd = shlex.split(walk.split("continued here: ", 1)[1])
     shipped = cmd[cmd.index("--init_from") + 1]
-    assert (Path(__file__).resolve().parents[1] / shipped).resolve() == (POLICIES_DIR / "teacher_policy.pt").resolve()
+    assert Path(shipped).resolve() == (POLICIES_DIR / "teacher_policy.pt").resolve()  # (from this directory)
     assert train.parse_args(cmd[3:]).task == "rough"
     ev_line = next(ln for ln in lines if "evaluate it: " in ln)
     cmd = shlex.split(ev_line.split("evaluate it: ", 1)[1])

@@ -97,8 +97,17 @@ def terrain_alias(value: str) -> str:
                                      "EnvCfg.terrain 'plane') or --task rough (the terrain curriculum)")
 
 
-#: what --init_from takes to start from a walking policy on any machine
-SHIPPED_TEACHER = "assets/a1/policies/teacher_policy.pt"
+def _shipped_teacher() -> str:
+    """The shipped teacher's path as a pasted command finds it: relative from a checkout's root, else absolute."""
+    from pathlib import Path
+
+    from warp_biped.paths import POLICIES_DIR
+
+    path = (POLICIES_DIR / "teacher_policy.pt").resolve()
+    try:
+        return str(path.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def closing_lines(args: argparse.Namespace, runner, env, tc, log_dir) -> list[str]:
@@ -114,7 +123,7 @@ def closing_lines(args: argparse.Namespace, runner, env, tc, log_dir) -> list[st
                          "walking policy (the whole episode at its command) needs far more env steps")
         lines.append("for a walking policy: the GPU pipeline (README, 'Training pipeline'; --device cuda), or the "
                      f"shipped teacher continued here: python -m warp_biped.train --device {args.device} --task rough "
-                     f"--init_from {SHIPPED_TEACHER}")
+                     f"--init_from {shlex.quote(_shipped_teacher())}")
     from warp_biped import checkpoints
 
     try:
