@@ -188,8 +188,8 @@ def main(argv=None) -> dict:
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING
-    from warp_biped import eval as ev
     from warp_biped.checks import check_device, check_number
+    from warp_biped.evaluation import protocol as ev
     from warp_biped.gait import CLIP_CONTACT_TOL, gait_measures, rollout
     from warp_biped.paths import MOTIONS_DIR, default_motion_files
     from warp_biped.policies import load_policy

@@ -12,7 +12,7 @@ A :class:`Trajectory` holds T steps of N robots at a step dt; :func:`gait_measur
   their rates [rad/s]. The biped frame is the trunk's rotation relative to the biped stance's
   (`robot.BIPED_BASE_QUAT`): x forward, z up, as the SRBD reference's body frame;
 * rear-foot vertical force: rear-left and rear-right mean F_z [N] and 100 (L - R) / ((L + R) / 2)
-  (`metrics.asymmetry_of_means`, as eval's Table II row);
+  (`evaluation.metrics.asymmetry_of_means`, as eval's Table II row);
 * mechanical power per metre [J/m]: mean sum_j |tau_j qd_j| over the mean forward speed.
 
 Per-robot numbers are averaged over the robots that stayed up all the window (`Trajectory.alive`); phase numbers are
@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from warp_biped import robot
-from warp_biped.metrics import asymmetry_of_means
+from warp_biped.evaluation.metrics import asymmetry_of_means
 
 #: rear feet in the order of the clips' foot_pos and of robot.REAR_LEGS
 FEET = ("RR", "RL")
@@ -260,7 +260,7 @@ def rollout(policy, speeds, num_envs: int, seconds: float, warmup_s: float = 1.0
     the joint velocities after it, once per policy step (the Simulator keeps no per-substep torques)."""
     import torch
 
-    from warp_biped import eval as ev
+    from warp_biped.evaluation import protocol as ev
 
     cfg = cfg or ev.EvalCfg()
     speeds = tuple(float(s) for s in speeds)
