@@ -70,8 +70,8 @@ def test_a_missing_block_is_named(tool, copy):
 
 
 def test_the_eval_outputs_agree_with_their_counts_and_the_paper():
-    """Each cell's Succ is its counts' share, and every output carries the paper's Table II as warp_biped.evaluation.metrics
-    holds it (the generator takes the paper's numbers from the outputs)."""
+    """Each cell's Succ is its counts' share, and every output carries the paper's Table II as
+    warp_biped.evaluation.metrics holds it (the generator takes the paper's numbers from the outputs)."""
     from warp_biped.evaluation.metrics import PAPER_TABLE_II
 
     paper = {t: {str(v): {"acc": a, "succ": s} for v, (a, s) in row.items()} for t, row in PAPER_TABLE_II.items()}
