@@ -1,6 +1,6 @@
 """Overview picture of a terrain grid: hill-shaded height map with each tile's type and difficulty.
 
-    python -m warp_biped.terrains.render --out terrains.png [--rows 10 --cols 8 --tile-size 8 --seed 0]
+    python -m warp_biped.terrains.render --out terrains.png [--rows 10 --cols 8 --tile_size 8 --seed 0]
 """
 
 from __future__ import annotations
@@ -58,8 +58,8 @@ def main(argv=None) -> None:
     p.add_argument("--out", default="terrains.png")
     p.add_argument("--rows", type=int, default=TerrainCfg.num_rows)
     p.add_argument("--cols", type=int, default=TerrainCfg.num_cols)
-    p.add_argument("--tile-size", type=float, default=TerrainCfg.tile_size)
-    p.add_argument("--horizontal-scale", type=float, default=TerrainCfg.horizontal_scale)
+    p.add_argument("--tile_size", type=float, default=TerrainCfg.tile_size)
+    p.add_argument("--horizontal_scale", type=float, default=TerrainCfg.horizontal_scale)
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     cfg = TerrainCfg(num_rows=a.rows, num_cols=a.cols, tile_size=a.tile_size, horizontal_scale=a.horizontal_scale,

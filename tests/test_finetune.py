@@ -101,7 +101,7 @@ def test_finetune_flags_are_checked(pair, capsys):
     assert "--student is for --stage finetune" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         train.parse_args(["--stage", "finetune", "--teacher", str(teacher), "--student", str(student), "--no-amp"])
-    assert "drop --no-amp" in capsys.readouterr().err
+    assert "drop --no_amp" in capsys.readouterr().err
     with pytest.raises(ValueError, match="--student .* is a teacher checkpoint, not a student's"):
         build(_args(root / "bad", "--stage", "finetune", "--teacher", str(teacher), "--student", str(teacher)))
     with pytest.raises(ValueError, match="--teacher .* is a student checkpoint"):

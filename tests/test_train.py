@@ -587,8 +587,6 @@ def test_a_cpu_run_from_scratch_says_what_it_shows_and_how_to_evaluate_it(tmp_pa
     assert Path(a.checkpoint) == checkpoints.newest_checkpoint(run) and a.device == "cpu"
 
 
-@pytest.mark.xfail(strict=True, reason="AMPPPO.construct_algorithm (warp_biped/amp.py) resolves the observation "
-                                       "groups, then PPO.construct_algorithm resolves them again: a fix for amp.py")
 def test_observation_sets_are_printed_once(tmp_path, capsys):
     build(_args(tmp_path, max_iterations=1))
     assert capsys.readouterr().out.count("Resolved observation sets") == 1

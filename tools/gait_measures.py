@@ -3,11 +3,11 @@ speed (reference, then each checkpoint) and a plot.
 
 python tools/gait_measures.py --checkpoint A.pt [--checkpoint B.pt ...] [--device cuda:0] [--num_envs 64]
     [--speeds 0.5,1.0,1.5] [--seconds 10] [--warmup 1] [--out gait_out] [--motions a.npz,b.npz]
-    [--no-randomization] [--no-plot]
+    [--no_randomization] [--no_plot]
 
 Each checkpoint (or "teacher" / "student", the shipped policies) walks `num_envs` robots per speed with eval's
 protocol (warp_biped.eval: commands (v, 0, 0), heading hold, noise off, randomization on unless
---no-randomization). The reference at a speed is the clip whose `speed` is nearest (default: the shipped
+--no_randomization). The reference at a speed is the clip whose `speed` is nearest (default: the shipped
 gait clips walk, run, fast_run). Writes OUT/gait_measures.json, OUT/gait_measures.md and OUT/gait_measures.png.
 """
 
@@ -169,6 +169,8 @@ def plot(res: dict, path: Path) -> None:
 def main(argv=None) -> dict:
     import torch
 
+    from warp_biped.cli import bool_flag
+
     ap = argparse.ArgumentParser(prog="python tools/gait_measures.py", description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", action="append", required=True,
                     help="a checkpoint, or teacher / student (the shipped policies); repeat to compare several")
@@ -178,11 +180,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--seconds", type=float, default=10.0, help="measured window")
     ap.add_argument("--warmup", type=float, default=1.0, help="seconds run before the window (start transient)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--randomization", action=argparse.BooleanOptionalAction, default=True,
-                    help="property randomization with the training ranges, as eval (default on)")
+    bool_flag(ap, "randomization", True, "property randomization with the training ranges, as eval")
     ap.add_argument("--motions", default=None, help="comma-separated clip files (default: assets/a1/motions/*.npz)")
     ap.add_argument("--out", default="gait_out")
-    ap.add_argument("--plot", action=argparse.BooleanOptionalAction, default=True)
+    bool_flag(ap, "plot", True, "write gait_measures.png")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     import warp as wp

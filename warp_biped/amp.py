@@ -13,7 +13,9 @@ the paper's eq. 3 (least squares, gradient penalty on reference samples) and eq.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import io
 import warnings
 from collections.abc import Callable, Sequence
 
@@ -556,7 +558,8 @@ class AMPPPO(PPO):
             ad["history_shape"] = tuple(obs[group].shape[1:])
             alg_cfg["adaptation_cfg"] = ad
         default_sets = ["actor", "critic"] + (["rnd_state"] if alg_cfg.get("rnd_cfg") else [])
-        cfg["obs_groups"] = resolve_obs_groups(obs, cfg["obs_groups"], default_sets)
+        with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl's construction below resolves and prints them
+            cfg["obs_groups"] = resolve_obs_groups(obs, cfg["obs_groups"], default_sets)
         groups = _stored_obs_groups(cfg["obs_groups"])
         if alg_cfg.get("adaptation_cfg"):  # the adaptation module learns from the stored histories
             groups = list(dict.fromkeys([*groups, alg_cfg["adaptation_cfg"].get("history_group", "history")]))

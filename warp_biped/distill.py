@@ -13,6 +13,9 @@ encoder.
 
 from __future__ import annotations
 
+import contextlib
+import io
+
 import torch
 import torch.nn as nn
 from rsl_rl.algorithms import Distillation
@@ -101,7 +104,8 @@ class StudentDistillation(Distillation):
     @staticmethod
     def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> StudentDistillation:
         """rsl-rl's construction with a rollout storage of only the groups student and teacher read."""
-        cfg["obs_groups"] = resolve_obs_groups(obs, cfg["obs_groups"], ["student", "teacher"])
+        with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl's construction below resolves and prints them
+            cfg["obs_groups"] = resolve_obs_groups(obs, cfg["obs_groups"], ["student", "teacher"])
         groups = list(dict.fromkeys(g for gs in cfg["obs_groups"].values() for g in gs))
         alg: StudentDistillation = Distillation.construct_algorithm(obs.select(*groups), env, cfg, device)
         alg._stored_groups = groups

@@ -128,7 +128,7 @@ def _check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
         p.error("--stage finetune needs --student PATH (a distilled student) and --teacher PATH (its teacher: critic, "
                 "discriminator and action noise), or --resume")
     if a.stage == "finetune" and not a.amp:
-        p.error("--stage finetune continues its teacher's PPO + AMP (discriminator, critic warm-up): drop --no-amp")
+        p.error("--stage finetune continues its teacher's PPO + AMP (discriminator, critic warm-up): drop --no_amp")
     if a.student and a.stage not in ("finetune", None):  # (None: --resume, where check_resume_flags names it)
         p.error(f"--student is for --stage finetune (this is --stage {a.stage})")
     if (a.load_run or a.checkpoint) and not a.resume and a.stage == "teacher":

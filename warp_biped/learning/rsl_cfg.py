@@ -62,7 +62,7 @@ def runner_cfg(tc: TrainCfg, env_cfg: EnvCfg) -> dict:
             files = list(tc.amp.motion_files) or default_motion_files()
             if not files:
                 raise FileNotFoundError(
-                    f"no motion clips in {MOTIONS_DIR}: run `python -m warp_biped.refgen`, or pass --no-amp"
+                    f"no motion clips in {MOTIONS_DIR}: run `python -m warp_biped.refgen`, or pass --no_amp"
                 )
             amp = dataclasses.asdict(tc.amp)
             amp["motion_files"] = files
