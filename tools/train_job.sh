@@ -20,6 +20,7 @@ case "$stage" in teacher|student) ;; *) echo "train_job.sh: STAGE must be teache
 cd "$(dirname "$0")/.."
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
+export PYTHONSAFEPATH=1  # python -P: the installed package, not this checkout's folder (which only an editable install maps)
 device=${DEVICE:-cuda}
 campaign=${CAMPAIGN_DIR:-assets/a1/campaign}
 

@@ -32,7 +32,8 @@ def _check_checkout_mapping() -> None:
         got = list(spec.submodule_search_locations or []) if spec is not None else []
         if not got:
             raise ImportError(f"warp_biped.{name} is not mapped: {root} is a source checkout, whose {name}/ becomes "
-                              f"warp_biped.{name} only when installed; {fix}")
+                              f"warp_biped.{name} only when installed; {fix} (or, with a non-editable install, run "
+                              f"`python -P`, so the checkout in the working directory does not shadow it)")
         if _os.path.realpath(got[0]) != _os.path.realpath(want):
             raise ImportError(f"warp_biped is imported from {here} but warp_biped.{name} maps to {got[0]} (another "
                               f"checkout's editable install); {fix} (in a virtual environment of its own if several "
