@@ -10,7 +10,7 @@ from test_models import fill_history, make_student, make_teacher, student_train_
 from toy_env import ToyBipedEnv, synthetic_clips  # noqa: E402
 
 from warp_biped.adaptation import LatentAdaptation  # noqa: E402
-from warp_biped.amp import MotionLibrary  # noqa: E402
+from warp_biped.amp_data import MotionLibrary  # noqa: E402
 from warp_biped.learning.config import TrainCfg  # noqa: E402
 from warp_biped.learning.rsl_cfg import runner_cfg  # noqa: E402
 

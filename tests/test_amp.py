@@ -11,7 +11,8 @@ torch.set_num_threads(1)
 from rsl_rl.runners import OnPolicyRunner  # noqa: E402
 from toy_env import AMP_DIM, ToyBipedEnv, synthetic_clips  # noqa: E402
 
-from warp_biped.amp import AMPPPO, Discriminator, MotionLibrary, ReplayBuffer  # noqa: E402
+from warp_biped.amp import AMPPPO, Discriminator  # noqa: E402
+from warp_biped.amp_data import MotionLibrary, ReplayBuffer  # noqa: E402
 
 
 def test_discriminator_separates_reference_from_random():

@@ -13,7 +13,7 @@ torch.set_num_threads(1)
 from rsl_rl.runners import OnPolicyRunner  # noqa: E402
 from toy_env import AMP_DIM, ToyBipedEnv, synthetic_clips  # noqa: E402
 
-from warp_biped.amp import MotionLibrary  # noqa: E402
+from warp_biped.amp_data import MotionLibrary  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from tb_to_csv import scalars  # noqa: E402
@@ -165,7 +165,7 @@ def test_reference_noise_changes_expert_batch_with_configured_spread(which):
 
 
 def test_reference_noise_config_default_and_bounds():
-    from warp_biped.amp import ReferenceNoise
+    from warp_biped.amp_data import ReferenceNoise
     from warp_biped.config import EnvCfg
     from warp_biped.learning.config import TrainCfg
     from warp_biped.learning.rsl_cfg import runner_cfg

@@ -11,7 +11,7 @@ from rsl_rl.models import MLPModel  # noqa: E402
 from rsl_rl.runners import DistillationRunner, OnPolicyRunner  # noqa: E402
 from toy_env import ToyBipedEnv, synthetic_clips  # noqa: E402
 
-from warp_biped.amp import MotionLibrary  # noqa: E402
+from warp_biped.amp_data import MotionLibrary  # noqa: E402
 from warp_biped.distill import StudentDistillation  # noqa: E402
 from warp_biped.models import StudentModel, TeacherModel  # noqa: E402
 

@@ -17,7 +17,8 @@ from rsl_rl.runners import OnPolicyRunner  # noqa: E402
 from toy_env import ToyBipedEnv, synthetic_clips  # noqa: E402
 
 from warp_biped import rollout_checks  # noqa: E402
-from warp_biped.amp import AMPPPO, MotionLibrary  # noqa: E402
+from warp_biped.amp import AMPPPO  # noqa: E402
+from warp_biped.amp_data import MotionLibrary  # noqa: E402
 from warp_biped.learning import capture, normalization, ppo_amp  # noqa: E402
 from warp_biped.learning.optim import make_device_side, plain_state_dict  # noqa: E402
 

@@ -411,7 +411,7 @@ def main(argv=None) -> dict:
     torch.manual_seed(a.seed)
 
     from warp_biped import checkpoints
-    from warp_biped.amp import MotionLibrary
+    from warp_biped.amp_data import MotionLibrary
     from warp_biped.paths import default_motion_files
     from warp_biped.policies import load_policy
 

@@ -35,7 +35,8 @@ class AMPCfg:
     replay_buffer_size: int = 100000
     motion_files: tuple[str, ...] = ()  #: default: the shipped clips walk, run, fast_run
     #: Gaussian noise on the reference pairs the discriminator trains on, in its normalised units (x the
-    #: normalizer's per-feature std; one draw for s_t and s_t+1; warp_biped.amp.ReferenceNoise); 0 is off, at most 1
+    #: normalizer's per-feature std; one draw for s_t and s_t+1; warp_biped.amp_data.ReferenceNoise); 0 is off,
+    #: at most 1
     reference_noise_std: float = 0.0
 
 
