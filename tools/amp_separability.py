@@ -389,7 +389,7 @@ def _jsonable(x):
     return x
 
 
-def main(argv=None) -> dict:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="training state with discriminator_state_dict")
     ap.add_argument("--policy", default=None, help="policy to roll out (default: the checkpoint's actor)")
@@ -406,7 +406,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default="docs/data/amp_separability.json")
     ap.add_argument("--md", default="docs/amp_separability.md", help="markdown table ('' for none)")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> dict:
+    a = _parser().parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
 

@@ -77,17 +77,24 @@ def make_policy(name: str, env):
     return lambda obs: policy(obs)
 
 
+def _spread_over_levels(env) -> None:
+    """Robots on every level of the grid in turn (the curriculum would start them on the low ones)."""
+    import torch
+
+    cur = env.terrain.curriculum
+    cur.levels.copy_(torch.arange(env.num_envs, device=cur.levels.device) % cur.num_rows)
+    cur.env_origins.copy_(cur.tile_origins[cur.levels, cur.types])
+    env.terrain._origins.copy_(cur.env_origins)
+
+
 def soak(terrain: str, policy_name: str, contacts: str, num_envs: int, steps: int, device: str, seed: int = 0) -> dict:
     import torch
     import warp as wp
 
     t0 = time.perf_counter()
     env = make_env(terrain, contacts, num_envs, device, seed)
-    if terrain == "rough":  # spread the robots over every level
-        cur = env.terrain.curriculum
-        cur.levels.copy_(torch.arange(num_envs, device=cur.levels.device) % cur.num_rows)
-        cur.env_origins.copy_(cur.tile_origins[cur.levels, cur.types])
-        env.terrain._origins.copy_(cur.env_origins)
+    if terrain == "rough":
+        _spread_over_levels(env)
     act = make_policy(policy_name, env)
     obs = env.reset()
     build_s = time.perf_counter() - t0
