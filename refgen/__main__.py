@@ -12,6 +12,8 @@ from warp_biped.checks import check_number
 from warp_biped.paths import MOTIONS_DIR
 from warp_biped.sim import resolve_device
 
+from .solver import MAX_ITER
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m warp_biped.refgen", description=__doc__)
@@ -20,7 +22,7 @@ def main(argv=None):
     ap.add_argument("--speeds", nargs="+", type=float, default=None, help="one forward speed per gait (m/s)")
     ap.add_argument("--mu", type=float, default=0.8, help="friction coefficient of the pyramid")
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--max-iter", type=int, default=300)
+    ap.add_argument("--max-iter", type=int, default=MAX_ITER)
     ap.add_argument("--bench", action="store_true", help="run the benchmark instead (see refgen/bench.py)")
     ap.add_argument("--bench-sizes", nargs="+", type=int, default=[1, 16, 128])
     ap.add_argument("--bench-json", default=None)
@@ -60,8 +62,10 @@ def main(argv=None):
         (x,), (info,) = solve_gaits([prob], device=args.device, max_iter=args.max_iter)
         path = out / f"{gait}.npz"
         save_clip(path, clip_from_solution(prob, x))
+        kkt = "KKT test passed" if info.optimal else "KKT test not passed within the budget"
         print(f"{gait:9s} speed {prob.speed:.2f} m/s: {info.iterations:4d} iterations, violation {info.violation:.2e}, "
-              f"cost {info.cost:.3e}, {time.perf_counter() - t0:.2f} s -> {path}", flush=True)
+              f"dual {info.dual:.2e} ({kkt}), cost {info.cost:.4e}, {time.perf_counter() - t0:.2f} s -> {path}",
+              flush=True)
 
 
 if __name__ == "__main__":

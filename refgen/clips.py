@@ -4,7 +4,9 @@ Fields of a clip file (T frames at fps, float32 unless said):
   fps () float, time (T,) seconds from 0 with step 1/fps, joint_names (12,) str (warp_biped.robot order),
   base_pose (T, 7) trunk origin [x y z qx qy qz qw] world, base_twist (T, 6) trunk-origin linear and angular
   velocity world, joint_pos (T, 12), joint_vel (T, 12), foot_pos (T, 2, 3) and foot_vel (T, 2, 3) rear foot
-  centres (RR, RL) world, amp_frames (T, 31) from kernels/amp_frames.py, gait () str, speed () float.
+  centres (RR, RL) world, amp_frames (T, 31) from kernels/amp_frames.py, gait () str, speed () float,
+  mu () float and solution (n,) float64, the solved decision vector: with build_problem(gait, speed, mu) it
+  gives back every spline (forces included), so the clip's dynamics can be checked at any rate.
 The trunk pose comes from the SRBD COM pose with the COM offset; rear joints from the closed-form IK, front
 legs held at the biped "arm" pose of warp_biped.robot.BIPED_JOINT_POS.
 """
@@ -182,6 +184,8 @@ def clip_from_solution(problem: GaitProblem, x: np.ndarray, fps: float = FPS) ->
         "amp_frames": f32(amp),
         "gait": np.array(problem.gait),
         "speed": np.float64(problem.speed),
+        "mu": np.float64(problem.mu),
+        "solution": np.asarray(x, dtype=np.float64),
     }
 
 

@@ -7,24 +7,27 @@ forces) is affine in the decision vector, u_k = A_k x_S + a_k over a small suppo
 nonlinear part, u_k -> residuals, is one Warp kernel with one thread per (problem, collocation point, residual
 row): each thread gets its own copy of u_k, so seeding the adjoint of "its" row with 1 makes one backward pass
 of the tape return the whole local Jacobian d r_k / d u_k (rows never share inputs, adjoints do not mix); only
-the rows that are nonlinear in u_k are replicated (NONLINEAR_ROWS), the linear ones have a constant Jacobian,
-and the Gauss-Newton part of the (linear, unit-weight) cost rows and knot jumps is precomputed. The
+the rows that are nonlinear in u_k are replicated (NONLINEAR_ROWS), the linear ones have a constant Jacobian
+(times each point's constant weights), and the Gauss-Newton part of the (linear) cost rows is precomputed. The
 chain rule with A_k and a scatter-add give the Gauss-Newton matrix of each problem directly in a sparse layout:
 variables that act over a short time (base nodes, force nodes of short stances) are ordered by time, so their
 block is banded (block size BLOCK, a few blocks wide); footholds and long force polynomials form a dense
 border; block Cholesky plus a Schur complement on the border solves it. Problems that have converged are
 frozen: every iteration only gathers, evaluates and factors the active ones.
 
-Residual rows per collocation point (every DT_COL; scaled to be O(1)):
-  [0:3]  (m c_dd - sum F - m g) / (m g)                       equality, only on the DT_DYN grid
-  [3:6]  (I w_dot + w x I w - sum (p_i - c) x F_i) / (m g L)    equality, L = TORQUE_SCALE_M, DT_DYN grid
-  [6:8]  per foot: foot on the tangent of the hip-roll circle at the leg's roll variable (/ TANGENT_SCALE_M)
+Residual rows per point (formulation.py: kinematic points every DT_COL, then the dynamics points; scaled to O(1)):
+  [0:3]  (m c_dd - sum F - m g) / (m g)                       equality, dynamics points (weight Q_DYN)
+  [3:6]  (I w_dot + w x I w - sum (p_i - c) x F_i) / (m g L)    equality, L = TORQUE_SCALE_M (weight Q_TRQ)
+  [6:8]  per foot: foot on the tangent of the hip-roll circle at the leg's roll variable (/ TANGENT_SCALE_M),
+         kinematic points (weight Q_KIN)
   [8:18] per foot: -f_z, +-f_x - mu f_z, +-f_y - mu f_z (forces in m g)   <= 0 (unilateral, friction pyramid)
   [18:30] per foot: +-(R^T (p_i - c) - p_nominal_i) - box_half           <= 0 (kinematic box)
   [30:38] per foot: max / min hip-foot distance (metres), hip roll within +-(limit - margin)   <= 0
-  [38:52] cost: W_ACC c_dd / g, W_ANG_ACC theta_dd, W_HEIGHT (c_z - h), W_ORI theta, W_ROLL roll,
-          W_ROLL_RATE roll rate   (least squares)
-plus, outside the kernel, the (linear) jumps of the base acceleration at the spline knots, W_JUMP weighted.
+  [38:58] cost: W_ACC c_dd / g, W_ANG_ACC theta_dd, W_HEIGHT (c_z - h), W_ORI theta (dynamics points, times the
+          quadrature weight Q_WB), W_ROLL roll, W_ROLL_RATE roll rate (kinematic points), W_FORCE forces (Q_WB)
+          (least squares)
+Stopping: the KKT test, feasibility (violation, complementarity) and the dual residual (the largest entry of the
+gradient of the Lagrangian at the AL multiplier estimates, which is the gradient of the AL merit).
 
 Leg reach (why the box alone is not enough): in biped mode the hip-roll axis is vertical. In the trunk frame, the
 foot centre relative to the hip is Rx(q0) (ux, sy l1, uz) with l1 the thigh offset, so its projection on the
@@ -49,16 +52,17 @@ import warp as wp
 
 from warp_biped import robot
 
-from .formulation import NQ_KERNEL, Q_DYN, GaitProblem, knot_jump_maps, variable_times
+from .formulation import NQ_KERNEL, Q_DYN, Q_KIN, Q_TRQ, Q_WB, GaitProblem, variable_times
 
 torch.set_num_threads(1)
 
-N_EQ, N_INEQ, N_COST = 8, 30, 14
+N_EQ, N_INEQ, N_COST = 8, 30, 20
 N_RES = N_EQ + N_INEQ + N_COST
 TORQUE_SCALE_M = 0.1
 W_ACC, W_ANG_ACC, W_HEIGHT, W_ORI, W_ROLL, W_ROLL_RATE = 0.01, 0.01, 0.3, 0.3, 0.05, 0.01
-#: weight of the base acceleration jumps at the spline knots (COM in units of g, Euler angles in rad/s^2)
-W_JUMP = 0.02
+#: contact forces (units of m g): in double support the split of the total force between the feet is otherwise
+#: free (no cost), and the internal force along the line between the feet wanders between the points
+W_FORCE = 0.005
 #: hip-roll limit used by the reach rows (the joint limit less a margin, rad) and hip-foot distance margin (m)
 HIP_ROLL_MARGIN = 0.1
 REACH_MARGIN = 0.01
@@ -83,12 +87,22 @@ def _reach_bounds():
 
 #: d row31 / du = -REACH_RATIO d row30 / du (and rows 35 / 34): (d^2 - max^2) / (2 max) vs (min^2 - d^2) / (2 min)
 REACH_RATIO = _reach_bounds()[0] / _reach_bounds()[1]
-#: the multipliers are updated when an accepted step at damping <= SETTLED_DAMPING decreased the merit by < 1 %,
-#: or after UPDATE_EVERY iterations; the penalty rho grows (x5, when the violation fell by less than 4x since the
-#: last update) only on the former. (Before: every update could grow rho, and updates followed steps that a large
-#: damping had made tiny, so a stalled problem ran rho up to its cap 1e8 within ~80 iterations and stayed stuck.)
+#: the multipliers are updated when an accepted step at damping <= SETTLED_DAMPING decreased the merit by less
+#: than SETTLED_REL, or after UPDATE_EVERY iterations; the penalty rho grows (x5, when the violation fell by less
+#: than 4x since the last update) only on the former: updates after steps that a large damping had made tiny
+#: would run rho up to its cap and stall the problem there.
 SETTLED_DAMPING = 1.0
-UPDATE_EVERY = 10
+#: initial and largest penalty: above ~1e5 the Gauss-Newton system is so ill-conditioned that the cost stops
+#: improving once the point is feasible (walk: cost 0.435 at rho 1e8 against 0.042 at 1e5, both feasible)
+RHO_INIT = 100.0
+RHO_MAX = 1e5
+#: step fractions tried in turn when the full Gauss-Newton step does not decrease the merit
+BACKTRACK = (0.5, 0.25)
+#: stopping test on the dual (KKT) residual, and the iteration budget
+DUAL_TOL = 1e-5
+MAX_ITER = 600
+SETTLED_REL = 1e-3
+UPDATE_EVERY = 40
 BLOCK = 48  # block size of the banded part
 BORDER_SPAN = 0.3  # s: variables acting over longer go to the dense border
 
@@ -122,14 +136,15 @@ def _foot_rows(
 
 @wp.func
 def _reach_rows(out: wp.array3d[f64], b: int, k: int, eo: int, o: int, dh: wp.vec3d, q0: f64, side: f64,
-                leg: wp.vec4d, reach: wp.vec2d):
-    """dh: foot centre minus hip, trunk frame (x = hip-roll axis); q0 the leg's hip-roll variable; side +1
+                leg: wp.vec4d, reach: wp.vec2d, w_eq: f64):
+    """dh: foot centre minus hip, trunk frame (x = hip-roll axis); q0 the leg's hip-roll variable; w_eq the weight of
+    the equality (0 off the kinematic points); side +1
     left / -1 right; leg = (l1, roll limit, -, -), reach = (max, min) hip-foot distance. Metres / rad.
     Equality (row eo, in units of TANGENT_SCALE_M): the foot lies on the tangent of the hip-roll circle at angle q0,
     side (dy cos q0 + dz sin q0) = l1 (the leg chain Rx(q0) (ux, side l1, uz)); inequalities (rows o..o+3)
     <= 0: hip-foot distance within (min, max) (the calf range), roll within +-limit."""
     l1 = leg[0]
-    out[b, k, eo] = (side * (dh[1] * wp.cos(q0) + dh[2] * wp.sin(q0)) - l1) / f64(TANGENT_SCALE_M)
+    out[b, k, eo] = w_eq * (side * (dh[1] * wp.cos(q0) + dh[2] * wp.sin(q0)) - l1) / f64(TANGENT_SCALE_M)
     d2 = wp.dot(dh, dh)
     out[b, k, o + 0] = (d2 - reach[0] * reach[0]) / (f64(2.0) * reach[0])
     out[b, k, o + 1] = (reach[1] * reach[1] - d2) / (f64(2.0) * reach[1])
@@ -188,11 +203,13 @@ def srbd_residuals(
     w = thd[0] * col_r + thd[1] * col_p + thd[2] * col_y
     wd = thdd[0] * col_r + thd[0] * dcol_r + thdd[1] * col_p + thd[1] * dcol_p + thdd[2] * col_y
     iw = rot * inertia * wp.transpose(rot)
-    dyn = u[b, k, 34]  # 0 at collocation points off the dynamics grid
+    dyn = u[b, k, 34]  # 1 at dynamics points, else 0
+    wb = u[b, k, 35]  # base-cost quadrature weight (dynamics points)
+    kin = u[b, k, 36]  # 1 at kinematic points: reach equality, roll costs
     _put(out, b, k, 0, dyn * (cdd / gravity - (f_rr + f_rl) + col_y))
     mg = mass * gravity
     torque = wp.cross(p_rr - c, f_rr) + wp.cross(p_rl - c, f_rl)  # in m g metres
-    _put(out, b, k, 3, dyn * ((iw * wd + wp.cross(w, iw * w)) / mg - torque) / f64(TORQUE_SCALE_M))
+    _put(out, b, k, 3, u[b, k, 37] * ((iw * wd + wp.cross(w, iw * w)) / mg - torque) / f64(TORQUE_SCALE_M))
     m = mu[b]
     e_rr = wp.transpose(rot) * (p_rr - c)  # contact points relative to the COM, SRBD frame
     e_rl = wp.transpose(rot) * (p_rl - c)
@@ -200,16 +217,18 @@ def srbd_residuals(
     q_rl = u[b, k, 31]
     _foot_rows(out, b, k, 8, 18, f_rr, e_rr - nominal_rr, box_half, m)
     _foot_rows(out, b, k, 13, 24, f_rl, e_rl - nominal_rl, box_half, m)
-    _reach_rows(out, b, k, 6, 30, trunk_rot_t * (e_rr - trunk_offset) - hip_rr, q_rr, -one, leg, reach)
-    _reach_rows(out, b, k, 7, 34, trunk_rot_t * (e_rl - trunk_offset) - hip_rl, q_rl, one, leg, reach)
-    _put(out, b, k, 38, f64(W_ACC) * cdd / gravity)
-    _put(out, b, k, 41, f64(W_ANG_ACC) * thdd)
-    out[b, k, 44] = f64(W_HEIGHT) * (c[2] - height)
-    _put(out, b, k, 45, f64(W_ORI) * th)
-    out[b, k, 48] = f64(W_ROLL) * q_rr
-    out[b, k, 49] = f64(W_ROLL) * q_rl
-    out[b, k, 50] = f64(W_ROLL_RATE) * u[b, k, 32]
-    out[b, k, 51] = f64(W_ROLL_RATE) * u[b, k, 33]
+    _reach_rows(out, b, k, 6, 30, trunk_rot_t * (e_rr - trunk_offset) - hip_rr, q_rr, -one, leg, reach, kin)
+    _reach_rows(out, b, k, 7, 34, trunk_rot_t * (e_rl - trunk_offset) - hip_rl, q_rl, one, leg, reach, kin)
+    _put(out, b, k, 38, wb * f64(W_ACC) * cdd / gravity)
+    _put(out, b, k, 41, wb * f64(W_ANG_ACC) * thdd)
+    out[b, k, 44] = wb * f64(W_HEIGHT) * (c[2] - height)
+    _put(out, b, k, 45, wb * f64(W_ORI) * th)
+    out[b, k, 48] = kin * f64(W_ROLL) * q_rr
+    out[b, k, 49] = kin * f64(W_ROLL) * q_rl
+    out[b, k, 50] = kin * f64(W_ROLL_RATE) * u[b, k, 32]
+    out[b, k, 51] = kin * f64(W_ROLL_RATE) * u[b, k, 33]
+    _put(out, b, k, 52, wb * f64(W_FORCE) * f_rr)
+    _put(out, b, k, 55, wb * f64(W_FORCE) * f_rl)
 
 
 def kernel_params(model):
@@ -233,11 +252,13 @@ def kernel_params(model):
 class SolveInfo:
     gait: str
     speed: float
-    converged: bool
+    converged: bool  # feasible: violation below tol
     violation: float  # max constraint violation, scaled units (force / m g)
     cost: float
     iterations: int
     seconds: float
+    dual: float = float("nan")  # KKT residual: largest entry of the Lagrangian gradient
+    optimal: bool = False  # the KKT test passed too (dual below dual_tol, complementarity below tol)
 
 
 def _lower_solve(L, B):
@@ -351,8 +372,9 @@ class BatchSolver:
         self.device = device
         self.tdev = torch.device("cuda:0" if wp.get_device(device).is_cuda else "cpu")
         model = problems[0].model
-        maps = [p.collocation_maps() for p in problems]
-        self.B, self.K = len(problems), maps[0][0].shape[0]
+        n_points = max(len(p.point_times) for p in problems)  # gaits differ in knots: pad to the longest
+        maps = [p.collocation_maps(n_points) for p in problems]
+        self.B, self.K = len(problems), n_points
         self.S = max(m[0].shape[1] for m in maps)
         self.n = max(p.n for p in problems)
         B, K, S, n = self.B, self.K, self.S, self.n
@@ -363,7 +385,6 @@ class BatchSolver:
         for b, (p, (i_, A_, a_)) in enumerate(zip(problems, maps)):
             idx[b, :, : i_.shape[1]], A[b, :, :, : i_.shape[1]], a[b] = i_, A_, a_
             x0[b, : p.n] = p.x0
-        kidx, D = knot_jump_maps(problems[0])
         # ---- sparse layout: band (short-span variables by time) + border (long-span), fixed ones dropped
         pos = np.full((B, n), -1, np.int64)
         band_n, border_n = [], []
@@ -385,7 +406,7 @@ class BatchSolver:
         # block band width from the supports (only entries with a non-zero weight couple variables)
         w = 0
         for b in range(B):
-            for sup in [idx[b, k][np.any(A[b, k] != 0, axis=0)] for k in range(K)] + list(kidx):
+            for sup in [idx[b, k][np.any(A[b, k] != 0, axis=0)] for k in range(K)]:
                 ps = pos[b, sup]
                 ps = ps[(ps >= 0) & (ps < nb * BLOCK)]
                 if len(ps):
@@ -398,39 +419,39 @@ class BatchSolver:
         sp = self.spd
         pos_c = pos[np.arange(B)[:, None, None], idx]  # (B, K, S)
         hflat = sp.flat(np.repeat(pos_c[..., :, None], S, -1), np.repeat(pos_c[..., None, :], S, -2))
-        pos_k = pos[:, kidx]  # (B, Kn, 36)
-        kflat = sp.flat(np.repeat(pos_k[..., :, None], 36, -1), np.repeat(pos_k[..., None, :], 36, -2))
         gpos = np.where(pos >= 0, pos, sp.nband + sp.na)  # trash slot of the gradient
         used = np.zeros((B, sp.nband + sp.na + 1), bool)
         used[np.arange(B)[:, None], gpos] = True
         pad = (~used[:, :-1]).astype(np.float64)
         t = lambda v, dt=torch.float64: torch.as_tensor(v, dtype=dt, device=self.tdev)  # noqa: E731
         self.idx, self.A, self.a, self.x0 = t(idx, torch.int64), t(A), t(a), t(x0)
-        self.hflat, self.kflat = t(hflat.reshape(B, -1), torch.int64), t(kflat.reshape(B, -1), torch.int64)
+        self.hflat = t(hflat.reshape(B, -1), torch.int64)
         self.gpos, self.pad = t(gpos, torch.int64), t(pad)
         self.cidx_flat = t(np.where(pos_c >= 0, pos_c, sp.nband + sp.na).reshape(B, -1), torch.int64)
-        self.kpos_flat = t(np.where(pos_k >= 0, pos_k, sp.nband + sp.na).reshape(B, -1), torch.int64)
         self.diag_idx = t(sp.diag_index(), torch.int64)
-        self.kidx = t(kidx, torch.int64)
-        scale = np.array([1 / model.gravity] * 3 + [1.0] * 3)  # COM jumps in units of g
-        self.D = t(W_JUMP * scale[None, :, None] * D)  # (Kn, 6, 36)
-        self.h_knot = torch.einsum("krs,krt->kst", self.D, self.D).reshape(-1)
         self.free = t((pos >= 0) & live)
         self.mu = t(np.array([p.mu for p in problems]))
         self.params = kernel_params(model)
         self.tape_rows = t(TAPE_ROWS, torch.int64)
-        lin = np.union1d(np.setdiff1d(np.arange(N_RES), NONLINEAR_ROWS), np.arange(3))  # point 0: a dynamics point
-        self.j_lin = self._tape_rows(self._quantities(self.x0)[:, :1], self.mu, t(lin, torch.int64))[1][:, 0]
+        # Jacobian of the linear rows at unit point weights; local_jacobian scales them by each point's weights
+        lin = np.union1d(np.setdiff1d(np.arange(N_RES), NONLINEAR_ROWS), np.arange(3))
+        u1 = self._quantities(self.x0)[:, :1].clone()
+        u1[..., [Q_DYN, Q_WB, Q_KIN, Q_TRQ]] = 1.0
         jl = torch.zeros((B, N_RES, NQ_KERNEL), dtype=torch.float64, device=self.tdev)
-        jl[:, t(lin, torch.int64)] = self.j_lin
+        jl[:, t(lin, torch.int64)] = self._tape_rows(u1, self.mu, t(lin, torch.int64))[1][:, 0]
         self.j_lin = jl
-        # constant part of the Gauss-Newton matrix (linear cost rows, knot jumps), per problem
+        # per point and row: the weight that multiplies the row (dynamics force rows, cost rows)
+        self.row_w = torch.ones((B, K, N_RES), dtype=torch.float64, device=self.tdev)
+        self.row_w[..., 0:3] = self.a[..., Q_DYN, None]
+        self.row_w[..., N_EQ + N_INEQ : N_EQ + N_INEQ + 10] = self.a[..., Q_WB, None]
+        self.row_w[..., N_EQ + N_INEQ + 10 : N_EQ + N_INEQ + 14] = self.a[..., Q_KIN, None]
+        self.row_w[..., N_EQ + N_INEQ + 14 :] = self.a[..., Q_WB, None]
+        # constant part of the Gauss-Newton matrix (the linear cost rows), per problem
         self.h_const = torch.zeros((B, sp.size), dtype=torch.float64, device=self.tdev)
         nc = N_EQ + N_INEQ
         for b in range(B):
-            jsc = torch.matmul(self.j_lin[b, nc:], self.A[b])  # (K, N_COST, S)
+            jsc = torch.matmul(self.j_lin[b, nc:] * self.row_w[b, :, nc:, None], self.A[b])  # (K, N_COST, S)
             self.h_const[b].scatter_add_(0, self.hflat[b], torch.matmul(jsc.mT, jsc).reshape(-1))
-            self.h_const[b].scatter_add_(0, self.kflat[b], self.h_knot)
 
     # ---- residuals and Jacobians ------------------------------------------------------------------------
     def _quantities(self, x, act=None):
@@ -484,11 +505,9 @@ class BatchSolver:
         j_lin = self.j_lin if act is None else self.j_lin[act]
         u = self._quantities(x, act)
         r, jt = self._tape_rows(u, mu, self.tape_rows)
-        jac = j_lin[:, None].expand(-1, u.shape[1], -1, -1).clone()
-        jac[:, :, 0:3] *= u[:, :, Q_DYN, None, None]
-        ez = torch.tensor([0.0, 0.0, 1.0], dtype=u.dtype, device=u.device)
-        g = self.problems[0].model.gravity
-        jac[:, :, 0:3, Q_DYN] = u[..., 6:9] / g - u[..., 24:27] - u[..., 27:30] + ez  # d / d (dynamics weight)
+        row_w = self.row_w if act is None else self.row_w[act]
+        # the point weights are constants (their A rows are zero), so their Jacobian columns are never used
+        jac = j_lin[:, None] * row_w[..., None]
         jac[:, :, 3:8] = jt[:, :, 0:5]
         jac[:, :, 18:21] = jt[:, :, 5:8]
         jac[:, :, 21:24] = -jt[:, :, 5:8]
@@ -499,10 +518,6 @@ class BatchSolver:
         jac[:, :, 34] = jt[:, :, 12]
         jac[:, :, 35] = -REACH_RATIO * jt[:, :, 12]
         return r, jac
-
-    def knot_residuals(self, x: torch.Tensor) -> torch.Tensor:
-        """(A, Kn, 6) weighted base-acceleration jumps at the knots."""
-        return torch.einsum("krs,bks->bkr", self.D, x[:, self.kidx])
 
     # ---- augmented Lagrangian ---------------------------------------------------------------------------
     @staticmethod
@@ -521,77 +536,102 @@ class BatchSolver:
         ineq = r[..., N_EQ : N_EQ + N_INEQ].clamp(min=0).amax(dim=(1, 2))
         return torch.maximum(eq, ineq)
 
-    def cost(self, r, x):
-        return 0.5 * (r[..., N_EQ + N_INEQ :] ** 2).sum(dim=(1, 2)) + 0.5 * (self.knot_residuals(x) ** 2).sum(
-            dim=(1, 2)
-        )
+    @staticmethod
+    def complementarity(r, nu, rho):
+        """max_i min(nu+_i, -g_i) over the inequalities, nu+ = max(0, nu + rho g) the multipliers the AL gradient
+        uses: zero when every constraint is either (nearly) active or carries no multiplier."""
+        gi = r[..., N_EQ : N_EQ + N_INEQ]
+        nu_p = (nu + rho[:, None, None] * gi).clamp(min=0)
+        return torch.minimum(nu_p, (-gi).clamp(min=0)).amax(dim=(1, 2))
 
-    def _merit(self, r, x, lam, nu, rho):
+    @staticmethod
+    def cost(r, x=None):
+        return 0.5 * (r[..., N_EQ + N_INEQ :] ** 2).sum(dim=(1, 2))
+
+    def _merit(self, r, lam, nu, rho):
         rt, active = self._al_residual(r, lam, nu, rho)
-        return 0.5 * (rt**2).sum(dim=(1, 2)) + 0.5 * (self.knot_residuals(x) ** 2).sum(dim=(1, 2)), rt, active
+        return 0.5 * (rt**2).sum(dim=(1, 2)), rt, active
 
     def _step(self, act, x, r, jloc, lam, nu, rho, damp):
-        """Damped Gauss-Newton step of the AL merit for the active problems act."""
+        """Damped Gauss-Newton step of the AL merit for the active problems act; also the dual residual: the
+        largest entry of the merit gradient, which is the gradient of the Lagrangian at the multiplier estimates
+        lam + rho h, max(0, nu + rho g)."""
         nA, sp = len(act), self.spd
-        merit, rt, active = self._merit(r, x, lam, nu, rho)
+        merit, rt, active = self._merit(r, lam, nu, rho)
         sr = rho.sqrt()[:, None, None]
-        nc = N_EQ + N_INEQ  # constraint rows; the cost rows after them are linear with unit weight
+        nc = N_EQ + N_INEQ  # constraint rows; the cost rows after them are linear
         w = torch.cat([sr.expand(nA, self.K, N_EQ), sr * active], dim=-1)
         every = nA == self.B  # all problems active: no gathered copies of the (large) per-problem tables
         pick = (lambda v: v) if every else (lambda v: v[act])  # noqa: E731
         A = pick(self.A)
         js = torch.matmul(jloc[:, :, :nc] * w[..., None], A)
         h_loc = torch.matmul(js.mT, js).reshape(nA, -1)
-        # gradient: constraint rows through js, cost rows through their constant Jacobian
-        gq = torch.einsum("bkr,brq->bkq", rt[..., nc:], pick(self.j_lin)[:, nc:])
+        gq = torch.einsum("bkr,bkrq->bkq", rt[..., nc:], jloc[:, :, nc:])
         g_loc = (torch.einsum("bkrs,bkr->bks", js, rt[..., :nc])
                  + torch.einsum("bkq,bkqs->bks", gq, A)).reshape(nA, -1)
-        Hf = self.h_const.clone() if every else self.h_const[act]  # constant part: cost rows, knot jumps
+        Hf = self.h_const.clone() if every else self.h_const[act]  # constant part: cost rows
         Hf.scatter_add_(1, pick(self.hflat), h_loc)
         g = torch.zeros((nA, sp.nband + sp.na + 1), dtype=torch.float64, device=self.tdev)
         g.scatter_add_(1, self.cidx_flat[act], g_loc)
-        gk = torch.einsum("krs,bkr->bks", self.D, self.knot_residuals(x)).reshape(nA, -1)
-        g.scatter_add_(1, self.kpos_flat[act], gk)
         diag = Hf[:, self.diag_idx]
         pad = self.pad[act]
-        Hf[:, self.diag_idx] = diag + damp[:, None] * (diag + 1e-6) * (1 - pad) + pad + 1e-12
+        dual = (g[:, :-1] * (1 - pad)).abs().amax(dim=1)
+        Hf[:, self.diag_idx] = diag + damp[:, None] * (diag.abs() + 1e-6) * (1 - pad) + pad + 1e-12
         sol, ok = sp.solve(Hf, g[:, :-1] * (1 - pad))
         sol = torch.cat([sol, torch.zeros((nA, 1), dtype=sol.dtype, device=sol.device)], dim=1)
         step = torch.gather(sol, 1, self.gpos[act]) * self.free[act]
-        return step, ok, merit
+        return step, ok, merit, dual
 
-    def solve(self, max_iter: int = 300, tol: float = 1e-4, raise_on_failure: bool = True, verbose=False):
+    def solve(self, max_iter: int = MAX_ITER, tol: float = 1e-4, dual_tol: float = DUAL_TOL,
+              raise_on_failure: bool = True, verbose=False):
+        """Iterates until the KKT test passes (constraint violation and complementarity below tol, dual residual
+        below dual_tol) or max_iter. A problem is converged when feasible (violation below tol), optimal when
+        the KKT test passed; raise_on_failure raises for problems that are not feasible."""
         t_start = time.perf_counter()
         B, dev = self.B, self.tdev
         f = dict(dtype=torch.float64, device=dev)
         x = self.x0.clone()
         lam = torch.zeros((B, self.K, N_EQ), **f)
         nu = torch.zeros((B, self.K, N_INEQ), **f)
-        rho = torch.full((B,), 100.0, **f)
+        rho = torch.full((B,), RHO_INIT, **f)
         damp = torch.full((B,), 1e-4, **f)
         done = torch.zeros(B, dtype=torch.bool, device=dev)
         iters = torch.zeros(B, dtype=torch.int64, device=dev)
         since_update = torch.zeros(B, dtype=torch.int64, device=dev)
+        dual_all = torch.full((B,), float("inf"), **f)
+        optimal = torch.zeros(B, dtype=torch.bool, device=dev)
         r, jloc = self.local_jacobian(x)
         viol_prev = self.violation(r)
         jloc_all = jloc.clone()
         r_all = r.clone()
-        done = viol_prev < tol
-        for it in range(max_iter):
+        for it in range(max_iter + 1):
             act = torch.nonzero(~done)[:, 0]
             if len(act) == 0:
                 break
             xa, ra, ja = x[act], r_all[act], jloc_all[act]
             la, na_, rh, dp = lam[act], nu[act], rho[act], damp[act]
-            step, ok, merit = self._step(act, xa, ra, ja, la, na_, rh, dp)
+            step, ok, merit, dual = self._step(act, xa, ra, ja, la, na_, rh, dp)
+            dual_all[act] = dual
+            stop = ((self.violation(ra) < tol) & (self.complementarity(ra, na_, rh) < tol) & (dual < dual_tol))
+            optimal[act] = stop
+            if it == max_iter:
+                break
             x_try = xa - step
-            r_try = self.residuals(x_try, act)
-            merit_try, _, _ = self._merit(r_try, x_try, la, na_, rh)
-            accept = (merit_try < merit) & ok
+            merit_try, _, _ = self._merit(self.residuals(x_try, act), la, na_, rh)
+            full = merit_try < merit
+            for frac in BACKTRACK:  # a shorter step where the Gauss-Newton step overshoots (strong curvature)
+                sel = torch.nonzero(~(merit_try < merit) & ok)[:, 0]
+                if len(sel) == 0:
+                    break
+                xs_ = xa[sel] - frac * step[sel]
+                m_ = self._merit(self.residuals(xs_, act[sel]), la[sel], na_[sel], rh[sel])[0]
+                x_try[sel] = xs_
+                merit_try[sel] = m_
+            accept = (merit_try < merit) & ok & ~stop
             dp_step = dp
             xa = torch.where(accept[:, None], x_try, xa)
-            dp = torch.where(accept, (dp / 3).clamp(min=1e-9), (dp * 4).clamp(max=1e12))
-            iters[act] += 1
+            dp = torch.where(accept & full, (dp / 3).clamp(min=1e-9), torch.where(accept, dp, (dp * 4).clamp(max=1e12)))
+            iters[act] += (~stop).long()
             su = since_update[act] + 1
             acc = torch.nonzero(accept)[:, 0]
             if len(acc):  # a rejected step leaves x, its residuals and Jacobian as they were
@@ -603,7 +643,7 @@ class BatchSolver:
             # multipliers: when the inner LM has settled (small progress) or after a few steps
             # (a small decrease counts only for a step taken near Gauss-Newton, at low damping: a tiny step that
             # a large damping forced is no sign of a settled inner problem; a forced update does not grow rho)
-            settled = accept & (rel < 1e-2) & (dp_step <= SETTLED_DAMPING)
+            settled = accept & (rel < SETTLED_REL) & (dp_step <= SETTLED_DAMPING)
             upd = settled | (accept & (su >= UPDATE_EVERY))
             if bool(upd.any()):
                 gi = ra[..., N_EQ : N_EQ + N_INEQ]
@@ -612,28 +652,31 @@ class BatchSolver:
                 na_ = torch.where(m3, (na_ + rh[:, None, None] * gi).clamp(min=0), na_)
                 vp = viol_prev[act]
                 grow = settled & (viol > 0.25 * vp)  # rho grows only where the inner problem has settled
-                rh = torch.where(grow, (rh * 5).clamp(max=1e8), rh)
+                rh = torch.where(grow, (rh * 5).clamp(max=RHO_MAX), rh)
                 viol_prev[act] = torch.where(upd, viol, vp)
                 su = torch.where(upd, torch.zeros_like(su), su)
                 dp = torch.where(upd, dp.clamp(max=1e-2), dp)
             x[act], r_all[act] = xa, ra
             lam[act], nu[act], rho[act], damp[act], since_update[act] = la, na_, rh, dp, su
-            done[act] = viol < tol
+            done[act] = stop
             if verbose:
-                print(it, len(act), viol.cpu().numpy(), rh.cpu().numpy(), dp.cpu().numpy(), accept.cpu().numpy())
+                print(it, len(act), viol.cpu().numpy(), dual.cpu().numpy(), rh.cpu().numpy(), dp.cpu().numpy(),
+                      self.cost(ra).cpu().numpy())
         seconds = time.perf_counter() - t_start
-        self.x = x
+        self.x, self.lam, self.nu = x, lam, nu
         self.rho, self.damp = rho, damp
         xs = x.cpu().numpy()
         viol = self.violation(r_all).cpu().numpy()
-        costs = self.cost(r_all, x).cpu().numpy()
+        costs = self.cost(r_all).cpu().numpy()
+        duals = dual_all.cpu().numpy()
         infos = [
-            SolveInfo(p.gait, p.speed, bool(d), float(v), float(c), int(i), seconds)
-            for p, d, v, c, i in zip(self.problems, done.cpu().numpy(), viol, costs, iters.cpu().numpy())
+            SolveInfo(p.gait, p.speed, bool(v < tol), float(v), float(c), int(i), seconds, float(du), bool(o))
+            for p, o, v, c, i, du in zip(self.problems, optimal.cpu().numpy(), viol, costs, iters.cpu().numpy(), duals)
         ]
         bad = [i for i in infos if not i.converged]
         if bad and raise_on_failure:
-            names = ", ".join(f"{i.gait} (speed {i.speed:.3f}, violation {i.violation:.2e})" for i in bad)
+            names = ", ".join(f"{i.gait} (speed {i.speed:.3f}, violation {i.violation:.2e}, dual {i.dual:.2e})"
+                              for i in bad)
             raise RuntimeError(f"refgen: gait optimisation did not converge within {max_iter} iterations: {names}")
         return [xs[b, : p.n].copy() for b, p in enumerate(self.problems)], infos
 
