@@ -382,9 +382,11 @@ class BatchSolver:
         A = np.zeros((B, K, NQ_KERNEL, S))
         a = np.zeros((B, K, NQ_KERNEL))
         x0 = np.zeros((B, n))
+        real = np.zeros((B, K, 1))  # 0 at padding points: all their rows are dropped
         for b, (p, (i_, A_, a_)) in enumerate(zip(problems, maps)):
             idx[b, :, : i_.shape[1]], A[b, :, :, : i_.shape[1]], a[b] = i_, A_, a_
             x0[b, : p.n] = p.x0
+            real[b, : len(p.point_times)] = 1.0
         # ---- sparse layout: band (short-span variables by time) + border (long-span), fixed ones dropped
         pos = np.full((B, n), -1, np.int64)
         band_n, border_n = [], []
@@ -425,6 +427,7 @@ class BatchSolver:
         pad = (~used[:, :-1]).astype(np.float64)
         t = lambda v, dt=torch.float64: torch.as_tensor(v, dtype=dt, device=self.tdev)  # noqa: E731
         self.idx, self.A, self.a, self.x0 = t(idx, torch.int64), t(A), t(a), t(x0)
+        self.real = t(real)
         self.hflat = t(hflat.reshape(B, -1), torch.int64)
         self.gpos, self.pad = t(gpos, torch.int64), t(pad)
         self.cidx_flat = t(np.where(pos_c >= 0, pos_c, sp.nband + sp.na).reshape(B, -1), torch.int64)
@@ -481,7 +484,7 @@ class BatchSolver:
     def residuals(self, x: torch.Tensor, act=None) -> torch.Tensor:
         act = None if act is not None and len(act) == self.B else act
         mu = self.mu if act is None else self.mu[act]
-        return self._run_kernel(self._quantities(x, act), mu)[0]
+        return self._run_kernel(self._quantities(x, act), mu)[0] * (self.real if act is None else self.real[act])
 
     def _tape_rows(self, u: torch.Tensor, mu: torch.Tensor, rows: torch.Tensor):
         """Residuals (A, K, R) and d residual[rows] / d u (A, K, len(rows), NQ_KERNEL): one forward and one
@@ -506,6 +509,7 @@ class BatchSolver:
         u = self._quantities(x, act)
         r, jt = self._tape_rows(u, mu, self.tape_rows)
         row_w = self.row_w if act is None else self.row_w[act]
+        real = self.real if act is None else self.real[act]
         # the point weights are constants (their A rows are zero), so their Jacobian columns are never used
         jac = j_lin[:, None] * row_w[..., None]
         jac[:, :, 3:8] = jt[:, :, 0:5]
@@ -517,7 +521,7 @@ class BatchSolver:
         jac[:, :, 31] = -REACH_RATIO * jt[:, :, 11]
         jac[:, :, 34] = jt[:, :, 12]
         jac[:, :, 35] = -REACH_RATIO * jt[:, :, 12]
-        return r, jac
+        return r * real, jac * real[..., None]
 
     # ---- augmented Lagrangian ---------------------------------------------------------------------------
     @staticmethod
