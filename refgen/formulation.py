@@ -411,9 +411,14 @@ def _initial_guess_and_bounds(p: GaitProblem):
         if fs.swings:
             half_stance = 0.5 * (GAITS[p.gait][0] - GAITS[p.gait][1])
             times = [fs.swings[0][0] - half_stance] + times[1:] + [fs.swings[-1][1] + half_stance]
+        in_horizon = {st[2] for st in fs.stances}
         for k, hold in enumerate(fs.holds):
             tk = times[k] if fs.swings else T_TOTAL / 2
             x[hold : hold + 2] = [v * tk + nominal[0], nominal[1]]
+            # a virtual foothold (its stance lies outside [0, T]) enters only a swing that the horizon cuts: free,
+            # nothing bounds it and the swing foot's velocity at the horizon's end grows without limit; it stays at
+            # the steady-speed step instead
+            p.fixed[hold : hold + 2] = k not in in_horizon
         for _, _, _, foff, k0, k1 in fs.stances:
             for node, kn in enumerate(range(k0, k1 + 1)):
                 if loaded[kn, i]:
