@@ -106,9 +106,9 @@ def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
 
 EPS_T = 1e-4  # s, for the joint-velocity differences
 #: m, largest foot error the hip roll may trade for continuity (ik.leg_ik_roll): the reach equality holds at the
-#: kinematic points, between them the foot drifts off the roll's tangent by up to ~0.5 mm in a fast swing (the
+#: kinematic points, between them the foot drifts off the roll's tangent by up to ~0.9 mm in a fast swing (the
 #: clips' FK is checked to 1 mm)
-ROLL_TAU = 8e-4
+ROLL_TAU = 9.5e-4
 
 
 def _kinematics(problem: GaitProblem, x: np.ndarray, t: np.ndarray):

@@ -35,8 +35,9 @@ def angular_residual(problem: GaitProblem, q: np.ndarray) -> np.ndarray:
 def report(problem: GaitProblem, x: np.ndarray, rate: float = 1000.0) -> dict:
     """Largest deviations on the fine grid:
     force_g: |sum f - m (a - g)| / (m g); torque_mg_m: the angular residual (m g x 1 m);
-    cone: largest |f_xy| - mu f_z (m g) of a stance foot, and smallest f_z; flight_acc: largest |c_dd - g| (m/s^2)
-    where no foot is in stance; swing_force: largest |f| of a foot in swing."""
+    cone / pyramid: largest |f_xy| - mu f_z / max(|f_x|, |f_y|) - mu f_z (m g) of a stance foot (the problem's
+    friction model is the pyramid, whose corners lie outside the cone), and smallest f_z; flight_acc: largest
+    |c_dd - g| (m/s^2) where no foot is in stance; swing_force: largest |f| of a foot in swing."""
     m = problem.model
     t, q = sample(problem, x, rate)
     acc = q[:, Q_CDD : Q_CDD + 3]
@@ -45,12 +46,14 @@ def report(problem: GaitProblem, x: np.ndarray, rate: float = 1000.0) -> dict:
     force = np.linalg.norm(f.sum(1) - (acc - g) / m.gravity, axis=1)
     stance = problem.stance_mask(t)
     cone = np.linalg.norm(f[..., :2], axis=-1) - problem.mu * f[..., 2]
+    pyramid = np.abs(f[..., :2]).max(-1) - problem.mu * f[..., 2]  # the problem's friction model
     flight = ~stance.any(1)
     out = {
         "force_g": float(force.max()),
         "force_rms_g": float(np.sqrt(np.mean(force**2))),
         "torque_mg_m": float(np.abs(angular_residual(problem, q)).max()),
         "cone": float(cone[stance].max()) if stance.any() else 0.0,
+        "pyramid": float(pyramid[stance].max()) if stance.any() else 0.0,
         "min_fz": float(f[..., 2][stance].min()) if stance.any() else 0.0,
         "swing_force": float(np.abs(f[~stance]).max()) if (~stance).any() else 0.0,
         "flight_acc": float(np.abs(acc[flight] - g).max()) if flight.any() else 0.0,

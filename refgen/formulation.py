@@ -23,7 +23,9 @@ continuous at the knots except at contact events. Imposed at the 4 Gauss-Lobatto
 knots once, event knots from both sides: GaitProblem.dyn_points) it vanishes on the whole interval; in a flight
 interval the COM is ballistic, and a force that starts or stops does so from zero. The angular equation is
 nonlinear and holds at those points (the tests bound it in between). A knot's side is chosen explicitly, never
-by float rounding of a time.
+by float rounding of a time. The friction pyramid acts on the 4 Bernstein control points of every force cubic
+(GaitProblem.control_points): a cubic lies in the hull of its control points, so the force stays inside the
+pyramid, and f_z >= 0, on the whole stance.
 
 Everything the residual kernel needs at a time t is affine in x: quantities(t) = A(t) x + a(t), NQ values
 (Q_* layout below). The points are the kinematic grid (every DT_COL: reach, box, friction, hip-roll rows and
@@ -153,24 +155,32 @@ class GaitProblem:
                 out += [(t + s * h[j], 0, w * h[j]) for s, w in zip(LOBATTO_S[1:3], LOBATTO_W[1:3])]
         return out
 
+    def control_points(self):
+        """(time, 1 or 2) per interval: the points whose forces are the interval's inner Bernstein control points
+        (friction rows only; the time, 1/3 or 2/3 into the interval, places the other quantities)."""
+        kn = self.knots
+        return [(kn[j] + c / 3 * (kn[j + 1] - kn[j]), c) for j in range(len(kn) - 1) for c in (1, 2)]
+
     @property
     def dyn_times(self) -> np.ndarray:
         return np.array([t for t, _, _ in self.dyn_points()])
 
     @property
     def point_times(self) -> np.ndarray:
-        """All residual points: the kinematic grid, then the dynamics points."""
-        return np.concatenate([self.col_times, self.dyn_times])
+        """All residual points: the kinematic grid, the dynamics points, then the force control points."""
+        return np.concatenate([self.col_times, self.dyn_times, [t for t, _ in self.control_points()]])
 
     def interval(self, t: float) -> int:
         return int(min(max(np.searchsorted(self.knots, t, side="right") - 1, 0), self.n_intervals - 1))
 
     # ---- affine maps ---------------------------------------------------------------------------------
-    def quantity_map(self, t: float, kind: str = "kin", weight: float = 0.0, side: int = 0):
+    def quantity_map(self, t: float, kind: str = "kin", weight: float = 0.0, side: int = 0, control: int = 0):
         """(A (NQ, n), a (NQ,)): quantities(t) = A x + a. kind "kin" (kinematic point), "dyn" (dynamics point
         with quadrature weight `weight` in s) or "pad" (no equality, no cost). At a contact event side -1 / +1
         takes the feet's state just before / after it (0: a foot touching down or lifting off counts as in
-        stance)."""
+        stance). control 1 / 2: the forces are the inner Bernstein control points of their cubic on t's interval
+        instead of their values (the friction rows on all four control points bound the force on the whole
+        interval: a cubic lies in the convex hull of its control points, and the pyramid is convex)."""
         A = np.zeros((NQ, self.n))
         a = np.zeros(NQ)
         t = float(np.clip(t, 0.0, T_TOTAL))
@@ -188,7 +198,7 @@ class GaitProblem:
                         A[qv + 3 + d, col] += w1[wk]
                         A[qv + 6 + d, col] += w2[wk]
         for i, fs in enumerate(self.feet):
-            self._foot_map(fs, i, t, A, a, side)
+            self._foot_map(fs, i, t, A, a, side, control)
         # hip roll: piecewise linear between its nodes at the kinematic points
         s = t / DT_COL
         k = min(int(s), N_COL - 2)
@@ -216,7 +226,7 @@ class GaitProblem:
             raise ValueError(f"point kind must be 'kin', 'dyn' or 'pad', got {kind!r}")
         return A, a
 
-    def _foot_map(self, fs: FootSchedule, i: int, t: float, A, a, side: int = 0):
+    def _foot_map(self, fs: FootSchedule, i: int, t: float, A, a, side: int = 0, control: int = 0):
         for t0, t1, hold, foff, k0, k1 in fs.stances:
             if side < 0 and t0 > 0.0 and abs(t - t0) < 1e-6 or side > 0 and t1 < T_TOTAL and abs(t - t1) < 1e-6:
                 continue  # the foot is in swing on this side of the event
@@ -226,6 +236,8 @@ class GaitProblem:
                 j = min(max(self.interval(t), k0), k1 - 1)
                 h = self.knots[j + 1] - self.knots[j]
                 w0, _, _ = hermite(np.clip((t - self.knots[j]) / h, 0.0, 1.0), h)
+                if control:  # Bernstein control points of the Hermite cubic: f0 + h fd0 / 3, f1 - h fd1 / 3
+                    w0 = np.array([1.0, h / 3, 0.0, 0.0]) if control == 1 else np.array([0.0, 0.0, 1.0, -h / 3])
                 for node in range(2):
                     nb = foff + 6 * (j - k0 + node)
                     for d in range(3):
@@ -256,6 +268,7 @@ class GaitProblem:
         """[(A, a)] per residual point (point_times order)."""
         maps = [self.quantity_map(t, "kin") for t in self.col_times]
         maps += [self.quantity_map(t, "dyn", w, side) for t, side, w in self.dyn_points()]
+        maps += [self.quantity_map(t, "pad", control=c) for t, c in self.control_points()]
         return maps
 
     def collocation_maps(self, n_points: int | None = None):

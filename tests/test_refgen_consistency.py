@@ -12,9 +12,9 @@ from warp_biped.paths import MOTIONS_DIR
 GAITS = ["walk", "run", "fast_run", "stand"]
 FORCE_TOL_G = 0.05  # |sum f - m (a - g)| / (m g)
 FLIGHT_TOL = 0.1  # m/s^2 from -9.81 in flight
-# m g: |f_xy| - mu f_z of a stance foot. The pyramid holds at the points (every 0.01 s and the dynamics points);
-# between them a force cubic can overshoot it slightly near f = 0 (walk: 0.006 m g measured), 1 % of the weight
-CONE_TOL = 0.01
+# m g: max(|f_x|, |f_y|) - mu f_z and -f_z of a stance foot. The pyramid holds on the Bernstein control points
+# of every force cubic, so on the whole stance up to the solver's tolerance
+CONE_TOL = 1e-3
 TORQUE_TOL = 0.02  # m g x 1 m: the angular residual between the points (0.2 g at a 0.1 m lever)
 
 
@@ -43,15 +43,14 @@ def test_angular_momentum_holds_at_1khz(solved_clip):
 
 def test_zero_force_in_swing(solved_clip):
     gait, _, _, rep = solved_clip
-    assert rep["swing_force"] < 1e-9, (gait, rep)
+    assert rep["swing_force"] < 1e-6, (gait, rep)  # at lift-off the force is zero to the solver's tolerance
 
 
-def test_forces_unilateral_and_inside_friction_cone(solved_clip):
+def test_forces_unilateral_and_inside_friction_pyramid(solved_clip):
+    """The problem's friction model is the pyramid |f_x|, |f_y| <= mu f_z; its corners lie outside the cone
+    (by up to 0.003 m g on the fast_run, reported as "cone")."""
     gait, _, _, rep = solved_clip
-    if gait in ("run", "fast_run") and (rep["cone"] > CONE_TOL or rep["min_fz"] < -CONE_TOL):
-        pytest.xfail(f"known gap: the {gait} force leaves the cone between the points by {rep['cone']:.3f} m g "
-                     f"(f_z down to {rep['min_fz']:.3f}; the friction rows hold at the points only; docs/refgen.md)")
-    assert rep["cone"] < CONE_TOL and rep["min_fz"] > -CONE_TOL, (gait, rep)
+    assert rep["pyramid"] < CONE_TOL and rep["min_fz"] > -CONE_TOL, (gait, rep)
 
 
 def test_flight_is_ballistic(solved_clip):
