@@ -32,8 +32,8 @@ def test_casadi_rows_match_kernel(gait):
 
 
 @pytest.mark.skipif(os.environ.get("REFGEN_IPOPT") != "1", reason="IPOPT solves take minutes: REFGEN_IPOPT=1")
-@pytest.mark.xfail(strict=True, reason="refgen's AL / Gauss-Newton solver stops short of the optimum: walk 0.042 "
-                   "vs IPOPT 0.029 (docs/refgen.md)")
+@pytest.mark.xfail(strict=True, reason="refgen's AL / Gauss-Newton solver ends its 600-iteration budget before the "
+                   "KKT test passes (walk dual 1e-2, runs 0.3-1.1), short of the optimum (docs/refgen.md)")
 @pytest.mark.parametrize("gait", ["walk", "run", "fast_run"])
 def test_cost_within_5_percent_of_ipopt(gait):
     p, x = _shipped(gait)
