@@ -1,6 +1,8 @@
 """refgen's problem written again in CasADi (refgen/independent.py) agrees with the Warp kernel row by row, and
 the shipped clips' cost is within 5 % of IPOPT's optimum of the same problem. Needs the optional extra casadi;
-the IPOPT solves take minutes per gait on 2 cores, so they run only with REFGEN_IPOPT=1."""
+the IPOPT solves take 10-20 minutes per gait on 2 cores, so they run only with REFGEN_IPOPT=1 (docs/refgen.md
+has the last results).
+"""
 
 import os
 
@@ -32,8 +34,6 @@ def test_casadi_rows_match_kernel(gait):
 
 
 @pytest.mark.skipif(os.environ.get("REFGEN_IPOPT") != "1", reason="IPOPT solves take minutes: REFGEN_IPOPT=1")
-@pytest.mark.xfail(strict=True, reason="refgen's AL / Gauss-Newton solver ends its 600-iteration budget before the "
-                   "KKT test passes (walk dual 1e-2, runs 0.3-1.1), short of the optimum (docs/refgen.md)")
 @pytest.mark.parametrize("gait", ["walk", "run", "fast_run"])
 def test_cost_within_5_percent_of_ipopt(gait):
     p, x = _shipped(gait)
