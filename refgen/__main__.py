@@ -22,15 +22,15 @@ def main(argv=None):
     ap.add_argument("--speeds", nargs="+", type=float, default=None, help="one forward speed per gait (m/s)")
     ap.add_argument("--mu", type=float, default=0.8, help="friction coefficient of the pyramid")
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--max-iter", type=int, default=MAX_ITER)
+    ap.add_argument("--max_iter", "--max-iter", type=int, default=MAX_ITER)
     ap.add_argument("--bench", action="store_true", help="run the benchmark instead (see refgen/bench.py)")
-    ap.add_argument("--bench-sizes", nargs="+", type=int, default=[1, 16, 128])
-    ap.add_argument("--bench-json", default=None)
+    ap.add_argument("--bench_sizes", "--bench-sizes", nargs="+", type=int, default=[1, 16, 128])
+    ap.add_argument("--bench_json", "--bench-json", default=None)
     args = ap.parse_args(argv)
     try:
-        check_number(args.max_iter, "--max-iter", 1, integer=True)
+        check_number(args.max_iter, "--max_iter", 1, integer=True)
         for n in args.bench_sizes:
-            check_number(n, "--bench-sizes entry", 1, integer=True)
+            check_number(n, "--bench_sizes entry", 1, integer=True)
     except ValueError as e:
         ap.error(str(e))
     wp.config.quiet = True

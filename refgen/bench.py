@@ -1,7 +1,7 @@
 """Solve-time benchmark: per gait (B = 1) and batched throughput (B problems, perturbed speeds, one launch), with
 the problem size, the dynamics residual between the points (1 kHz) and the previous solver's numbers beside.
 
-python -m warp_biped.refgen --bench [--device cpu] [--bench-sizes 1 16 128] [--bench-json out.json]
+python -m warp_biped.refgen --bench [--device cpu] [--bench_sizes 1 16 128] [--bench_json out.json]
 """
 
 from __future__ import annotations

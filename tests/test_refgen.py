@@ -149,7 +149,7 @@ def test_bad_refgen_values_are_refused_before_any_clip_is_written(tmp_path, caps
     for flags, message in ((["--gaits", "walk", "--speeds", "-1"], "walk speed"),
                            (["--gaits", "walk", "hop"], "unknown gait 'hop'"),
                            (["--gaits", "walk", "--mu", "nan"], "mu (friction coefficient)"),
-                           (["--max-iter", "0"], "--max-iter must be an integer >= 1"),
+                           (["--max_iter", "0"], "--max_iter must be an integer >= 1"),
                            (["--device", "cuda:99"], "--device cuda:99: not available here")):
         with pytest.raises(SystemExit):
             main(["--out", str(tmp_path / "clips"), *flags])
