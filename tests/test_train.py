@@ -590,3 +590,20 @@ def test_a_cpu_run_from_scratch_says_what_it_shows_and_how_to_evaluate_it(tmp_pa
 def test_observation_sets_are_printed_once(tmp_path, capsys):
     build(_args(tmp_path, max_iterations=1))
     assert capsys.readouterr().out.count("Resolved observation sets") == 1
+
+
+def test_time_limit_stops_after_an_iteration_and_saves_it(tmp_path, capsys):
+    """--time_limit: the first iteration that ends past the limit is logged and saved (between save_interval
+    saves), the run ends cleanly, and a resume continues after it."""
+    runner = train.train(_args(tmp_path, max_iterations=50, save_interval=40, time_limit=1e-6))
+    run = next((tmp_path / "a1_biped").iterdir())
+    assert runner.current_learning_iteration == 0
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt"]
+    out = capsys.readouterr().out
+    assert "--time_limit 1e-06 s reached, stopped at iteration 0: newest checkpoint model_0.pt" in out
+    resumed = train.train(_args(tmp_path, max_iterations=2, resume=True, load_run=run.name))
+    assert resumed.current_learning_iteration == 1
+    for bad in ("0", "nan", "-3"):
+        with pytest.raises(SystemExit):
+            train.parse_args(["--time_limit", bad])
+        assert f"--time_limit must be a finite number of seconds > 0, got {float(bad)}" in capsys.readouterr().err

@@ -44,10 +44,12 @@ else
 fi
 echo "train_job: $stage ${src[*]} for $secs s, $envs envs on $device"
 t0=$(date +%s)
-run_train() {  # seconds, extra flags...: SIGINT at the deadline (train stops after a checkpoint), SIGKILL 60 s later
+run_train() {  # seconds, extra flags...: train saves and stops 45 s before the deadline (--time_limit); SIGINT at it,
+  # SIGKILL 60 s later, should an iteration or a save take longer
   local t=$1; shift
   timeout -s INT -k 60 "$t" python3 -m warp_biped.train --device "$device" --stage "$stage" "${shape[@]}" \
     --max_iterations 1000000 --save_interval "${SAVE_INTERVAL:-25}" --run_name "campaign_$stage" --log_root "$logs" \
+    --time_limit $(( t > 90 ? t - 45 : t / 2 )) \
     "${src[@]}" "$@" >> "$out/${stage}_train.log" 2>&1
 }
 : > "$out/${stage}_train.log"

@@ -133,3 +133,23 @@ def closing_lines(args: argparse.Namespace, runner, env, tc, log_dir) -> list[st
     ck = shlex.quote(str(newest))
     lines.append(f"evaluate it: python -m warp_biped.eval --checkpoint {ck} --device {args.device}")
     return lines
+
+
+def interrupted_line(runner, log_dir, device: str, k: int) -> str:
+    """What a stopped run says: its newest checkpoint and the command that continues it."""
+    from warp_biped import checkpoints
+
+    try:
+        newest = checkpoints.newest_checkpoint(log_dir).name
+        where = f"newest checkpoint {newest}; continue with: {checkpoints.resume_command(log_dir, device, k)}"
+    except (FileNotFoundError, ValueError):
+        where = "no checkpoint written yet"
+    return f"at iteration {runner.current_learning_iteration}: {where}"
+
+
+def defaults_help(key: str) -> str:
+    """ "default: 64 on the CPU, 4096 on CUDA": a device default of learning.config, as --help shows it."""
+    from warp_biped.learning.config import device_defaults
+
+    cpu, cuda = device_defaults("cpu")[key], device_defaults("cuda")[key]
+    return f"default: {cpu} on the CPU, {cuda} on CUDA"

@@ -8,12 +8,11 @@ distilled student as the actor of the teacher's PPO + AMP (its critic, discrimin
 blind student learns to act on what its history cannot tell it (the terrain ahead) instead of copying a teacher
 that sees it.
 
-Runs go to logs/<experiment_name>/<timestamp>_<stage>[_<run_name>]/ with env.yaml and train.yaml (the full
-configuration), tensorboard events, and checkpoints model_<it>.pt with their resume_state_<it>.pt every
-`save_interval` iterations, written so that a kill at any moment, SIGKILL included, leaves the newest complete pair
-readable (`warp_biped.checkpoints`, which owns the format). `--resume` continues from a run's newest complete
-checkpoint: iteration count, weights, optimizers, discriminator, the env's own state and the logged statistics (so
-a resumed run continues the same episodes and logs what the uninterrupted run would have).
+Runs go to logs/<experiment_name>/<timestamp>_<stage>[_<run_name>]/: env.yaml and train.yaml (the configuration),
+tensorboard events, and model_<it>.pt with resume_state_<it>.pt every `save_interval` iterations (and at
+`--time_limit`), so that any kill leaves the newest complete pair readable (`warp_biped.checkpoints`). `--resume`
+continues from it: iteration count, weights, optimizers, discriminator, the env's own state and the logged
+statistics (the same episodes, and the logs the uninterrupted run would have).
 """
 
 from __future__ import annotations
@@ -21,32 +20,26 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import sys
+import time
 
-from warp_biped import checkpoints
+from warp_biped import checkpoints, cli
 from warp_biped.checks import check_device
-from warp_biped.cli import TASK_TERRAIN, closing_lines, plain_stdout_when_redirected, set_flag, terrain_alias
-from warp_biped.learning.config import POLICY_ONLY_CRITIC_WARMUP, PRESETS, STAGES, TrainCfg, device_defaults
-from warp_biped.learning.runner import build
-
-
-def _defaults_help(key: str) -> str:
-    """ "64 on the CPU, 4096 on CUDA": a device default of learning.config, as --help shows it."""
-    cpu, cuda = device_defaults("cpu")[key], device_defaults("cuda")[key]
-    return f"default: {cpu} on the CPU, {cuda} on CUDA"
+from warp_biped.learning.config import POLICY_ONLY_CRITIC_WARMUP, PRESETS, STAGES, TrainCfg
+from warp_biped.learning.runner import TimeLimitReached, build
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m warp_biped.train", description=__doc__.split("\n\n")[0])
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:<i> (default cpu)")
-    p.add_argument("--task", default=None, choices=list(TASK_TERRAIN),
+    p.add_argument("--task", default=None, choices=list(cli.TASK_TERRAIN),
                    help="flat: walk on the ground plane (EnvCfg.terrain 'plane'); rough: the terrain curriculum "
-                        f"('rough'); {_defaults_help('terrain')}; "
+                        f"('rough'); {cli.defaults_help('terrain')}; "
                         "with --resume, the checkpoint's")
-    p.add_argument("--terrain", dest="task", type=terrain_alias, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    p.add_argument("--terrain", dest="task", type=cli.terrain_alias, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     p.add_argument("--stage", default=None, choices=list(STAGES),
                    help="default teacher; with --resume, the checkpoint's. finetune: PPO + AMP on a distilled student "
                         "(--student) with the teacher's critic (--teacher)")
-    p.add_argument("--num_envs", type=int, default=None, help=f"{_defaults_help('num_envs')}; with --distributed, "
+    p.add_argument("--num_envs", type=int, default=None, help=f"{cli.defaults_help('num_envs')}; with --distributed, "
                                                                 "the total")
     p.add_argument("--num_workers", type=int, default=None, metavar="K",
                    help="CPU: step the envs in K worker processes, one core each (0 or 1: in this process). Default: "
@@ -55,8 +48,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="smoke: the CPU default's setup for 100 iterations, a check that training runs (--num_envs "
                         "and --max_iterations still override it)")
     p.add_argument("--max_iterations", type=int, default=None,
-                   help=f"{_defaults_help('max_iterations')}; with --resume, the total to reach")
+                   help=f"{cli.defaults_help('max_iterations')}; with --resume, the total to reach")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--time_limit", type=float, default=None, metavar="SECONDS",
+                   help="stop after the first iteration ending this long after the run began (build included)")
     p.add_argument("--run_name", default="", help="appended to the run folder's name")
     p.add_argument("--experiment_name", dest="experiment", default="a1_biped", metavar="NAME",
                    help="runs go to <log_root>/<experiment_name>/ (default a1_biped)")
@@ -89,7 +84,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-amp", dest="amp", action="store_false", help=argparse.SUPPRESS)  # the old spelling
     p.add_argument("--kp", type=float, default=None, help="PD stiffness (paper 20; the authors' code 80)")
     p.add_argument("--kd", type=float, default=None)
-    set_flag(p, "override a config field, e.g. env.init.reference_state_init=0.5, env.rewards.torques=-1e-4,"
+    cli.set_flag(p, "override a config field, e.g. env.init.reference_state_init=0.5, env.rewards.torques=-1e-4,"
                 " train.ppo.learning_rate=3e-4 (YAML values; repeatable). With --resume it changes the continued run"
                 " (recorded in its env.yaml/train.yaml and checkpoints); fields that define the run's shape are "
                 "refused")
@@ -116,6 +111,10 @@ def _check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
         p.error(f"--num_workers must be an integer >= 0 (0 or 1: the env in this process), got {a.num_workers}")
     if a.preset and a.resume:
         p.error(f"--preset {a.preset} sizes a new run; --resume continues a run with its own size")
+    if a.time_limit is not None and not (a.time_limit > 0 and a.time_limit < float("inf")):
+        p.error(f"--time_limit must be a finite number of seconds > 0, got {a.time_limit}")
+    if a.time_limit is not None and a.distributed:
+        p.error("--time_limit stops one process; a distributed run's ranks would not stop together")
     try:
         check_device(a.device)
     except ValueError as e:
@@ -141,8 +140,9 @@ def _check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
             p.error(f"--set expects env.<field>=VALUE or train.<field>=VALUE, got {o!r}")
 
 
-@plain_stdout_when_redirected()  # (per call: a log file or pipe gets rsl-rl's log without its ANSI codes)
+@cli.plain_stdout_when_redirected()  # (per call: a log file or pipe gets rsl-rl's log without its ANSI codes)
 def train(args: argparse.Namespace):
+    began = time.monotonic()
     env, runner, tc, log_dir = build(args)
     start = runner.current_learning_iteration
     remaining = tc.max_iterations - start
@@ -158,20 +158,21 @@ def train(args: argparse.Namespace):
         print(f"[warp_biped] nothing to do: the run already reached {tc.max_iterations} iterations; train further "
               f"with: {more}")
         return runner
+    if args.time_limit is not None:
+        runner.stop_after(args.time_limit - (time.monotonic() - began))  # the build counts
     try:
         runner.learn(remaining, init_at_random_ep_len=tc.init_at_random_ep_len and start == 0)
+    except TimeLimitReached:  # --time_limit: the iteration that crossed it is saved; a clean stop
+        if runner.gpu_global_rank == 0:
+            print(f"[warp_biped] --time_limit {args.time_limit:g} s reached, stopped "
+                  f"{cli.interrupted_line(runner, log_dir, args.device, k)}", flush=True)
+        return runner
     except KeyboardInterrupt:  # Ctrl-C, or SIGINT from a time limit: say where to pick up, then stop
         if runner.gpu_global_rank == 0:
-            try:
-                newest = checkpoints.newest_checkpoint(log_dir).name
-                cmd = checkpoints.resume_command(log_dir, args.device, k)
-                where = f"newest checkpoint {newest}; continue with: {cmd}"
-            except (FileNotFoundError, ValueError):
-                where = "no checkpoint written yet"
-            print(f"\n[warp_biped] interrupted at iteration {runner.current_learning_iteration}: {where}", flush=True)
+            print(f"\n[warp_biped] interrupted {cli.interrupted_line(runner, log_dir, args.device, k)}", flush=True)
         raise
     if runner.gpu_global_rank == 0:
-        for line in closing_lines(args, runner, env, tc, log_dir):
+        for line in cli.closing_lines(args, runner, env, tc, log_dir):
             print(f"[warp_biped] {line}", flush=True)
         more = checkpoints.resume_command(log_dir, args.device, k, max_iterations=tc.max_iterations + remaining)
         print(f"[warp_biped] done: checkpoints in {log_dir}; train further with: {more}", flush=True)

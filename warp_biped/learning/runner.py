@@ -21,6 +21,10 @@ from warp_biped.learning.overrides import apply_overrides, check_resume_flags, r
 from warp_biped.learning.rsl_cfg import runner_cfg
 
 
+class TimeLimitReached(Exception):
+    """Raised by a runner after `stop_after`'s deadline, once the iteration that crossed it is logged and saved."""
+
+
 def _make_runner_class(base):
     class Runner(base):
         """rsl-rl runner whose checkpoints are atomic and carry our configs and the env's state."""
@@ -64,6 +68,23 @@ def _make_runner_class(base):
             keep = self.meta.get("train_cfg", {}).get("keep_resume_states", 1)
             checkpoints.save_checkpoint(path, saved, state, keep)
             self.logger.save_model(path, it)
+
+        def stop_after(self, seconds: float) -> None:
+            """End `learn` after the first iteration that finishes `seconds` after this call (the first, if <= 0): it is
+            logged, saved as model_<it>.pt (as a save_interval save would), and TimeLimitReached raised. A job with
+            a wall-clock budget then loses no iterations, where a SIGINT at its deadline loses those since the
+            last save."""
+            deadline = time.monotonic() + seconds
+            log = self.logger.log
+
+            def log_then_stop(*args, **kwargs):
+                log(*args, **kwargs)
+                if time.monotonic() >= deadline:
+                    if self.logger.writer is not None:
+                        self.save(os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt"))
+                    raise TimeLimitReached
+
+            self.logger.log = log_then_stop
 
         def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
             if not self.is_distributed or self.gpu_global_rank == 0:
