@@ -159,9 +159,12 @@ class TerrainCurriculum:
         empty = probs.sum(1) == 0
         probs[empty] = 1.0  # drawn but not used: those keep their levels
         drawn = torch.multinomial(probs, 1, generator=self.generator).squeeze(1)[self._slice]
-        lv = torch.where(empty[self._slice], self.levels, drawn)
-        self.levels.copy_(lv)
-        self.env_origins.copy_(self.tile_origins[lv, self.types])
+        self.set_levels(torch.where(empty[self._slice], self.levels, drawn))
+
+    def set_levels(self, levels: torch.Tensor) -> None:
+        """Every environment on the given level (N,) of its column; origins follow."""
+        self.levels.copy_(levels)
+        self.env_origins.copy_(self.tile_origins[self.levels, self.types])
 
     def mean_level(self) -> torch.Tensor:
         """Mean level over all environments (0-dim tensor; ``.item()`` it outside the step for logging)."""

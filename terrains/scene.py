@@ -82,6 +82,15 @@ class TerrainScene:
         self.curriculum.update_where(env.reset_buf, walked, cmd, fell)  # whole arrays, no host sync
         self._origins.copy_(self.curriculum.env_origins)  # changed only where done
 
+    def set_levels(self, levels: torch.Tensor | None = None, counts=None) -> None:
+        """Move the robots' tiles: to `levels` (N,), or drawn from saved level `counts` per column
+        (`TerrainCurriculum.resume_from_counts`); the origins the env's kernels read follow."""
+        if counts is not None:
+            self.curriculum.resume_from_counts(counts)
+        else:
+            self.curriculum.set_levels(levels)
+        self._origins.copy_(self.curriculum.env_origins)
+
     def mean_level(self) -> torch.Tensor:
         return self.curriculum.mean_level()
 

@@ -82,9 +82,7 @@ def _spread_over_levels(env) -> None:
     import torch
 
     cur = env.terrain.curriculum
-    cur.levels.copy_(torch.arange(env.num_envs, device=cur.levels.device) % cur.num_rows)
-    cur.env_origins.copy_(cur.tile_origins[cur.levels, cur.types])
-    env.terrain._origins.copy_(cur.env_origins)
+    env.terrain.set_levels(torch.arange(env.num_envs, device=cur.levels.device) % cur.num_rows)
 
 
 def soak(terrain: str, policy_name: str, contacts: str, num_envs: int, steps: int, device: str, seed: int = 0) -> dict:

@@ -86,7 +86,6 @@ class EnvCheckpoint:
         every world reset onto its new tile."""
         if self.terrain is None:
             raise ValueError("resume_curriculum: this env has no terrain grid (terrain 'plane')")
-        self.terrain.curriculum.resume_from_counts(counts)
-        self.terrain._origins.copy_(self.terrain.curriculum.env_origins)
+        self.terrain.set_levels(counts=counts)
         self._update_rear_calf_limits()
         self.reset()
